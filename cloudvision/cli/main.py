@@ -21,6 +21,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "cloudvision.evaluation.cli",
     "cloudvision.server.cli",
     "cloudvision.client.cli",
+    "cloudvision.cli.demo",
 )
 
 
