@@ -1,0 +1,43 @@
+"""CloudVision robot SDK: localize camera images in maps served by a CloudVision server.
+
+    from cloudvision.client import Client, Camera
+
+    camera = Camera.from_ros_camera_info(camera_info_msg)   # or Camera("PINHOLE", w, h, [...])
+    with Client("http://server:8000", api_key="...") as cv:
+        result = cv.localize(map_id, rgb_array, camera)      # (H, W, 3) uint8, path or bytes
+        if result.localized:
+            publish(result.to_ros(frame_id="map"))           # PoseWithCovarianceStamped-shaped
+
+Light on purpose: numpy and httpx only (no OpenCV, torch or server libraries). The
+exception tree is documented in ``cloudvision.client.errors``.
+"""
+from cloudvision.geometry import Camera, Pose
+
+from ._core import DEFAULT_TIMEOUT, RetryPolicy
+from .clients import AsyncClient, Client
+from .errors import (
+    APIError,
+    AuthenticationError,
+    CloudVisionError,
+    ConnectError,
+    InvalidInputError,
+    JobFailedError,
+    JobTimeoutError,
+    NotFoundError,
+    OverloadedError,
+    PayloadTooLargeError,
+    PermissionDeniedError,
+    ServerError,
+    TimeoutError,
+    TransportError,
+)
+from .imaging import encode_png
+from .models import Job, LocalizationResult, MapInfo, Prior
+
+__all__ = [
+    "Client", "AsyncClient", "Camera", "Pose", "Prior", "LocalizationResult", "MapInfo", "Job",
+    "RetryPolicy", "DEFAULT_TIMEOUT", "encode_png",
+    "CloudVisionError", "TransportError", "ConnectError", "TimeoutError", "APIError",
+    "AuthenticationError", "PermissionDeniedError", "NotFoundError", "PayloadTooLargeError",
+    "InvalidInputError", "OverloadedError", "ServerError", "JobFailedError", "JobTimeoutError",
+]

@@ -1,0 +1,293 @@
+"""The I/O-free core shared by ``Client`` and ``AsyncClient``.
+
+Every API call is written once, here, as a generator that *yields* what it needs done
+(``Send`` a request, ``Sleep`` a while) and receives the outcome (an ``httpx.Response``, or
+the transport exception thrown into it). The sync and async clients only drive these
+generators with blocking or awaiting I/O, so request building, response parsing, retries
+and job polling cannot drift apart between them.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import random
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Generator, Mapping
+from urllib.parse import quote
+
+import httpx
+
+from cloudvision.geometry import Camera
+
+from .errors import (
+    APIError, ConnectError, JobFailedError, JobTimeoutError, TimeoutError, TransportError,
+    error_for_status,
+)
+from .imaging import ImageInput, encode_image
+from .models import Job, LocalizationResult, MapInfo, Prior
+
+log = logging.getLogger(__name__)
+
+ProgressCallback = Callable[[int, int], None]
+DEFAULT_TIMEOUT = httpx.Timeout(30.0, connect=5.0)
+UPLOAD_CHUNK = 1 << 20
+
+
+# --------------------------------------------------------------------------- actions
+@dataclass
+class FileBody:
+    """A request body streamed from a file, reporting ``progress(bytes_sent, total)``."""
+
+    path: Path
+    size: int
+    progress: ProgressCallback | None = None
+    chunk_size: int = UPLOAD_CHUNK
+
+    def chunks(self):
+        sent = 0
+        if self.progress:
+            self.progress(0, self.size)
+        with open(self.path, "rb") as f:
+            while chunk := f.read(self.chunk_size):
+                sent += len(chunk)
+                yield chunk
+                if self.progress:
+                    self.progress(sent, self.size)
+
+
+@dataclass
+class Send:
+    """Send one request; the driver answers with the ``httpx.Response``."""
+
+    method: str
+    path: str
+    params: dict | None = None
+    data: dict | None = None
+    files: dict | None = None
+    body: FileBody | None = None
+    headers: dict = field(default_factory=dict)
+
+
+@dataclass
+class Sleep:
+    seconds: float
+
+
+Op = Generator["Send | Sleep", Any, Any]
+
+
+# --------------------------------------------------------------------------- retries
+@dataclass
+class RetryPolicy:
+    """Exponential backoff with jitter: attempt ``n`` (0-based) waits
+    ``backoff * 2**n * U(0.5, 1.5)`` seconds, at most ``max_backoff``; a 503's
+    ``Retry-After`` is honoured instead when it is at most ``max_retry_after``."""
+
+    retries: int = 3
+    backoff: float = 0.5
+    max_backoff: float = 20.0
+    max_retry_after: float = 60.0
+    rng: random.Random = field(default_factory=random.Random)
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.retries, int) and self.retries >= 0):
+            raise ValueError(f"retries must be a non-negative integer, got {self.retries!r}")
+        if not self.backoff >= 0:
+            raise ValueError(f"backoff must be >= 0 seconds, got {self.backoff!r}")
+
+    def delay(self, attempt: int, retry_after: float | None = None) -> float:
+        if retry_after is not None:
+            return min(retry_after, self.max_retry_after)
+        return min(self.max_backoff, self.backoff * 2**attempt * self.rng.uniform(0.5, 1.5))
+
+
+def _retry_after(response: httpx.Response) -> float | None:
+    value = response.headers.get("Retry-After")
+    try:
+        seconds = float(value) if value is not None else None
+    except ValueError:  # an HTTP date: not worth parsing, use our own backoff
+        return None
+    return seconds if seconds is not None and math.isfinite(seconds) and seconds >= 0 else None
+
+
+def raise_for_response(response: httpx.Response) -> None:
+    """Raise the ``APIError`` subclass for an error answer (docs/api.md error body)."""
+    if response.status_code < 400:
+        return
+    request_id = response.headers.get("X-Request-ID")
+    code, message = "http_error", response.reason_phrase or "error"
+    try:
+        err = response.json()["error"]
+        code, message = str(err.get("code", code)), str(err.get("message", message))
+        request_id = err.get("request_id") or request_id
+    except (ValueError, KeyError, TypeError, AttributeError):
+        if response.text:
+            message = response.text[:200]
+    raise error_for_status(response.status_code, code, message, request_id,
+                           _retry_after(response))
+
+
+def _parse(response: httpx.Response, parse: Callable[[Any], Any]) -> Any:
+    try:
+        return parse(response.json())
+    except (ValueError, KeyError, TypeError) as exc:
+        raise APIError(response.status_code, "invalid_response",
+                       f"unexpected answer from {response.request.url}: {exc}",
+                       response.headers.get("X-Request-ID")) from None
+
+
+def _map_path(map_id: str) -> str:
+    if not isinstance(map_id, str) or not map_id:
+        raise ValueError(f"map_id must be a non-empty string, got {map_id!r}")
+    return f"/v1/maps/{quote(map_id, safe='')}"
+
+
+# --------------------------------------------------------------------------- the operations
+class Operations:
+    """The API calls as generators (see the module docstring)."""
+
+    def __init__(self, retry: RetryPolicy):
+        self.retry = retry
+
+    def request(self, send: Send, retry_status: bool = True) -> Op:
+        """Send with retries; -> the successful ``httpx.Response``.
+
+        Connection failures (nothing was sent) are retried for every call; 503 answers only
+        when ``retry_status`` (idempotent calls and localize).
+        """
+        attempt = 0
+        while True:
+            try:
+                response = yield send
+            except (httpx.ConnectError, httpx.ConnectTimeout) as exc:
+                if attempt < self.retry.retries:
+                    delay = self.retry.delay(attempt)
+                    log.warning("%s %s: %s; retry %d/%d in %.2f s", send.method, send.path,
+                                exc, attempt + 1, self.retry.retries, delay)
+                    attempt += 1
+                    yield Sleep(delay)
+                    continue
+                cls = TimeoutError if isinstance(exc, httpx.TimeoutException) else ConnectError
+                raise cls(f"{send.method} {send.path}: {exc}") from exc
+            except httpx.TimeoutException as exc:
+                raise TimeoutError(f"{send.method} {send.path}: {type(exc).__name__} {exc}") from exc
+            except httpx.TransportError as exc:
+                raise TransportError(f"{send.method} {send.path}: {exc}") from exc
+            if response.status_code == 503 and retry_status and attempt < self.retry.retries:
+                ra = _retry_after(response)
+                delay = self.retry.delay(attempt, ra)
+                log.warning("%s %s: 503; retry %d/%d in %.2f s", send.method, send.path,
+                            attempt + 1, self.retry.retries, delay)
+                attempt += 1
+                yield Sleep(delay)
+                continue
+            raise_for_response(response)
+            return response
+
+    # ----------------------------------------------------------------- maps and jobs
+    def list_maps(self) -> Op:
+        r = yield from self.request(Send("GET", "/v1/maps"))
+        return _parse(r, lambda d: [MapInfo.from_dict(m) for m in d["maps"]])
+
+    def get_map(self, map_id: str) -> Op:
+        r = yield from self.request(Send("GET", _map_path(map_id)))
+        return _parse(r, MapInfo.from_dict)
+
+    def delete_map(self, map_id: str) -> Op:
+        yield from self.request(Send("DELETE", _map_path(map_id)))
+        return None
+
+    def get_job(self, job_id: str) -> Op:
+        if not isinstance(job_id, str) or not job_id:
+            raise ValueError(f"job_id must be a non-empty string, got {job_id!r}")
+        r = yield from self.request(Send("GET", f"/v1/jobs/{quote(job_id, safe='')}"))
+        return _parse(r, Job.from_dict)
+
+    def upload_map(self, path_or_archive: str | os.PathLike, name: str | None,
+                   progress: ProgressCallback | None) -> Op:
+        path = Path(path_or_archive)
+        if not path.exists():
+            raise FileNotFoundError(f"{path}: no such map folder or archive")
+        tmp = None
+        try:
+            if path.is_dir():
+                from cloudvision.mapstore.format import pack_map  # lazy: numpy-only
+
+                tmp = tempfile.TemporaryDirectory(prefix="cloudvision-upload-")
+                archive = Path(tmp.name) / f"{path.name or 'map'}.cvmap"
+                log.info("packing %s into %s", path, archive)
+                pack_map(path, archive)
+            else:
+                archive = path
+            body = FileBody(archive, archive.stat().st_size, progress)
+            params = {"name": name if name is not None else path.stem}
+            send = Send("POST", "/v1/maps", params=params, body=body,
+                        headers={"Content-Type": "application/octet-stream",
+                                 "Content-Length": str(body.size)})
+            r = yield from self.request(send, retry_status=False)
+            return _parse(r, lambda d: Job.from_dict(d["job"]))
+        finally:
+            if tmp is not None:
+                tmp.cleanup()
+
+    def wait_for_job(self, job: "Job | str", timeout: float, poll: float,
+                     on_update: Callable[[Job], None] | None = None) -> Op:
+        job_id = job.job_id if isinstance(job, Job) else job
+        if not (timeout > 0 and poll > 0):
+            raise ValueError(f"timeout and poll must be > 0 seconds, got {timeout}, {poll}")
+        deadline = time.monotonic() + timeout
+        while True:
+            current = yield from self.get_job(job_id)
+            if on_update:
+                on_update(current)
+            if current.state == "succeeded":
+                return current
+            if current.state == "failed":
+                raise JobFailedError(current)
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise JobTimeoutError(current, timeout)
+            yield Sleep(min(poll, left))
+
+    # ----------------------------------------------------------------- localize
+    def localize(self, map_id: str, image: ImageInput, camera: "Camera | Mapping[str, Any]",
+                 prior: "Prior | Mapping[str, Any] | None", timestamp: float | None,
+                 top_k: int | None) -> Op:
+        request = build_localize_request(camera, prior, timestamp, top_k)
+        filename, data, content_type = encode_image(image)
+        send = Send("POST", f"{_map_path(map_id)}/localize",
+                    files={"image": (filename, data, content_type)},
+                    data={"request": json.dumps(request)})
+        r = yield from self.request(send)
+        return _parse(r, LocalizationResult.from_dict)
+
+
+def build_localize_request(camera, prior, timestamp, top_k) -> dict[str, Any]:
+    """The ``request`` JSON part of a localize call, validated field by field."""
+    if isinstance(camera, Camera):
+        cam = camera.to_dict()
+    elif isinstance(camera, Mapping):
+        try:
+            cam = Camera.from_dict(camera).to_dict()
+        except (ValueError, TypeError) as exc:
+            raise ValueError(f"camera: {exc}") from None
+    else:
+        raise TypeError(f"camera must be a Camera or a dict, got {type(camera).__name__}")
+    out: dict[str, Any] = {"camera": cam}
+    if timestamp is not None:
+        ts = float(timestamp)
+        if not math.isfinite(ts):
+            raise ValueError(f"timestamp must be finite, got {timestamp!r}")
+        out["timestamp"] = ts
+    if prior is not None:
+        out["prior"] = prior.to_dict() if isinstance(prior, Prior) else dict(prior)
+    if top_k is not None:
+        if isinstance(top_k, bool) or int(top_k) != top_k or top_k < 1:
+            raise ValueError(f"top_k must be a positive integer, got {top_k!r}")
+        out["options"] = {"top_k": int(top_k)}
+    return out
