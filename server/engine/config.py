@@ -1,0 +1,104 @@
+"""Engine configuration: one frozen dataclass with documented defaults.
+
+``EngineConfig.from_dict`` rejects unknown keys with the list of valid ones. The stage
+classes never see this object: ``pipeline.build_stages`` unpacks it into plain arguments.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any, Mapping
+
+LOSSES = ("squared", "cauchy", "barron0", "huber")
+INDEX_TYPES = ("flat", "ivfpq")
+KEYPOINTS = ("orb", "sift")
+PNP_METHODS = ("magsac", "usac_default", "ransac")
+
+
+@dataclass(frozen=True)
+class EngineConfig:
+    # --- models (registry name or path to an .onnx file) and runtime
+    dense_features: str = "default"       # dense feature model (kind "dense_features")
+    global_descriptor: str = "default"    # retrieval model (kind "global_descriptor")
+    num_threads: int = 2                  # onnxruntime intra-op threads per session
+    dense_max_side: int | None = None     # resize images so max(W, H) <= this before the dense net
+    retrieval_max_side: int | None = 320  # same for the global descriptor net
+    # --- retrieval
+    num_references: int = 3               # top-k database images per query
+    index_type: str = "flat"              # "flat" (exact inner product) or "ivfpq" (large maps)
+    ivf_nlist: int = 64                   # IVF cells (ivfpq only)
+    pq_m: int = 16                        # PQ sub-quantisers (ivfpq only)
+    prior_max_distance_m: float = 5.0     # with a prior: references within this distance ...
+    prior_max_angle_deg: float = 60.0     # ... and viewing-direction angle of the prior pose
+    # --- point selection
+    max_points_per_image: int = 3000      # cached reference points per database image (ingest)
+    max_points: int = 1024                # points aligned per query (after dedupe)
+    levels: tuple[int, ...] | None = None # feature levels to use (None: all), any order
+    # --- dense alignment (Levenberg-Marquardt)
+    loss: str = "barron0"                 # robust loss on squared feature residual norms
+    loss_scale: float = 0.1               # its scale (PixLoc: 0.1)
+    lm_max_iterations: int = 30           # per level
+    lm_lambda: float = 1e-2               # initial damping (relative to diag(H))
+    step_tol_m: float = 0.005             # converged when the step is below both ...
+    step_tol_deg: float = 0.05            # ... of these
+    min_points: int = 10                  # fewer valid points: failure
+    border_margin_px: float = 2.0         # points this close to a feature map border are masked
+    max_shift_m: float = 3.0              # moving farther than this from the start = divergence
+    max_shift_deg: float = 90.0
+    # --- wide-basin initialisation (sparse keypoints + PnP)
+    use_sparse_init: bool = True          # PnP-RANSAC on keypoint matches before LM
+    keypoints: str = "orb"                # "orb" (fast) or "sift"
+    num_keypoints: int = 1500             # per image
+    match_ratio: float = 0.85             # Lowe ratio test
+    pnp_method: str = "magsac"            # "magsac", "usac_default" or "ransac"
+    pnp_threshold_px: float = 4.0         # RANSAC reprojection threshold
+    pnp_min_inliers: int = 12
+    # --- hypotheses and verdict
+    use_reference_hypotheses: bool = True # also start LM from the retrieved references' poses
+    max_hypotheses: int = 3
+    inlier_threshold: float = 0.5         # squared feature residual norm counted as support
+    min_support: float = 0.25             # fraction of points with low residual to accept
+    min_confidence: float = 0.2           # below: not_localized
+    seed: int = 0                         # for point subsampling
+
+    def __post_init__(self) -> None:
+        checks = {
+            "loss": (self.loss, LOSSES),
+            "index_type": (self.index_type, INDEX_TYPES),
+            "keypoints": (self.keypoints, KEYPOINTS),
+            "pnp_method": (self.pnp_method, PNP_METHODS),
+        }
+        for key, (value, valid) in checks.items():
+            if value not in valid:
+                raise ValueError(f"EngineConfig.{key}: {value!r} is not one of {list(valid)}")
+        positive = (
+            "num_threads", "num_references", "max_points_per_image", "max_points",
+            "lm_max_iterations", "min_points", "num_keypoints", "max_hypotheses",
+            "ivf_nlist", "pq_m",
+        )
+        for key in positive:
+            if int(getattr(self, key)) < 1:
+                raise ValueError(f"EngineConfig.{key} must be >= 1, got {getattr(self, key)!r}")
+        for key in ("loss_scale", "lm_lambda", "step_tol_m", "step_tol_deg", "pnp_threshold_px"):
+            if not float(getattr(self, key)) > 0:
+                raise ValueError(f"EngineConfig.{key} must be > 0, got {getattr(self, key)!r}")
+        if self.levels is not None:
+            object.__setattr__(self, "levels", tuple(int(x) for x in self.levels))
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any] | None) -> "EngineConfig":
+        """From a plain mapping; unknown keys raise ValueError listing the valid ones."""
+        d = dict(d or {})
+        valid = [f.name for f in dataclasses.fields(cls)]
+        unknown = sorted(set(d) - set(valid))
+        if unknown:
+            raise ValueError(f"unknown engine option(s) {unknown}; valid: {valid}")
+        return cls(**d)
+
+    def replace(self, **changes: Any) -> "EngineConfig":
+        """A copy with ``changes`` (unknown keys raise like ``from_dict``)."""
+        return type(self).from_dict({**self.to_dict(), **changes})
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+

@@ -1,0 +1,76 @@
+"""Bilinear sampling of (C, H, W) feature maps at sub-pixel positions, with gradients.
+
+Pixel convention: the centre of the top-left cell is (0, 0) (OpenCV). Gradients are central
+differences over one cell, ``(f(u + 1) - f(u - 1)) / 2`` of the bilinear interpolant (as in
+PixLoc), which are smooth across cell borders unlike the exact derivative of the interpolant.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+
+def check_feature_map(fmap: np.ndarray, name: str = "feature map") -> np.ndarray:
+    """(C, H, W) float32 (or float16) -> the same array, checked."""
+    if not isinstance(fmap, np.ndarray) or fmap.ndim != 3:
+        raise ValueError(f"{name} must be a (C, H, W) array, got {getattr(fmap, 'shape', None)}")
+    if fmap.dtype not in (np.float32, np.float16):
+        raise ValueError(f"{name} must be float32 or float16, got {fmap.dtype}")
+    return fmap
+
+
+def _gather(flat: np.ndarray, width: int, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """flat (C, H*W), integer x, y (N,) -> (N, C) float32."""
+    return np.take(flat, y * width + x, axis=1).T.astype(np.float32, copy=False)
+
+
+def sample(fmap: np.ndarray, uv: np.ndarray, margin: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Bilinear values of ``fmap`` (C, H, W) at ``uv`` (N, 2) float64 cell coordinates.
+
+    -> values (N, C) float32 and valid (N,) bool: finite and at least ``margin`` cells inside
+    the map (values of invalid points are those of the nearest border cell).
+    """
+    c, h, w = fmap.shape
+    uv = np.asarray(uv, dtype=np.float64)
+    finite = np.all(np.isfinite(uv), axis=1)
+    u = np.where(finite, uv[:, 0], 0.0)
+    v = np.where(finite, uv[:, 1], 0.0)
+    valid = finite & (u >= margin) & (u <= w - 1 - margin) & (v >= margin) & (v <= h - 1 - margin)
+    u = np.clip(u, 0.0, w - 1.0)
+    v = np.clip(v, 0.0, h - 1.0)
+    x0 = np.minimum(np.floor(u).astype(np.int64), max(w - 2, 0))
+    y0 = np.minimum(np.floor(v).astype(np.int64), max(h - 2, 0))
+    x1, y1 = np.minimum(x0 + 1, w - 1), np.minimum(y0 + 1, h - 1)
+    ax = (u - x0)[:, None].astype(np.float32)
+    ay = (v - y0)[:, None].astype(np.float32)
+    flat = fmap.reshape(c, h * w)
+    top = _gather(flat, w, x0, y0) * (1 - ax) + _gather(flat, w, x1, y0) * ax
+    bot = _gather(flat, w, x0, y1) * (1 - ax) + _gather(flat, w, x1, y1) * ax
+    return top * (1 - ay) + bot * ay, valid
+
+
+def sample_with_gradient(
+    fmap: np.ndarray, uv: np.ndarray, margin: float = 2.0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """-> values (N, C), gradients (N, C, 2) = d value / d (u, v), valid (N,).
+
+    ``margin`` must be >= 1 for the central differences to stay inside the map.
+    """
+    if margin < 1.0:
+        raise ValueError(f"margin must be >= 1 cell for gradients, got {margin}")
+    uv = np.asarray(uv, dtype=np.float64)
+    vals, valid = sample(fmap, uv, margin)
+    n = len(uv)
+    shifts = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
+    stacked = (uv[None] + shifts[:, None]).reshape(-1, 2)
+    s, _ = sample(fmap, stacked, 0.0)
+    s = s.reshape(4, n, -1)
+    grad = np.stack([(s[0] - s[1]) * 0.5, (s[2] - s[3]) * 0.5], axis=-1)
+    return vals, grad, valid
+
+
+def sample_scalar(cmap: np.ndarray | None, uv: np.ndarray) -> np.ndarray:
+    """Bilinear values of an (H, W) map at ``uv`` (N, 2) -> (N,) float32; ones when None."""
+    if cmap is None:
+        return np.ones(len(uv), dtype=np.float32)
+    vals, _ = sample(cmap[None], uv, 0.0)
+    return vals[:, 0]
