@@ -1,0 +1,81 @@
+"""Pose sources: the recording's own (given) poses, or LiDAR odometry with kiss-icp.
+
+kiss-icp estimates ``T_lidar0_lidar`` per scan. The map frame is anchored at the first scan:
+if the recording gives a pose for frame 0 the estimate is expressed in that world frame
+(``T_world_lidar0 @ T_lidar0_lidar``), else the first LiDAR frame is the map frame. Camera
+poses are the LiDAR poses interpolated on SE(3) at the image timestamps, moved through the
+extrinsic: ``T_world_cam(t_img) = T_world_lidar(t_img) @ inv(T_cam_lidar)``.
+"""
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+
+from cloudvision.geometry import Pose, interpolate_poses
+
+from ..readers.recording import Recording, RecordingError
+
+log = logging.getLogger(__name__)
+
+
+def kiss_icp_poses(
+    recording: Recording, max_range: float | None = None, min_range: float = 0.0,
+    voxel_size: float | None = None, progress: bool = False,
+) -> list[Pose]:
+    """-> T_world_lidar (one per frame) estimated by kiss-icp from the frames' scans."""
+    try:
+        from kiss_icp.config import load_config
+        from kiss_icp.kiss_icp import KissICP
+    except ImportError:
+        raise ImportError("kiss-icp is needed for --poses kiss-icp: pip install 'cloudvision[mapping]'") from None
+    if recording.kind != "lidar":
+        raise RecordingError(recording.source, "kiss-icp needs LiDAR scans in every frame")
+    scans = [f.lidar.load() for f in recording.frames[:1]]
+    rng = float(np.percentile(np.linalg.norm(scans[0][0], axis=1), 99.5))
+    config = load_config(None)
+    config.data.max_range = float(max_range or rng)
+    config.data.min_range = float(min_range)
+    config.data.deskew = False  # scans carry no per-point timestamps
+    if voxel_size:
+        config.mapping.voxel_size = float(voxel_size)
+    else:
+        config.mapping.voxel_size = config.data.max_range / 100.0
+    config.registration.max_num_threads = 1
+    odo = KissICP(config)
+    frames = recording.frames
+    it = range(len(frames))
+    if progress:
+        from tqdm import tqdm
+
+        it = tqdm(it, desc="kiss-icp", unit="scan", leave=False)
+    T_l0_l = []
+    for i in it:
+        pts, _ = frames[i].lidar.load()
+        if len(pts) == 0:
+            raise RecordingError(frames[i].lidar.source, "scan is empty")
+        odo.register_frame(pts.astype(np.float64), np.zeros(len(pts)))
+        T_l0_l.append(Pose.from_matrix(odo.last_pose, check=False))
+    anchor = frames[0].lidar.T_world_lidar or Pose.identity()
+    log.info("kiss-icp: %d scans, voxel %.3f m, max range %.1f m", len(frames),
+             config.mapping.voxel_size, config.data.max_range)
+    return [anchor @ T for T in T_l0_l]
+
+
+def camera_poses_from_lidar(recording: Recording, T_world_lidar: list[Pose]) -> list[Pose]:
+    """Camera poses at the image timestamps from LiDAR poses at the scan timestamps."""
+    frames = recording.frames
+    ts = np.array([f.lidar.timestamp if f.lidar.timestamp is not None else np.nan for f in frames])
+    ti = np.array([f.timestamp if f.timestamp is not None else np.nan for f in frames])
+    out = []
+    if np.any(np.isnan(ts)) or np.any(np.isnan(ti)) or len(frames) < 2:
+        return [T @ f.lidar.T_cam_lidar.inverse() for T, f in zip(T_world_lidar, frames)]
+    order = np.argsort(ts)
+    ts_s = ts[order]
+    T_s = [T_world_lidar[k] for k in order]
+    tq = np.clip(ti, ts_s[0], ts_s[-1])
+    if np.any(np.abs(tq - ti) > 0.05):
+        log.warning("some image stamps lie > 50 ms outside the scan times; clamped")
+    for T, f in zip(interpolate_poses(ts_s, T_s, tq), frames):
+        out.append(T @ f.lidar.T_cam_lidar.inverse())
+    return out
