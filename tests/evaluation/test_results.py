@@ -1,0 +1,66 @@
+"""Table I summary, Markdown, JSON and plot on hand-made results."""
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from cloudvision.evaluation.results import (
+    QueryRecord, RowResult, markdown_table, retrieval_correct, summarise, write_outputs,
+)
+from cloudvision.geometry import Pose, so3_exp
+
+
+def _rec(name, dt_m, dr_deg, latency=10.0, correct=True):
+    truth = Pose(so3_exp([0.1, 0.2, 0.3]), [1.0, 2.0, 3.0])
+    if dt_m is None:
+        return QueryRecord(name, truth, None, latency, "db0" if correct is not None else None, correct)
+    est = Pose(truth.R @ so3_exp([0.0, 0.0, np.radians(dr_deg)]), truth.t + [dt_m, 0.0, 0.0])
+    return QueryRecord(name, truth, est, latency, "db0", correct)
+
+
+def test_summary_counts_failures_as_infinite():
+    recs = [_rec("a", 0.01, 1.0, 5.0), _rec("b", 0.03, 3.0, 7.0), _rec("c", 0.10, 0.5, 9.0),
+            _rec("d", None, None, 11.0, correct=False)]
+    s = summarise(recs, map_points=2_500_000)
+    assert s["n"] == 4 and s["failed"] == 1
+    # median over 4 values with one inf: (0.03 + 0.10) / 2
+    assert s["median_t_cm"] == pytest.approx(6.5)
+    assert s["median_r_deg"] == pytest.approx(2.0)
+    assert s["recall"]["5cm_2deg"] == pytest.approx(0.25)  # only "a"
+    assert s["recall"]["5cm_5deg"] == pytest.approx(0.5)   # "a", "b"
+    assert s["map_points_M"] == pytest.approx(2.5)
+    assert s["retrieval_recall1"] == pytest.approx(0.75)
+    assert s["p50_latency_ms"] == pytest.approx(8.0)
+
+
+def test_all_failed_median_is_inf_and_no_retrieval_is_none():
+    recs = [_rec(str(i), None, None, correct=None) for i in range(3)]
+    s = summarise(recs)
+    assert math.isinf(s["median_t_cm"]) and s["recall"]["5cm_5deg"] == 0.0
+    assert s["retrieval_recall1"] is None and s["map_points_M"] is None
+
+
+def test_retrieval_correct_thresholds():
+    q = Pose.identity()
+    assert retrieval_correct(Pose(np.eye(3), [1.9, 0, 0]), q)
+    assert not retrieval_correct(Pose(np.eye(3), [2.1, 0, 0]), q)
+    assert not retrieval_correct(Pose(so3_exp([0, 0, np.radians(31)]), [0, 0, 0]), q)
+
+
+def test_markdown_json_and_plot(tmp_path):
+    rows = [RowResult("ours", "ours (LiDAR map)", [_rec("a", 0.004, 0.05), _rec("b", 0.006, 0.08)], 720_000),
+            RowResult("retrieval", "retrieval only", [_rec("a", 0.5, 10.0), _rec("b", None, None, correct=False)])]
+    md = markdown_table(rows)
+    lines = md.splitlines()
+    assert len(lines) == 4 and lines[0].startswith("| Method")
+    assert "| ours (LiDAR map) | 0.50 | 0.065 | 100.0 | 100.0 | 0.720 | 100.0 |" in lines[2]
+    assert "| retrieval only | inf |" in lines[3] and lines[3].endswith("| 1/2 |")
+    paths = write_outputs(rows, tmp_path, {"world": "x"})
+    data = json.loads(paths["json"].read_text())  # strict JSON: no NaN / Infinity
+    assert data["rows"][1]["queries"][1]["status"] == "failed"
+    assert data["rows"][1]["queries"][1]["error_t_m"] is None
+    assert data["rows"][0]["queries"][0]["error_t_m"] == pytest.approx(0.004)
+    assert paths["plot"].stat().st_size > 1000 and paths["table"].read_text().strip() == md
