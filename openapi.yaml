@@ -1,0 +1,872 @@
+openapi: 3.1.0
+info:
+  title: CloudVision
+  description: Visual localization of camera-only robots in prebuilt LiDAR maps (docs/api.md).
+  version: 1.0.0
+paths:
+  /healthz:
+    get:
+      tags:
+      - probes
+      summary: Liveness
+      operationId: healthz_healthz_get
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                additionalProperties: true
+                type: object
+                title: Response Healthz Healthz Get
+  /readyz:
+    get:
+      tags:
+      - probes
+      summary: 'Readiness: models and maps loaded'
+      operationId: readyz_readyz_get
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                additionalProperties: true
+                type: object
+                title: Response Readyz Readyz Get
+        '503':
+          description: Service Unavailable
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+  /metrics:
+    get:
+      tags:
+      - probes
+      summary: Prometheus metrics
+      operationId: metrics_metrics_get
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            text/plain: {}
+  /v1/maps:
+    post:
+      tags:
+      - maps
+      summary: Upload a map archive; answers with the ingest job
+      operationId: create_map_v1_maps_post
+      parameters:
+      - name: name
+        in: query
+        required: false
+        schema:
+          type: string
+          maxLength: 200
+          description: display name
+          default: ''
+          title: Name
+        description: display name
+      responses:
+        '202':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/MapCreated'
+        '401':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Unauthorized
+        '403':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Forbidden
+        '404':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Not Found
+        '409':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Conflict
+        '413':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Request Entity Too Large
+        '415':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Unsupported Media Type
+        '422':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Unprocessable Entity
+        '400':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Bad Request
+      requestBody:
+        required: true
+        description: the map archive (format v1, see docs/map-format.md), streamed
+        content:
+          application/octet-stream:
+            schema:
+              type: string
+              format: binary
+          application/zip:
+            schema:
+              type: string
+              format: binary
+      security:
+      - bearer: []
+      - apiKey: []
+    get:
+      tags:
+      - maps
+      summary: List maps
+      operationId: list_maps_v1_maps_get
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/MapsPublic'
+        '401':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Unauthorized
+        '403':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Forbidden
+        '404':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Not Found
+        '409':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Conflict
+        '413':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Request Entity Too Large
+        '415':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Unsupported Media Type
+        '422':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Unprocessable Entity
+      security:
+      - bearer: []
+      - apiKey: []
+  /v1/maps/{map_id}:
+    get:
+      tags:
+      - maps
+      summary: Get a map
+      operationId: get_map_v1_maps__map_id__get
+      parameters:
+      - name: map_id
+        in: path
+        required: true
+        schema:
+          type: string
+          description: map id
+          title: Map Id
+        description: map id
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/MapPublic'
+        '401':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Unauthorized
+        '403':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Forbidden
+        '404':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Not Found
+        '409':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Conflict
+        '413':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Request Entity Too Large
+        '415':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Unsupported Media Type
+        '422':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Unprocessable Entity
+      security:
+      - bearer: []
+      - apiKey: []
+    delete:
+      tags:
+      - maps
+      summary: Delete a map (metadata first, then files)
+      operationId: delete_map_v1_maps__map_id__delete
+      parameters:
+      - name: map_id
+        in: path
+        required: true
+        schema:
+          type: string
+          description: map id
+          title: Map Id
+        description: map id
+      responses:
+        '204':
+          description: Successful Response
+        '401':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Unauthorized
+        '403':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Forbidden
+        '404':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Not Found
+        '409':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Conflict
+        '413':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Request Entity Too Large
+        '415':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Unsupported Media Type
+        '422':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Unprocessable Entity
+      security:
+      - bearer: []
+      - apiKey: []
+  /v1/jobs/{job_id}:
+    get:
+      tags:
+      - jobs
+      summary: Get a job
+      operationId: get_job_v1_jobs__job_id__get
+      parameters:
+      - name: job_id
+        in: path
+        required: true
+        schema:
+          type: string
+          description: job id
+          title: Job Id
+        description: job id
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/JobPublic'
+        '401':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Unauthorized
+        '403':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Forbidden
+        '404':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Not Found
+        '422':
+          description: Validation Error
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/HTTPValidationError'
+      security:
+      - bearer: []
+      - apiKey: []
+  /v1/maps/{map_id}/localize:
+    post:
+      tags:
+      - localize
+      summary: Localize a camera image in a map (200 also when not localized)
+      operationId: localize_v1_maps__map_id__localize_post
+      parameters:
+      - name: map_id
+        in: path
+        required: true
+        schema:
+          type: string
+          description: map id
+          title: Map Id
+        description: map id
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/LocalizeResponse'
+        '400':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Bad Request
+        '401':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Unauthorized
+        '403':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Forbidden
+        '404':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Not Found
+        '409':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Conflict
+        '413':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Request Entity Too Large
+        '415':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Unsupported Media Type
+        '422':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Unprocessable Entity
+        '503':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Service Unavailable
+      requestBody:
+        required: true
+        content:
+          multipart/form-data:
+            schema:
+              type: object
+              required:
+              - image
+              - request
+              properties:
+                image:
+                  type: string
+                  format: binary
+                  description: the query image, JPEG or PNG
+                request:
+                  $ref: '#/components/schemas/LocalizeRequest'
+                  description: JSON text (camera, timestamp, prior, options)
+            encoding:
+              request:
+                contentType: application/json
+      security:
+      - bearer: []
+      - apiKey: []
+components:
+  schemas:
+    Bounds:
+      properties:
+        min:
+          items:
+            type: number
+          type: array
+          title: Min
+        max:
+          items:
+            type: number
+          type: array
+          title: Max
+      type: object
+      required:
+      - min
+      - max
+      title: Bounds
+    ErrorBody:
+      properties:
+        error:
+          $ref: '#/components/schemas/ErrorDetail'
+      type: object
+      required:
+      - error
+      title: ErrorBody
+    ErrorDetail:
+      properties:
+        code:
+          type: string
+          title: Code
+        message:
+          type: string
+          title: Message
+        request_id:
+          type: string
+          title: Request Id
+      type: object
+      required:
+      - code
+      - message
+      - request_id
+      title: ErrorDetail
+    HTTPValidationError:
+      properties:
+        detail:
+          items:
+            $ref: '#/components/schemas/ValidationError'
+          type: array
+          title: Detail
+      type: object
+      title: HTTPValidationError
+    JobPublic:
+      properties:
+        job_id:
+          type: string
+          title: Job Id
+        kind:
+          type: string
+          const: ingest
+          title: Kind
+        map_id:
+          type: string
+          title: Map Id
+        state:
+          type: string
+          enum:
+          - queued
+          - running
+          - succeeded
+          - failed
+          title: State
+        progress:
+          type: number
+          maximum: 1.0
+          minimum: 0.0
+          title: Progress
+        message:
+          type: string
+          title: Message
+        created_at:
+          type: number
+          title: Created At
+        updated_at:
+          type: number
+          title: Updated At
+      type: object
+      required:
+      - job_id
+      - kind
+      - map_id
+      - state
+      - progress
+      - message
+      - created_at
+      - updated_at
+      title: JobPublic
+    LocalizeResponse:
+      properties:
+        status:
+          type: string
+          enum:
+          - localized
+          - not_localized
+          title: Status
+        request_id:
+          type: string
+          title: Request Id
+        map_id:
+          type: string
+          title: Map Id
+        timestamp:
+          anyOf:
+          - type: number
+          - type: 'null'
+          title: Timestamp
+        T_map_cam:
+          anyOf:
+          - $ref: '#/components/schemas/PoseOut'
+          - type: 'null'
+        covariance:
+          anyOf:
+          - items:
+              type: number
+            type: array
+          - type: 'null'
+          title: Covariance
+          description: row-major 6x6 over x, y, z, rot_x, rot_y, rot_z (left perturbation)
+        confidence:
+          type: number
+          title: Confidence
+        references:
+          items:
+            type: string
+          type: array
+          title: References
+        num_points:
+          type: integer
+          title: Num Points
+        timings_ms:
+          additionalProperties:
+            type: number
+          type: object
+          title: Timings Ms
+        message:
+          type: string
+          title: Message
+      type: object
+      required:
+      - status
+      - request_id
+      - map_id
+      - timestamp
+      - T_map_cam
+      - covariance
+      - confidence
+      - references
+      - num_points
+      - timings_ms
+      - message
+      title: LocalizeResponse
+    MapCreated:
+      properties:
+        job:
+          $ref: '#/components/schemas/JobPublic'
+        map_id:
+          type: string
+          title: Map Id
+      type: object
+      required:
+      - job
+      - map_id
+      title: MapCreated
+    MapPublic:
+      properties:
+        map_id:
+          type: string
+          title: Map Id
+        name:
+          type: string
+          title: Name
+        state:
+          type: string
+          enum:
+          - ingesting
+          - ready
+          - failed
+          - unhealthy
+          title: State
+        created_at:
+          type: number
+          title: Created At
+        num_points:
+          type: integer
+          title: Num Points
+        num_images:
+          type: integer
+          title: Num Images
+        bounds:
+          anyOf:
+          - $ref: '#/components/schemas/Bounds'
+          - type: 'null'
+        metadata:
+          additionalProperties: true
+          type: object
+          title: Metadata
+        message:
+          type: string
+          title: Message
+      type: object
+      required:
+      - map_id
+      - name
+      - state
+      - created_at
+      - num_points
+      - num_images
+      - bounds
+      - metadata
+      - message
+      title: MapPublic
+    MapsPublic:
+      properties:
+        maps:
+          items:
+            $ref: '#/components/schemas/MapPublic'
+          type: array
+          title: Maps
+      type: object
+      required:
+      - maps
+      title: MapsPublic
+    PoseOut:
+      properties:
+        translation:
+          items:
+            type: number
+          type: array
+          title: Translation
+        rotation:
+          $ref: '#/components/schemas/Quaternion'
+      type: object
+      required:
+      - translation
+      - rotation
+      title: PoseOut
+    Quaternion:
+      properties:
+        x:
+          type: number
+          title: X
+        y:
+          type: number
+          title: Y
+        z:
+          type: number
+          title: Z
+        w:
+          type: number
+          title: W
+      additionalProperties: false
+      type: object
+      required:
+      - x
+      - y
+      - z
+      - w
+      title: Quaternion
+    ValidationError:
+      properties:
+        loc:
+          items:
+            anyOf:
+            - type: string
+            - type: integer
+          type: array
+          title: Location
+        msg:
+          type: string
+          title: Message
+        type:
+          type: string
+          title: Error Type
+        input:
+          title: Input
+        ctx:
+          type: object
+          title: Context
+      type: object
+      required:
+      - loc
+      - msg
+      - type
+      title: ValidationError
+    CameraIn:
+      additionalProperties: false
+      properties:
+        model:
+          title: Model
+          type: string
+        width:
+          exclusiveMinimum: 0
+          maximum: 65535
+          title: Width
+          type: integer
+        height:
+          exclusiveMinimum: 0
+          maximum: 65535
+          title: Height
+          type: integer
+        params:
+          items:
+            type: number
+          maxItems: 16
+          title: Params
+          type: array
+      required:
+      - model
+      - width
+      - height
+      - params
+      title: CameraIn
+      type: object
+    LocalizeOptions:
+      additionalProperties: false
+      properties:
+        top_k:
+          anyOf:
+          - maximum: 50
+            minimum: 1
+            type: integer
+          - type: 'null'
+          default: null
+          description: references retrieved
+          title: Top K
+      title: LocalizeOptions
+      type: object
+    PriorIn:
+      additionalProperties: false
+      properties:
+        translation:
+          items:
+            type: number
+          maxItems: 3
+          minItems: 3
+          title: Translation
+          type: array
+        rotation:
+          $ref: '#/components/schemas/Quaternion'
+        sigma_translation_m:
+          exclusiveMinimum: 0
+          title: Sigma Translation M
+          type: number
+        sigma_rotation_deg:
+          exclusiveMinimum: 0
+          title: Sigma Rotation Deg
+          type: number
+      required:
+      - translation
+      - rotation
+      - sigma_translation_m
+      - sigma_rotation_deg
+      title: PriorIn
+      type: object
+    LocalizeRequest:
+      additionalProperties: false
+      properties:
+        camera:
+          $ref: '#/components/schemas/CameraIn'
+        timestamp:
+          anyOf:
+          - type: number
+          - type: 'null'
+          default: null
+          title: Timestamp
+        prior:
+          anyOf:
+          - $ref: '#/components/schemas/PriorIn'
+          - type: 'null'
+          default: null
+        options:
+          anyOf:
+          - $ref: '#/components/schemas/LocalizeOptions'
+          - type: 'null'
+          default: null
+      required:
+      - camera
+      title: LocalizeRequest
+      type: object
+  securitySchemes:
+    bearer:
+      type: http
+      scheme: bearer
+    apiKey:
+      type: apiKey
+      in: header
+      name: X-API-Key

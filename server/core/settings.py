@@ -1,0 +1,71 @@
+"""Service settings (pydantic-settings, environment prefix ``CLOUDVISION_``).
+
+Built by the app factory (or ``get_settings``), never at import. Unknown ``CLOUDVISION_*``
+variables are an error, so a typo does not silently fall back to a default.
+"""
+from __future__ import annotations
+
+import json
+from functools import lru_cache
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import Field, field_validator, model_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+Role = Literal["robot", "scout", "admin"]
+
+
+class Settings(BaseSettings):
+    model_config = SettingsConfigDict(env_prefix="CLOUDVISION_", extra="forbid")
+
+    store_dir: Path = Field(Path("cloudvision-store"), description="embedded store folder")
+    api_keys: dict[str, Role] = Field(
+        default_factory=dict, repr=False,
+        description='JSON {"<key>": "robot"|"scout"|"admin"}; kept only as hashes at run time',
+    )
+    api_keys_file: Path | None = Field(None, description="JSON file of the same form")
+    host: str = "127.0.0.1"
+    port: int = Field(8000, ge=1, le=65535)
+
+    max_upload_bytes: int = Field(4 * 2**30, gt=0, description="map archive upload limit")
+    max_image_bytes: int = Field(32 * 2**20, gt=0, description="encoded query image limit")
+    max_image_pixels: int = Field(40_000_000, gt=0, description="decoded image limit (W * H)")
+    max_inflight: int = Field(8, ge=1, description="localize requests in flight; then 503")
+    localize_workers: int = Field(2, ge=1, description="threads running decode + localize")
+    ingest_workers: int = Field(1, ge=1, description="threads running ingest jobs")
+    map_cache_bytes: int = Field(4 * 2**30, gt=0, description="memory budget of loaded maps")
+    preload_maps: bool = Field(True, description="load ready maps at start (readyz waits)")
+    retry_after_s: int = Field(1, ge=1, description="Retry-After of 503 overloaded")
+    engine: dict[str, Any] = Field(
+        default_factory=dict, description="JSON keyword arguments of the engine's EngineConfig")
+
+    @field_validator("api_keys")
+    @classmethod
+    def _keys_not_empty(cls, v: dict[str, str]) -> dict[str, str]:
+        for key in v:
+            if len(key) < 16:
+                raise ValueError("every API key must have at least 16 characters")
+        return v
+
+    @model_validator(mode="after")
+    def _read_keys_file(self) -> "Settings":
+        if self.api_keys_file is not None:
+            try:
+                data = json.loads(Path(self.api_keys_file).read_text())
+            except (OSError, ValueError) as exc:
+                raise ValueError(f"api_keys_file {self.api_keys_file}: {exc}") from None
+            if not isinstance(data, dict) or not all(
+                isinstance(k, str) and v in ("robot", "scout", "admin") for k, v in data.items()
+            ):
+                raise ValueError(f'api_keys_file {self.api_keys_file}: expected {{"<key>": '
+                                 '"robot"|"scout"|"admin"}')
+            merged = {**self.api_keys, **data}
+            self.api_keys = self._keys_not_empty(merged)
+        return self
+
+
+@lru_cache(maxsize=1)
+def get_settings() -> Settings:
+    """The settings from the environment, built once on first use."""
+    return Settings()

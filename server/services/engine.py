@@ -1,0 +1,91 @@
+"""What the service needs from the localization engine, and the default factory.
+
+The service talks to an ``Engine`` (the protocol below) so tests can inject a test double
+through ``create_app(settings, engine_factory=...)``. ``real_engine_factory`` adapts the engine
+of ``cloudvision.server.engine`` (docs/ARCHITECTURE.md "Engine") to it.
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Protocol
+
+import numpy as np
+
+from cloudvision.geometry import Camera, Pose
+
+logger = logging.getLogger(__name__)
+
+Progress = Callable[..., None]
+
+
+@dataclass(frozen=True)
+class PriorSpec:
+    """A pose prior from the request: ``T_map_cam`` with isotropic sigmas."""
+
+    T_map_cam: Pose
+    sigma_t_m: float
+    sigma_r_deg: float
+
+
+class Engine(Protocol):
+    def prepare_map(self, map_data: Any, progress: Progress | None = None) -> Any:
+        """MapData -> a prepared map with ``save(folder)``."""
+
+    def load_prepared(self, folder: Path) -> Any:
+        """The prepared map saved in ``folder``."""
+
+    def localize(self, prepared: Any, image_rgb: np.ndarray, camera: Camera,
+                 prior: PriorSpec | None = None, options: dict | None = None) -> Any:
+        """(H, W, 3) uint8 RGB image -> LocalizationResult (see the architecture page)."""
+
+    def prepared_nbytes(self, prepared: Any, folder: Path) -> int:
+        """Estimated memory of a loaded prepared map."""
+
+
+EngineFactory = Callable[[Any], Engine]
+
+
+class RealEngine:
+    """``cloudvision.server.engine.Localizer`` behind the ``Engine`` protocol."""
+
+    def __init__(self, engine_options: dict):
+        from cloudvision.server.engine import EngineConfig, Localizer  # heavy: onnxruntime
+
+        config = EngineConfig.from_dict(engine_options) if engine_options else EngineConfig()
+        self.localizer = Localizer.from_config(config)
+
+    def prepare_map(self, map_data, progress=None):
+        return self.localizer.prepare_map(map_data, progress=progress)
+
+    def load_prepared(self, folder: Path):
+        from cloudvision.server.engine import PreparedMap
+
+        return PreparedMap.load(folder)
+
+    def localize(self, prepared, image_rgb, camera, prior=None, options=None):
+        engine_prior = None
+        if prior is not None:
+            from cloudvision.server.engine import Prior
+
+            engine_prior = Prior(T_map_cam=prior.T_map_cam, sigma_t_m=prior.sigma_t_m,
+                                 sigma_r_deg=prior.sigma_r_deg)
+        return self.localizer.localize(prepared, image_rgb, camera, prior=engine_prior,
+                                       options=options or None)
+
+    def prepared_nbytes(self, prepared, folder: Path) -> int:
+        return _nbytes(prepared, folder)
+
+
+def _nbytes(prepared: Any, folder: Path) -> int:
+    n = getattr(prepared, "nbytes", None)
+    if isinstance(n, (int, np.integer)) and n > 0:
+        return int(n)
+    from cloudvision.mapstore.store import folder_size
+
+    return folder_size(folder)  # the artefacts on disk: a fair estimate of the arrays
+
+
+def real_engine_factory(settings) -> Engine:
+    return RealEngine(dict(settings.engine))

@@ -1,0 +1,165 @@
+"""Ingest jobs: uploaded archive -> validated map -> prepared artefacts -> published map.
+
+Jobs run in a bounded thread pool, never on the event loop. Their state lives in the store
+(SQLite), so after a restart ``resume_unfinished`` re-runs a job whose upload is still there
+(from the start, in a fresh staging folder) and fails one whose upload is gone, with a reason.
+"""
+from __future__ import annotations
+
+import logging
+import shutil
+import threading
+import time
+import uuid
+from concurrent.futures import Future, ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+from cloudvision.mapstore.store import (
+    MAP_SUBDIR,
+    PREPARED_SUBDIR,
+    JobRecord,
+    MapNotFound,
+    MapStore,
+    MapSummary,
+)
+
+from .engine import Engine
+
+logger = logging.getLogger(__name__)
+_PROGRESS_WRITE_INTERVAL_S = 0.5
+
+
+def new_id() -> str:
+    return uuid.uuid4().hex
+
+
+class IngestService:
+    def __init__(self, store: MapStore, engine: Engine, workers: int, max_unpacked_bytes: int,
+                 metrics=None):
+        self.store = store
+        self.engine = engine
+        self.max_unpacked_bytes = int(max_unpacked_bytes)
+        self.metrics = metrics
+        self._pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="ingest")
+        self._futures: dict[str, Future] = {}
+        self._lock = threading.Lock()
+
+    # ---------------------------------------------------------------- submitting
+    def submit(self, upload: Path, name: str) -> JobRecord:
+        """Record a new map (ingesting) and its job, and queue the job. ``upload`` becomes
+        the job's: it is deleted when the job ends."""
+        map_id, now = new_id(), time.time()
+        job = JobRecord(job_id=new_id(), kind="ingest", map_id=map_id, state="queued",
+                        progress=0.0, message="queued", created_at=now, updated_at=now,
+                        source=str(upload))
+        self.store.create_map(map_id, name, job)
+        self._queue(job)
+        return self.store.get_job(job.job_id)
+
+    def _queue(self, job: JobRecord) -> None:
+        with self._lock:
+            self._futures[job.job_id] = self._pool.submit(self._run, job)
+
+    def resume_unfinished(self) -> None:
+        for job in self.store.list_jobs(("queued", "running")):
+            if job.kind == "ingest" and job.source and Path(job.source).is_file():
+                logger.info("resuming ingest job %s for map %s", job.job_id, job.map_id)
+                self.store.update_job(job.job_id, state="queued", progress=0.0,
+                                      message="queued again after a restart")
+                self._queue(job)
+            else:
+                self._fail(job, "the server stopped during the job and its upload is gone; "
+                                "upload the map again")
+
+    def wait(self, job_id: str, timeout: float | None = None) -> None:
+        """Block until the job ends (tests, CLI)."""
+        with self._lock:
+            future = self._futures.get(job_id)
+        if future is not None:
+            future.result(timeout=timeout)
+
+    def shutdown(self, wait: bool = True) -> None:
+        self._pool.shutdown(wait=wait, cancel_futures=True)  # queued jobs resume at start
+
+    # ---------------------------------------------------------------- the job
+    def _run(self, job: JobRecord) -> None:
+        staging = None
+        try:
+            self.store.update_job(job.job_id, state="running", progress=0.0, message="unpacking")
+            staging = self.store.new_staging_dir(job.map_id)
+            summary = self._build(job, Path(job.source), staging)
+            self.store.publish_map(job.map_id, staging, summary)
+            staging = None
+            self.store.update_job(job.job_id, state="succeeded", progress=1.0, message="ready")
+            self._count("succeeded")
+            logger.info("map %s ready (%d points, %d images)", job.map_id,
+                        summary.num_points, summary.num_images)
+        except Exception as exc:  # noqa: BLE001 - every failure must end the job
+            from cloudvision.mapstore.format import MapFormatError
+
+            if isinstance(exc, MapFormatError):
+                reason = f"invalid map: {exc}"
+            elif isinstance(exc, MapNotFound):
+                reason = "the map was deleted during ingest"
+            else:
+                logger.exception("ingest job %s failed", job.job_id)
+                reason = f"ingest failed: {type(exc).__name__}: {exc}"
+            self._fail(job, reason)
+        finally:
+            if staging is not None:
+                shutil.rmtree(staging, ignore_errors=True)
+            Path(job.source).unlink(missing_ok=True)
+            with self._lock:
+                self._futures.pop(job.job_id, None)
+
+    def _build(self, job: JobRecord, archive: Path, staging: Path) -> MapSummary:
+        from cloudvision.mapstore.format import read_map, unpack_map
+
+        map_dir = staging / MAP_SUBDIR
+        unpack_map(archive, map_dir, max_total_bytes=self.max_unpacked_bytes)
+        self._progress(job, 0.1, "reading map", force=True)
+        map_data = read_map(map_dir, verify=False)  # unpack_map verified the checksums
+        self._progress(job, 0.2, "preparing map", force=True)
+
+        def progress(fraction=None, *args, **kwargs):
+            try:
+                f = min(max(float(fraction), 0.0), 1.0)
+            except (TypeError, ValueError):
+                return
+            self._progress(job, 0.2 + 0.7 * f, "preparing map")
+
+        prepared = self.engine.prepare_map(map_data, progress=progress)
+        self._progress(job, 0.9, "saving prepared map", force=True)
+        prepared_dir = staging / PREPARED_SUBDIR
+        prepared_dir.mkdir()
+        prepared.save(prepared_dir)
+        points = np.asarray(map_data.points)
+        has_points = points.ndim == 2 and len(points) > 0
+        return MapSummary(
+            num_points=int(len(points)), num_images=len(map_data.images),
+            bounds_min=points.min(0).astype(float).tolist() if has_points else None,
+            bounds_max=points.max(0).astype(float).tolist() if has_points else None,
+            metadata=dict(map_data.metadata or {}),
+        )
+
+    def _progress(self, job: JobRecord, fraction: float, message: str, force: bool = False):
+        now = time.monotonic()
+        last = getattr(job, "_last_write", 0.0)
+        if force or now - last >= _PROGRESS_WRITE_INTERVAL_S:
+            object.__setattr__(job, "_last_write", now)
+            self.store.update_job(job.job_id, progress=round(fraction, 4), message=message)
+
+    def _fail(self, job: JobRecord, reason: str) -> None:
+        logger.warning("ingest job %s for map %s failed: %s", job.job_id, job.map_id, reason)
+        try:
+            self.store.update_job(job.job_id, state="failed", message=reason)
+            self.store.set_map_state(job.map_id, "failed", reason)
+        except MapNotFound:
+            pass
+        self._count("failed")
+
+    def _count(self, state: str) -> None:
+        if self.metrics is not None:
+            self.metrics.jobs_total.labels(state=state).inc()

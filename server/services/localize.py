@@ -1,0 +1,157 @@
+"""One localize query: parse the request, check and decode the image, run the engine, and
+shape the answer (docs/api.md "Localize"). Blocking parts run in a worker thread."""
+from __future__ import annotations
+
+import json
+import logging
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from pydantic import ValidationError
+
+from cloudvision.geometry import Camera, Pose
+
+from ..api.schemas import LocalizeRequest
+from .engine import Engine, PriorSpec
+
+logger = logging.getLogger(__name__)
+
+
+class InvalidQuery(ValueError):
+    """A user mistake in a localize request; ``code`` is the API error code (422)."""
+
+    def __init__(self, code: str, message: str):
+        super().__init__(message)
+        self.code = code
+
+
+@dataclass
+class Query:
+    request: LocalizeRequest
+    camera: Camera
+    prior: PriorSpec | None
+    options: dict
+
+
+def _pydantic_message(exc: ValidationError) -> str:
+    parts = []
+    for err in exc.errors()[:5]:
+        loc = ".".join(str(x) for x in err.get("loc", ()))
+        parts.append(f"{loc}: {err.get('msg', 'invalid')}" if loc else err.get("msg", ""))
+    return "; ".join(parts)
+
+
+def parse_query(text: str | bytes) -> Query:
+    """The ``request`` part (JSON) -> Query; raises InvalidQuery."""
+    try:
+        doc = json.loads(text)
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise InvalidQuery("invalid_input", f"request: not valid JSON ({exc})") from None
+    if not isinstance(doc, dict):
+        raise InvalidQuery("invalid_input", "request: must be a JSON object")
+    camera_doc = doc.get("camera")
+    try:
+        req = LocalizeRequest.model_validate(doc)
+    except ValidationError as exc:
+        camera_only = all(str(e.get("loc", ("",))[0]) == "camera" for e in exc.errors())
+        code = "invalid_camera" if camera_only and isinstance(camera_doc, dict) else "invalid_input"
+        raise InvalidQuery(code, f"request: {_pydantic_message(exc)}") from None
+    try:
+        camera = Camera(req.camera.model, req.camera.width, req.camera.height, req.camera.params)
+    except ValueError as exc:
+        raise InvalidQuery("invalid_camera", f"request.camera: {exc}") from None
+    prior = None
+    if req.prior is not None:
+        q = req.prior.rotation
+        qv = np.array([q.x, q.y, q.z, q.w])
+        if not 0.5 < np.linalg.norm(qv) < 1.5:
+            raise InvalidQuery("invalid_input", "request.prior.rotation: not a unit quaternion")
+        prior = PriorSpec(Pose.from_quat_xyzw(qv, req.prior.translation),
+                          req.prior.sigma_translation_m, req.prior.sigma_rotation_deg)
+    options = req.options.model_dump(exclude_none=True) if req.options else {}
+    return Query(req, camera, prior, options)
+
+
+def check_image_header(data: bytes, camera: Camera, max_pixels: int) -> None:
+    """Refuse an image before decoding it: unknown kind, damaged header, more pixels than
+    ``max_pixels`` (decompression bombs) or a size different from the camera's."""
+    from cloudvision.mapstore.format.imagefile import image_size
+
+    try:
+        w, h = image_size(data)
+    except ValueError as exc:
+        raise InvalidQuery("invalid_image", f"image: {exc}") from None
+    if w <= 0 or h <= 0:
+        raise InvalidQuery("invalid_image", f"image: header declares {w}x{h} pixels")
+    if w * h > max_pixels:
+        raise InvalidQuery("invalid_image",
+                           f"image: {w}x{h} is more than the limit of {max_pixels} pixels")
+    if (w, h) != (camera.width, camera.height):
+        raise InvalidQuery("invalid_image", f"image: is {w}x{h}, camera says "
+                                            f"{camera.width}x{camera.height}")
+
+
+def decode_image(data: bytes, camera: Camera) -> np.ndarray:
+    """Encoded PNG/JPEG -> (H, W, 3) uint8 RGB; raises InvalidQuery when it does not decode
+    to the camera's size."""
+    import cv2  # heavy: only on the serving path
+
+    buf = np.frombuffer(data, dtype=np.uint8)
+    bgr = cv2.imdecode(buf, cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise InvalidQuery("invalid_image", "image: could not be decoded as PNG or JPEG")
+    if bgr.shape[:2] != (camera.height, camera.width):
+        raise InvalidQuery("invalid_image", f"image: decodes to {bgr.shape[1]}x{bgr.shape[0]}, "
+                                            f"camera says {camera.width}x{camera.height}")
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+
+def run_query(engine: Engine, prepared_getter, map_id: str, image: bytes, query: Query) -> Any:
+    """Decode + get the prepared map + localize (blocking). -> (result, decode_ms)."""
+    t0 = time.perf_counter()
+    rgb = decode_image(image, query.camera)
+    decode_ms = 1e3 * (time.perf_counter() - t0)
+    prepared = prepared_getter(map_id)
+    result = engine.localize(prepared, rgb, query.camera, prior=query.prior,
+                             options=query.options or None)
+    return result, decode_ms, 1e3 * (time.perf_counter() - t0)
+
+
+def response_body(result: Any, *, map_id: str, request_id: str, timestamp: float | None,
+                  decode_ms: float, total_ms: float) -> dict:
+    """LocalizationResult -> the JSON answer of docs/api.md."""
+    status = str(result.status)
+    pose = result.T_map_cam if status == "localized" else None
+    T = None
+    if pose is not None:
+        q = pose.quat_xyzw()
+        T = {"translation": [float(x) for x in pose.t],
+             "rotation": {"x": float(q[0]), "y": float(q[1]), "z": float(q[2]), "w": float(q[3])}}
+    cov = getattr(result, "covariance", None)
+    covariance = None
+    if pose is not None and cov is not None:
+        c = np.asarray(cov, dtype=np.float64)
+        if c.shape == (6, 6) and np.all(np.isfinite(c)):
+            covariance = [float(x) for x in c.reshape(-1)]
+    timings = {}
+    for k, v in dict(getattr(result, "timings_ms", {}) or {}).items():
+        try:
+            timings[str(k)] = float(v)
+        except (TypeError, ValueError):
+            continue
+    timings["decode"] = float(decode_ms)
+    timings["total"] = float(total_ms)
+    if T is None:
+        status = "not_localized"
+    confidence = float(getattr(result, "confidence", 0.0) or 0.0)
+    return {
+        "status": status if status in ("localized", "not_localized") else "not_localized",
+        "request_id": request_id, "map_id": map_id, "timestamp": timestamp,
+        "T_map_cam": T, "covariance": covariance,
+        "confidence": min(max(confidence, 0.0), 1.0) if np.isfinite(confidence) else 0.0,
+        "references": [str(r) for r in (getattr(result, "references", None) or [])],
+        "num_points": int(getattr(result, "num_points", 0) or 0),
+        "timings_ms": timings, "message": str(getattr(result, "message", "") or ""),
+    }
