@@ -1,0 +1,217 @@
+"""``cloudvision map build | info | show``: build maps from scout recordings and look at them.
+
+Only light modules are imported here; the readers and the builder load on use.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import sys
+import time
+
+GROUP_HELP = "build, inspect, upload and list maps"
+FORMATS = ("kitti", "7scenes", "tum-rgbd", "rosbag", "folder")
+
+
+def _floats(text: str, n: int | None, what: str) -> list[float]:
+    from cloudvision.cli.main import CommandError
+
+    try:
+        v = [float(x) for x in text.replace(" ", "").split(",") if x]
+    except ValueError:
+        raise CommandError(f"{what}: expected comma-separated numbers, got {text!r}") from None
+    if n is not None and len(v) != n:
+        raise CommandError(f"{what}: expected {n} numbers, got {len(v)}")
+    return v
+
+
+def _reader_options(args) -> dict:
+    from cloudvision.cli.main import CommandError
+    from cloudvision.geometry import Pose
+    from cloudvision.mapstore.readers.common import parse_camera_spec
+
+    opts: dict = {}
+    fmt = args.format
+    if args.depth_intrinsics:
+        if fmt not in ("7scenes", "tum-rgbd"):
+            raise CommandError("--depth-intrinsics applies to 7scenes and tum-rgbd only")
+        opts["depth_intrinsics"] = tuple(_floats(args.depth_intrinsics, 4, "--depth-intrinsics"))
+    if args.pose_file:
+        if fmt == "7scenes":
+            raise CommandError("--pose-file is not supported for 7scenes (poses are per frame)")
+        if fmt == "rosbag":
+            opts["pose_source"] = args.pose_file
+        else:
+            opts["poses"] = args.pose_file
+    if args.camera:
+        # the image size comes from the recording: read it without the override first
+        from cloudvision.mapstore.readers import read_recording
+
+        probe = read_recording(args.source, fmt, **{k: v for k, v in opts.items()})
+        w, h = probe.frames[0].camera.size
+        key = {"7scenes": "color_camera"}.get(fmt, "camera")
+        opts[key] = parse_camera_spec(args.camera, w, h)
+    if fmt == "rosbag":
+        for name in ("cloud_topic", "image_topic", "info_topic", "odom_topic", "world_frame"):
+            if getattr(args, name):
+                opts[name] = getattr(args, name)
+        if args.bag_poses and not args.pose_file:
+            opts["pose_source"] = args.bag_poses
+        if args.extrinsic:
+            v = _floats(args.extrinsic, 7, "--extrinsic")
+            import numpy as np
+
+            opts["T_cam_lidar"] = Pose.from_quat_xyzw(np.array(v[3:]), np.array(v[:3]))
+    return opts
+
+
+def cmd_build(args: argparse.Namespace) -> int:
+    from cloudvision.cli.main import CommandError
+    from cloudvision.mapstore.build import BuildOptions, build_map
+    from cloudvision.mapstore.format import MapFormatError, write_map
+    from cloudvision.mapstore.readers import RecordingError, read_recording
+
+    t0 = time.perf_counter()
+    opt = BuildOptions(
+        frames=args.frames, every=args.every, min_dist=args.min_dist, min_angle=args.min_angle,
+        db_list=args.db_list, voxel=args.voxel, raw=args.raw, poses=args.poses,
+        min_range=args.min_range, max_range=args.max_range, outlier_removal=args.outliers,
+        flying_threshold=None if args.no_flying_filter else args.flying_threshold,
+        tsdf=args.tsdf, progress=not args.no_progress,
+    )
+    try:
+        rec = read_recording(args.source, args.format, **_reader_options(args))
+        if args.poses == "given" and not rec.has_poses:
+            raise CommandError(f"{args.source}: the recording has no poses; use --poses kiss-icp "
+                               "or --pose-file")
+        m = build_map(rec, opt)
+        if args.refine_calibration:
+            from cloudvision.mapstore.build.calibration import refine_calibration
+
+            report = refine_calibration(m, progress=opt.progress)
+            print(f"calibration refinement: reprojection error {report['rmse_before_px']:.3f} px "
+                  f"-> {report['rmse_after_px']:.3f} px", file=sys.stderr)
+        out = write_map(m, args.out, overwrite=args.overwrite)
+    except (RecordingError, MapFormatError, FileNotFoundError, ValueError) as exc:
+        raise CommandError(str(exc)) from None
+    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    s = opt.stats
+    print(f"map written to {out}")
+    print(f"  frames {s['num_frames']}  points {s['num_points']:,}  database images "
+          f"{s['num_images']}  co-visibility entries {int(m.covis_indptr[-1]):,}")
+    print(f"  voxel {s['voxel']} m  poses {args.poses}  time {time.perf_counter() - t0:.1f} s "
+          f"(points {s['points_s']:.1f} s, co-visibility {s['covis_s']:.1f} s)  peak memory "
+          f"{peak_mb:.0f} MiB")
+    return 0
+
+
+def cmd_info(args: argparse.Namespace) -> int:
+    from cloudvision.cli.main import CommandError
+    from cloudvision.mapstore.format import MapFormatError, read_map
+
+    try:
+        m = read_map(args.map, verify=not args.no_verify, load_images=False)
+    except (MapFormatError, FileNotFoundError, OSError) as exc:
+        raise CommandError(str(exc)) from None
+    import numpy as np
+
+    lo, hi = m.bounds()
+    per = np.diff(m.covis_indptr)
+    info = {
+        "path": str(args.map), "points": m.num_points, "images": m.num_images,
+        "bounds_min": [round(float(x), 3) for x in lo], "bounds_max": [round(float(x), 3) for x in hi],
+        "covisibility": {"entries": int(m.covis_indptr[-1]),
+                         "per_image_min": int(per.min()) if len(per) else 0,
+                         "per_image_median": float(np.median(per)) if len(per) else 0,
+                         "per_image_max": int(per.max()) if len(per) else 0},
+        "cameras": sorted({repr(im.camera) for im in m.images}),
+        "has_colors": m.colors is not None, "has_intensity": m.intensity is not None,
+        "metadata": m.metadata,
+    }
+    if args.json:
+        print(json.dumps(info, indent=2, default=str))
+        return 0
+    print(f"map {args.map}")
+    print(f"  points {m.num_points:,}  images {m.num_images}  co-visibility entries "
+          f"{info['covisibility']['entries']:,} (per image {info['covisibility']['per_image_min']}"
+          f"..{info['covisibility']['per_image_max']}, median {info['covisibility']['per_image_median']:g})")
+    print(f"  bounds  min {info['bounds_min']}  max {info['bounds_max']}")
+    for c in info["cameras"]:
+        print(f"  camera  {c}")
+    print(f"  metadata {json.dumps(m.metadata, default=str)[:2000]}")
+    return 0
+
+
+def cmd_show(args: argparse.Namespace) -> int:
+    from cloudvision.cli.main import CommandError
+    from cloudvision.mapstore.format import MapFormatError, read_map
+
+    try:
+        m = read_map(args.map, load_images=args.overlay is not None)
+    except (MapFormatError, FileNotFoundError, OSError) as exc:
+        raise CommandError(str(exc)) from None
+    from cloudvision.mapstore.build.render import bev_png, overlay_png
+
+    if args.overlay is not None:
+        if not 0 <= args.overlay < m.num_images:
+            raise CommandError(f"--overlay {args.overlay}: the map has {m.num_images} images")
+        out = overlay_png(m, args.overlay, args.out)
+    else:
+        out = bev_png(m, args.out)
+    print(f"wrote {out}")
+    return 0
+
+
+def register(cli) -> None:
+    p = cli.command("build", cmd_build, "build a map from a scout recording", group="map",
+                    group_help=GROUP_HELP)
+    p.add_argument("source", help="recording folder or bag")
+    p.add_argument("--format", required=True, choices=FORMATS)
+    p.add_argument("--out", required=True, help="map folder to write (atomic)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing map folder")
+    g = p.add_argument_group("frames and database images")
+    g.add_argument("--frames", help="A:B[:S] slice of the recording's frames")
+    g.add_argument("--every", type=int, help="database = every N-th frame (default 1)")
+    g.add_argument("--min-dist", type=float, default=0.0, help="database by motion: metres")
+    g.add_argument("--min-angle", type=float, default=0.0, help="database by motion: degrees")
+    g.add_argument("--db-list", help="file of database image names or frame indices")
+    g = p.add_argument_group("poses and calibration")
+    g.add_argument("--poses", choices=("given", "kiss-icp"), default="given")
+    g.add_argument("--pose-file", help="poses to use instead of the recording's (KITTI or TUM form)")
+    g.add_argument("--depth-intrinsics", help="fx,fy,cx,cy of the depth camera (7scenes, tum-rgbd)")
+    g.add_argument("--camera", help="colour camera MODEL:p1,p2,... (COLMAP order)")
+    g.add_argument("--refine-calibration", action="store_true",
+                   help="refine database intrinsics/extrinsic from the recording (slow)")
+    g = p.add_argument_group("points")
+    g.add_argument("--voxel", type=float, help="voxel size in metres (default 0.05 LiDAR, 0.01 depth)")
+    g.add_argument("--raw", action="store_true", help="keep raw points (no voxel downsampling)")
+    g.add_argument("--min-range", type=float, default=0.0, help="drop range data nearer (m)")
+    g.add_argument("--max-range", type=float, help="drop range data farther (m)")
+    g.add_argument("--outliers", action="store_true", help="statistical outlier removal (open3d)")
+    g.add_argument("--flying-threshold", type=float, default=0.02,
+                   help="depth: drop pixels differing from a neighbour by more than this fraction")
+    g.add_argument("--no-flying-filter", action="store_true", help="depth: keep flying pixels")
+    g.add_argument("--tsdf", action="store_true", help="depth: fuse with ScalableTSDFVolume")
+    g = p.add_argument_group("rosbag")
+    g.add_argument("--cloud-topic")
+    g.add_argument("--image-topic")
+    g.add_argument("--info-topic")
+    g.add_argument("--odom-topic")
+    g.add_argument("--bag-poses", choices=("auto", "odom", "tf", "none"), default="auto")
+    g.add_argument("--world-frame", help="tf pose source: the fixed frame (e.g. map, odom)")
+    g.add_argument("--extrinsic", help="T_cam_lidar as x,y,z,qx,qy,qz,qw (else tf_static)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+
+    p = cli.command("info", cmd_info, "counts, bounds and metadata of a map", group="map",
+                    group_help=GROUP_HELP)
+    p.add_argument("map", help="map folder")
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--no-verify", action="store_true", help="skip checksum verification")
+
+    p = cli.command("show", cmd_show, "bird's-eye view PNG of a map (or a point overlay)",
+                    group="map", group_help=GROUP_HELP)
+    p.add_argument("map", help="map folder")
+    p.add_argument("--out", required=True, help="PNG to write")
+    p.add_argument("--overlay", type=int, metavar="I",
+                   help="instead: project the points co-visible with database image I onto it")
