@@ -46,7 +46,7 @@ def _jpeg_size(data: bytes) -> tuple[int, int]:
         i += 1
         if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:  # SOI, TEM, RSTn: no length
             continue
-        if marker == 0xD9:  # EOI before any frame header
+        if marker in (0xD9, 0xDA):  # EOI or start of scan before any frame header
             break
         if i + 2 > n:
             break

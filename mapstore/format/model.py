@@ -155,7 +155,7 @@ def check_image_data(data: bytes, camera: Camera, file: str) -> None:
     if len(data) == 0:
         raise MapFormatError(file, "image data is empty")
     try:
-        w, h = image_size(bytes(data[:65536]) if len(data) > 65536 else bytes(data))
+        w, h = image_size(data if isinstance(data, bytes) else bytes(data))
     except ValueError as exc:
         raise MapFormatError(file, f"unreadable image: {exc}") from None
     if (w, h) != (camera.width, camera.height):

@@ -105,6 +105,8 @@ def _file_problem(root: Path, rel: str, entry: dict, verify: bool) -> MapFormatE
         return MapFormatError(rel, "is a symbolic link (map files must be regular files)")
     if not stat.S_ISREG(st.st_mode):
         return MapFormatError(rel, "is not a regular file")
+    if not path.resolve().is_relative_to(root.resolve()):
+        return MapFormatError(rel, "lies outside the map folder (through a symbolic link)")
     if st.st_size != entry["size"]:
         return MapFormatError(
             rel, f"size is {st.st_size} bytes, manifest.json says {entry['size']} (truncated or altered)"

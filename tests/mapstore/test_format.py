@@ -135,8 +135,28 @@ def test_image_size_sniffing():
     assert image_size(encode_png(img)) == (53, 37)
     ok, prog = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_PROGRESSIVE, 1])
     assert image_size(prog.tobytes()) == (53, 37)
+    app2 = b"\xff\xe2" + (65535).to_bytes(2, "big") + bytes(65533)  # e.g. an ICC profile
+    big = prog.tobytes()[:2] + app2 * 2 + prog.tobytes()[2:]
+    assert image_size(big) == (53, 37)  # the frame header comes after 128 KiB
+    with pytest.raises(ValueError, match="SOF"):
+        image_size(jpg.tobytes()[:20])
     with pytest.raises(ValueError):
         image_size(b"GIF89a....")
+
+
+def test_symlinked_files_refused(map_dir, tmp_path):
+    outside = tmp_path / "outside"
+    (map_dir / "images").rename(outside)
+    (map_dir / "images").symlink_to(outside)
+    with pytest.raises(MapFormatError, match="outside the map folder"):
+        read_map(map_dir)
+    (map_dir / "images").unlink()
+    outside.rename(map_dir / "images")
+    read_map(map_dir)
+    p = map_dir / "points.npy"
+    p.rename(tmp_path / "points.npy")
+    p.symlink_to(tmp_path / "points.npy")
+    expect_error(map_dir, "points.npy", "symbolic link")
 
 
 # ----------------------------------------------------------------------------- corruption
@@ -517,3 +537,37 @@ def test_not_a_zip(tmp_path):
     bad = tmp_path / "bad.zip"
     bad.write_bytes(b"not a zip at all")
     assert_refused(tmp_path, bad, "not a readable ZIP archive")
+
+
+# ----------------------------------------------------------------------------- synthetic fixture
+
+
+def test_toy_map_is_valid_deterministic_and_consistent():
+    import cv2
+
+    m = make_toy_map(num_points=200, num_images=5, seed=7)
+    m.validate()
+    again = make_toy_map(num_points=200, num_images=5, seed=7)
+    assert_same_map(m, again)
+    assert not np.array_equal(make_toy_map(200, 5, seed=8).points, m.points)
+    for i, im in enumerate(m.images):
+        p_cam = im.T_map_cam.inverse().transform(m.points)
+        _, valid = im.camera.project(p_cam)
+        assert np.array_equal(np.flatnonzero(valid), m.covisible(i))
+        assert 0 < len(m.covisible(i)) < m.num_points  # partial views, not trivial
+        rgb = cv2.imdecode(np.frombuffer(im.data, np.uint8), cv2.IMREAD_COLOR)
+        assert rgb.shape == (im.camera.height, im.camera.width, 3)
+        R = im.T_map_cam.R
+        assert R[2, 1] < 0  # image "down" (camera y) points down in the map (z up)
+
+
+def test_encode_png_decodes_exactly():
+    import cv2
+
+    img = np.random.default_rng(0).integers(0, 256, (7, 11, 3), dtype=np.uint8)
+    dec = cv2.imdecode(np.frombuffer(encode_png(img), np.uint8), cv2.IMREAD_UNCHANGED)
+    assert np.array_equal(dec[..., ::-1], img)
+    grey = img[..., 0]
+    assert np.array_equal(cv2.imdecode(np.frombuffer(encode_png(grey), np.uint8), cv2.IMREAD_UNCHANGED), grey)
+    with pytest.raises(ValueError):
+        encode_png(img.astype(np.float32))
