@@ -571,3 +571,18 @@ def test_encode_png_decodes_exactly():
     assert np.array_equal(cv2.imdecode(np.frombuffer(encode_png(grey), np.uint8), cv2.IMREAD_UNCHANGED), grey)
     with pytest.raises(ValueError):
         encode_png(img.astype(np.float32))
+
+
+def test_public_api_and_light_import():
+    import subprocess
+    import sys
+
+    import cloudvision.mapstore.format as fmt
+
+    assert sorted(fmt.__all__) == sorted(n for n in dir(fmt) if not n.startswith("_")
+                                         and not isinstance(getattr(fmt, n), type(fmt)))
+    code = ("import sys, cloudvision.mapstore.format; "
+            "print(sorted({'cv2', 'open3d', 'torch', 'scipy'} & set(sys.modules)))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "[]"
