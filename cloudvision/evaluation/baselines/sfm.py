@@ -7,13 +7,16 @@ Recipe:
    than ``max_pair_distance_m``, optical axes within ``max_pair_angle_deg``);
 3. mutual-NN + ratio matches per pair, kept when the Sampson distance to the epipolar geometry
    given by the known poses is below ``epipolar_px``;
-4. ``cv2.triangulatePoints`` per pair; a point is kept when it lies in front of both cameras,
-   its reprojection error is below ``reproj_px`` in both and the triangulation angle is at
-   least ``min_angle_deg``;
-5. tracks: the kept pairwise matches are joined by union-find over (image, keypoint); a track
-   with two keypoints in one image is dropped; the track's point is the mean of its pairwise
-   points; its observations (the co-visibility) are the images where it reprojects within
-   ``reproj_px``; points seen by fewer than ``min_track`` images are dropped.
+4. tracks: the kept matches are joined by union-find over (image, keypoint); a track with two
+   keypoints in one image is dropped;
+5. each track is triangulated with ``cv2.triangulatePoints`` from its two observations whose
+   viewing rays make the widest angle (batched per image pair); it is kept when that angle is
+   at least ``min_angle_deg`` and the point lies in front of both cameras within ``reproj_px``;
+   its observations (the co-visibility) are the track's images where it reprojects within
+   ``reproj_px``, and at least ``min_track`` of them are required.
+
+Small baselines give poor depth (depth error ~ z^2 * sigma / (f * baseline)); the widest-angle
+pair and the angle filter are what keeps the map usable.
 
 The result is a ``MapData`` with the same database images (names, cameras, poses, image files)
 as the input map, the triangulated points, their colours and the co-visibility CSR.
@@ -95,35 +98,6 @@ def _fundamental(T_a: Pose, K_a: np.ndarray, T_b: Pose, K_b: np.ndarray) -> np.n
     return np.linalg.inv(K_b).T @ E @ np.linalg.inv(K_a)
 
 
-def triangulate_pair(
-    uv_a: np.ndarray, uv_b: np.ndarray, T_a: Pose, K_a: np.ndarray, T_b: Pose, K_b: np.ndarray,
-    cfg: SfmConfig,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Triangulate matched undistorted pixels (N, 2) of two posed views.
-
-    -> (X (N, 3) float64 map points, ok (N,) bool after the epipolar, depth, reprojection and
-    angle filters).
-    """
-    import cv2
-
-    uv_a = np.asarray(uv_a, dtype=np.float64).reshape(-1, 2)
-    uv_b = np.asarray(uv_b, dtype=np.float64).reshape(-1, 2)
-    if len(uv_a) == 0:
-        return np.zeros((0, 3)), np.zeros(0, bool)
-    ok = _sampson(uv_a, uv_b, _fundamental(T_a, K_a, T_b, K_b)) <= cfg.epipolar_px
-    Xh = cv2.triangulatePoints(_projection(T_a, K_a), _projection(T_b, K_b), uv_a.T, uv_b.T)
-    w = Xh[3]
-    ok &= np.abs(w) > 1e-12
-    X = (Xh[:3] / np.where(ok, w, 1.0)).T
-    ea, za = _reproj_error(X, T_a, K_a, uv_a)
-    eb, zb = _reproj_error(X, T_b, K_b, uv_b)
-    ok &= (za > 0) & (zb > 0) & (ea <= cfg.reproj_px) & (eb <= cfg.reproj_px)
-    ra, rb = X - T_a.t, X - T_b.t
-    cosang = np.sum(ra * rb, 1) / np.maximum(np.linalg.norm(ra, axis=1) * np.linalg.norm(rb, axis=1), 1e-12)
-    ok &= np.degrees(np.arccos(np.clip(cosang, -1, 1))) >= cfg.min_angle_deg
-    return X, ok
-
-
 class _UnionFind:
     def __init__(self, n: int):
         self.parent = np.arange(n)
@@ -143,9 +117,34 @@ class _UnionFind:
             self.parent[max(ra, rb)] = min(ra, rb)
 
 
+def _world_bearings(uv: np.ndarray, T_map_cam: Pose, K: np.ndarray) -> np.ndarray:
+    """(N, 2) undistorted pixels -> (N, 3) unit viewing rays in the map frame."""
+    rays = np.hstack([uv, np.ones((len(uv), 1))]) @ np.linalg.inv(K).T
+    rays = rays @ T_map_cam.R.T
+    return rays / np.linalg.norm(rays, axis=1, keepdims=True)
+
+
+def _tracks(edges: list[tuple[int, int]], image_of: np.ndarray, num_nodes: int) -> list[np.ndarray]:
+    """Union-find over match edges -> consistent tracks (node arrays, one node per image)."""
+    uf = _UnionFind(num_nodes)
+    for a, b in edges:
+        uf.union(a, b)
+    groups: dict[int, set[int]] = {}
+    for a, b in edges:
+        groups.setdefault(uf.find(a), set()).update((a, b))
+    out = []
+    for nodes in groups.values():
+        n = np.array(sorted(nodes))
+        if len(np.unique(image_of[n])) == len(n):
+            out.append(n)
+    return out
+
+
 def triangulate_map(map_data, config: SfmConfig = SfmConfig(),
                     images_rgb: Sequence[np.ndarray] | None = None):
     """Build the SfM ``MapData`` from ``map_data``'s database images and poses (see module doc)."""
+    import cv2
+
     from cloudvision.mapstore.format import MapData
 
     cfg = config
@@ -155,55 +154,65 @@ def triangulate_map(map_data, config: SfmConfig = SfmConfig(),
     poses: list[Pose] = [im.T_map_cam for im in map_data.images]
     Ks = [c.K for c in cams]
     feats: list[Features] = [extract_sift(rgb, cfg.max_keypoints) for rgb in imgs]
-    uvs = [undistort_pixels(c, f.keypoints) for c, f in zip(cams, feats)]
-    offset = np.concatenate([[0], np.cumsum([len(f) for f in feats])])
-    uf = _UnionFind(int(offset[-1]))
-    edges: list[tuple[int, int, np.ndarray]] = []  # (node a, node b, point) per kept match
+    offset = np.concatenate([[0], np.cumsum([len(f) for f in feats])]).astype(np.int64)
+    image_of = np.repeat(np.arange(len(feats)), np.diff(offset))
+    uv_all = np.concatenate([undistort_pixels(c, f.keypoints) for c, f in zip(cams, feats)]
+                            or [np.zeros((0, 2))]).reshape(-1, 2)
+    bearing = np.concatenate([_world_bearings(uv_all[offset[i]:offset[i + 1]], poses[i], Ks[i])
+                              for i in range(len(feats))] or [np.zeros((0, 3))]).reshape(-1, 3)
+    # ---- pairwise matches, verified against the known epipolar geometry
     pairs = select_pairs(poses, cfg)
+    edges: list[tuple[int, int]] = []
     for i, j in pairs:
         m = match_mutual_ratio(feats[i].descriptors, feats[j].descriptors, cfg.ratio)
         if len(m) == 0:
             continue
-        X, ok = triangulate_pair(uvs[i][m[:, 0]], uvs[j][m[:, 1]], poses[i], Ks[i], poses[j], Ks[j], cfg)
-        for (a, b), x in zip(m[ok], X[ok]):
-            na, nb = int(offset[i] + a), int(offset[j] + b)
-            uf.union(na, nb)
-            edges.append((na, nb, x))
-    image_of = np.repeat(np.arange(len(feats)), np.diff(offset))
-    tracks: dict[int, list[np.ndarray]] = {}
-    nodes_of: dict[int, set[int]] = {}
-    for na, nb, x in edges:
-        root = uf.find(na)
-        tracks.setdefault(root, []).append(x)
-        nodes_of.setdefault(root, set()).update((na, nb))
+        na, nb = offset[i] + m[:, 0], offset[j] + m[:, 1]
+        ok = _sampson(uv_all[na], uv_all[nb], _fundamental(poses[i], Ks[i], poses[j], Ks[j])) <= cfg.epipolar_px
+        edges.extend(zip(na[ok].tolist(), nb[ok].tolist()))
+    tracks = _tracks(edges, image_of, int(offset[-1]))
+    # ---- per track: the widest-angle observation pair
+    best: dict[tuple[int, int], list[tuple[int, int, int]]] = {}  # (img a, img b) -> (track, node a, node b)
+    for t, nodes in enumerate(tracks):
+        cosang = bearing[nodes] @ bearing[nodes].T
+        a, b = np.unravel_index(np.argmin(cosang), cosang.shape)
+        if np.degrees(np.arccos(np.clip(cosang[a, b], -1, 1))) < cfg.min_angle_deg:
+            continue
+        na, nb = (nodes[a], nodes[b]) if image_of[nodes[a]] < image_of[nodes[b]] else (nodes[b], nodes[a])
+        best.setdefault((int(image_of[na]), int(image_of[nb])), []).append((t, int(na), int(nb)))
     points, obs_img = [], []
-    for root, xs in tracks.items():
-        nodes = sorted(nodes_of[root])
-        ims = image_of[nodes]
-        if len(np.unique(ims)) != len(ims):
-            continue  # two keypoints of one image: inconsistent track
-        X = np.mean(xs, axis=0)
-        seen = []
-        for n, im in zip(nodes, ims):
-            err, z = _reproj_error(X[None], poses[im], Ks[im], uvs[im][n - offset[im]][None])
-            if z[0] > 0 and err[0] <= cfg.reproj_px:
-                seen.append(int(im))
-        if len(seen) >= cfg.min_track:
-            points.append(X)
-            obs_img.append(seen)
+    for (i, j), items in best.items():
+        _, na, nb = (np.array(x) for x in zip(*items))
+        Xh = cv2.triangulatePoints(_projection(poses[i], Ks[i]), _projection(poses[j], Ks[j]),
+                                   uv_all[na].T.astype(np.float64), uv_all[nb].T.astype(np.float64))
+        w = np.where(np.abs(Xh[3]) > 1e-12, Xh[3], np.nan)
+        X = (Xh[:3] / w).T
+        for (t, _, _), x in zip(items, X):
+            if not np.all(np.isfinite(x)):
+                continue
+            nodes = tracks[t]
+            seen = []
+            for n in nodes:
+                im = int(image_of[n])
+                err, z = _reproj_error(x[None], poses[im], Ks[im], uv_all[n][None])
+                if z[0] > 0 and err[0] <= cfg.reproj_px:
+                    seen.append(im)
+            if i in seen and j in seen and len(seen) >= cfg.min_track:
+                points.append(x)
+                obs_img.append(seen)
     P = np.asarray(points, dtype=np.float32).reshape(-1, 3)
     rows: list[list[int]] = [[] for _ in imgs]
     for pid, seen in enumerate(obs_img):
         for im in seen:
             rows[im].append(pid)
     indptr = np.concatenate([[0], np.cumsum([len(r) for r in rows])]).astype(np.int64)
-    indices = np.array([p for r in rows for p in sorted(r)], dtype=np.int32)
+    indices = np.array([p for r in rows for p in r], dtype=np.int32)
     colors = _sample_colors(P, obs_img, imgs, poses, cams)
     meta = {
         "source": "sfm-triangulation", "parent_source": map_data.metadata.get("source"),
-        "build": {"pairs": len(pairs), "tracks": len(tracks), **cfg.__dict__},
+        "build": {"pairs": len(pairs), "matches": len(edges), "tracks": len(tracks), **cfg.__dict__},
     }
-    log.info("SfM map: %d images, %d pairs, %d points", len(imgs), len(pairs), len(P))
+    log.info("SfM map: %d images, %d pairs, %d tracks, %d points", len(imgs), len(pairs), len(tracks), len(P))
     return MapData(points=P, images=list(map_data.images), covis_indptr=indptr,
                    covis_indices=indices, colors=colors, metadata=meta)
 
