@@ -19,7 +19,7 @@ from .core.auth import KeyRing
 from .core.errors import install_error_handlers
 from .core.logging import RequestIdMiddleware
 from .core.metrics import Metrics
-from .core.settings import Settings, get_settings
+from .core.settings import Settings, get_settings, unknown_env_names
 from .services.container import Services
 from .services.engine import EngineFactory, real_engine_factory
 
@@ -30,6 +30,9 @@ API_VERSION = "1.0.0"
 def create_app(settings: Settings | None = None,
                engine_factory: EngineFactory | None = None) -> FastAPI:
     settings = settings if settings is not None else get_settings()
+    unknown = unknown_env_names()
+    if unknown:
+        logger.warning("ignoring unknown environment variables (typos?): %s", ", ".join(unknown))
     factory = engine_factory or real_engine_factory
     keyring = KeyRing(settings.api_keys)
     services = Services(settings=settings, keyring=keyring, metrics=Metrics())

@@ -64,7 +64,8 @@ def install_error_handlers(app: FastAPI) -> None:
         code = _CODE_BY_STATUS.get(exc.status_code, "error")
         message = exc.detail if isinstance(exc.detail, str) else code
         if exc.status_code == 404:
-            message = f"no route {request.method} {request.url.path}"
+            path = request.url.path
+            message = f"no route {request.method} {path[:80]}{'...' if len(path) > 80 else ''}"
         return error_response(request, exc.status_code, code, message,
                               dict(exc.headers or {}))
 

@@ -1,11 +1,14 @@
 """Service settings (pydantic-settings, environment prefix ``CLOUDVISION_``).
 
-Built by the app factory (or ``get_settings``), never at import. Unknown ``CLOUDVISION_*``
-variables are an error, so a typo does not silently fall back to a default.
+Built by the app factory (or ``get_settings``), never at import. Unknown keyword arguments
+are an error (``extra="forbid"``); ``CLOUDVISION_*`` environment variables this class does not
+know are shared with other parts of the product (the SDK, the tests), so they are only
+reported by ``unknown_env_names`` (the app factory logs a warning naming them).
 """
 from __future__ import annotations
 
 import json
+import os
 from functools import lru_cache
 from pathlib import Path
 from typing import Any, Literal
@@ -63,6 +66,18 @@ class Settings(BaseSettings):
             merged = {**self.api_keys, **data}
             self.api_keys = self._keys_not_empty(merged)
         return self
+
+
+# CLOUDVISION_* variables read by other parts of the product (not typos of ours)
+OTHER_ENV_NAMES = {"CLOUDVISION_SHARED", "CLOUDVISION_URL", "CLOUDVISION_API_KEY"}
+
+
+def unknown_env_names(environ=None) -> list[str]:
+    """CLOUDVISION_* variables that are neither settings nor known to other parts."""
+    environ = os.environ if environ is None else environ
+    known = {f"CLOUDVISION_{name.upper()}" for name in Settings.model_fields} | OTHER_ENV_NAMES
+    return sorted(k for k in environ if k.upper().startswith("CLOUDVISION_")
+                  and k.upper() not in known)
 
 
 @lru_cache(maxsize=1)

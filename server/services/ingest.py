@@ -132,9 +132,7 @@ class IngestService:
 
         prepared = self.engine.prepare_map(map_data, progress=progress)
         self._progress(job, 0.9, "saving prepared map", force=True)
-        prepared_dir = staging / PREPARED_SUBDIR
-        prepared_dir.mkdir()
-        prepared.save(prepared_dir)
+        prepared.save(staging / PREPARED_SUBDIR)  # creates the folder (atomically)
         points = np.asarray(map_data.points)
         has_points = points.ndim == 2 and len(points) > 0
         return MapSummary(

@@ -90,7 +90,10 @@ class MapCache:
         for record in sorted(self.store.list_maps(), key=lambda r: -r.created_at):
             if record.state != "ready":
                 continue
-            if self.loaded_ids and not self.fits(record.size_bytes):
+            with self._lock:
+                sizes = [n for _, n in self._entries.values()]
+            estimate = max(record.size_bytes, sum(sizes) // len(sizes) if sizes else 0)
+            if sizes and not self.fits(estimate):
                 break
             try:
                 self.get(record.map_id)

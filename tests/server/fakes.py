@@ -61,6 +61,7 @@ class FakePrepared:
     poses: list[list[float]]
 
     def save(self, folder: Path) -> None:
+        Path(folder).mkdir()  # like PreparedMap.save: the folder must not exist
         (Path(folder) / "fake.json").write_text(json.dumps({"names": self.names,
                                                             "poses": self.poses}))
 

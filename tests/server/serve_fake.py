@@ -1,0 +1,18 @@
+"""Run the real app under uvicorn with the fake engine (for the end-to-end test):
+``python tests/server/serve_fake.py PORT``; settings come from CLOUDVISION_* variables."""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import uvicorn
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from cloudvision.server.app import create_app  # noqa: E402
+from cloudvision.server.core.settings import Settings  # noqa: E402
+from server.fakes import FakeEngine  # noqa: E402
+
+if __name__ == "__main__":
+    app = create_app(Settings(), engine_factory=lambda s: FakeEngine())
+    uvicorn.run(app, host="127.0.0.1", port=int(sys.argv[1]), log_level="warning")
