@@ -1,0 +1,53 @@
+"""The one place that turns an EngineConfig into stage objects with plain arguments."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from . import lm
+from .config import EngineConfig
+from .init import SparseInitializer
+from .verify import Verifier
+
+
+@dataclass(frozen=True)
+class Stages:
+    num_references: int
+    prior_max_distance_m: float
+    prior_max_angle_deg: float
+    max_points: int
+    levels: tuple[int, ...] | None
+    lm_options: lm.LMOptions
+    initializer: SparseInitializer | None
+    use_reference_hypotheses: bool
+    max_hypotheses: int
+    verifier: Verifier
+    seed: int
+
+
+def build_stages(config: EngineConfig) -> Stages:
+    c = config
+    lm_options = lm.LMOptions(
+        loss=c.loss, loss_scale=c.loss_scale, max_iterations=c.lm_max_iterations,
+        lambda_init=c.lm_lambda, step_tol_m=c.step_tol_m, step_tol_deg=c.step_tol_deg,
+        min_points=c.min_points, margin=c.border_margin_px, max_shift_m=c.max_shift_m,
+        max_shift_deg=c.max_shift_deg,
+    )
+    initializer = SparseInitializer(
+        kind=c.keypoints, num_keypoints=c.num_keypoints, ratio=c.match_ratio,
+        pnp_method=c.pnp_method, threshold_px=c.pnp_threshold_px, min_inliers=c.pnp_min_inliers,
+    ) if c.use_sparse_init else None
+    verifier = Verifier(inlier_threshold=c.inlier_threshold, min_support=c.min_support,
+                        min_confidence=c.min_confidence)
+    return Stages(
+        num_references=c.num_references, prior_max_distance_m=c.prior_max_distance_m,
+        prior_max_angle_deg=c.prior_max_angle_deg, max_points=c.max_points, levels=c.levels,
+        lm_options=lm_options, initializer=initializer,
+        use_reference_hypotheses=c.use_reference_hypotheses, max_hypotheses=c.max_hypotheses,
+        verifier=verifier, seed=c.seed,
+    )
+
+
+def keypoint_initializer(config: EngineConfig) -> SparseInitializer:
+    """The keypoint extractor used at ingest (always built: the cache does not depend on
+    ``use_sparse_init``, so the switch can change per query)."""
+    return SparseInitializer(kind=config.keypoints, num_keypoints=config.num_keypoints)

@@ -1,0 +1,92 @@
+"""Map ingest: from a MapData to a PreparedMap (global descriptors, FAISS index, cached
+reference features at co-visible points, lifted keypoints)."""
+from __future__ import annotations
+
+import logging
+from typing import Callable
+
+import numpy as np
+
+from cloudvision.geometry import Camera
+
+from . import extract, retrieve
+from .init import SparseInitializer
+from .networks import DenseFeatureNet, GlobalDescriptorNet
+from .prepared import PreparedMap
+
+log = logging.getLogger(__name__)
+
+
+def decode_image(data: bytes, camera: Camera, name: str) -> np.ndarray:
+    """Encoded PNG/JPEG bytes -> (H, W, 3) uint8 RGB, checked against the camera size."""
+    import cv2
+
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    if img is None:
+        raise ValueError(f"image {name!r}: cannot decode the image data")
+    if (img.shape[1], img.shape[0]) != (camera.width, camera.height):
+        raise ValueError(f"image {name!r} is {img.shape[1]}x{img.shape[0]}, "
+                         f"its camera {camera.width}x{camera.height}")
+    return np.ascontiguousarray(img[:, :, ::-1])
+
+
+def _check_map(map_data) -> None:
+    for key in ("points", "images", "covis_indptr", "covis_indices"):
+        if not hasattr(map_data, key):
+            raise ValueError(f"map data has no {key!r}")
+    pts = np.asarray(map_data.points)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise ValueError(f"map points must be (N, 3), got {pts.shape}")
+    if len(map_data.covis_indptr) != len(map_data.images) + 1:
+        raise ValueError("covis_indptr must have one entry more than there are images")
+    if not map_data.images:
+        raise ValueError("map has no database images")
+
+
+def prepare_map(map_data, dense: DenseFeatureNet, global_net: GlobalDescriptorNet,
+                keypoints: SparseInitializer, index_type: str = "flat", ivf_nlist: int = 64,
+                pq_m: int = 16, max_points_per_image: int = 3000, seed: int = 0,
+                progress: Callable[[int, int], None] | None = None, info: dict | None = None
+                ) -> PreparedMap:
+    _check_map(map_data)
+    points = np.ascontiguousarray(map_data.points, dtype=np.float32)
+    indptr = np.asarray(map_data.covis_indptr, dtype=np.int64)
+    indices = np.asarray(map_data.covis_indices)
+    rng = np.random.default_rng(seed)
+    n = len(map_data.images)
+    descs, samples, kps = [], [], []
+    for i, im in enumerate(map_data.images):
+        image = decode_image(im.data, im.camera, im.name)
+        covis = indices[indptr[i]:indptr[i + 1]]
+        descs.append(global_net(image))
+        feats = dense(image, im.camera)
+        samples.append(extract.reference_samples(feats, im.camera, im.T_map_cam, points, covis,
+                                                 max_points_per_image, rng))
+        kps.append(keypoints.prepare(image, im.camera, im.T_map_cam, points[covis]))
+        if progress is not None:
+            progress(i + 1, n)
+    descriptors = retrieve.check_descriptors(np.stack(descs))
+    n_levels = len(dense.strides)
+    ref_indptr = np.concatenate([[0], np.cumsum([len(s.point_ids) for s in samples])])
+    kp_indptr = np.concatenate([[0], np.cumsum([len(k.xyz) for k in kps])])
+    log.info("prepared %d images: %d cached point samples, %d keypoints", n,
+             ref_indptr[-1], kp_indptr[-1])
+    pm = PreparedMap(
+        names=[im.name for im in map_data.images],
+        cameras=[im.camera for im in map_data.images],
+        T_map_cam=[im.T_map_cam for im in map_data.images],
+        points=points,
+        descriptors=descriptors,
+        index=retrieve.build_index(descriptors, index_type, ivf_nlist, pq_m),
+        strides=tuple(dense.strides),
+        ref_indptr=ref_indptr.astype(np.int64),
+        ref_point_ids=np.concatenate([s.point_ids for s in samples]).astype(np.int32),
+        ref_features=[np.concatenate([s.features[lvl] for s in samples]) for lvl in range(n_levels)],
+        ref_conf=np.concatenate([s.confidence for s in samples]),
+        kp_indptr=kp_indptr.astype(np.int64),
+        kp_xyz=np.concatenate([k.xyz for k in kps]),
+        kp_desc=np.concatenate([k.descriptors for k in kps]),
+        info=dict(info or {}),
+    )
+    pm.check()
+    return pm

@@ -1,0 +1,166 @@
+"""Wide-basin initialisation: sparse keypoint matches lifted to 3-D, then PnP-RANSAC.
+
+Dense alignment converges from a few centimetres / degrees; a robot off the scout's path can
+be 30 cm / 25 deg from the nearest database image. At ingest each database image's keypoints
+(ORB or SIFT) are lifted to 3-D through the map: a depth buffer is rendered from the image's
+co-visible points (nearest point per cell, holes filled from the 3 x 3 neighbourhood) and the
+keypoint's ray is scaled by it. At query time the query's keypoints are matched to each
+reference (ratio test), undistorted through the camera model and fed to
+``cv2.solvePnPRansac`` (USAC MAGSAC++ by default). Its pose then starts the dense LM.
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+
+from cloudvision.geometry import Camera, Pose, so3_exp
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class Keypoints3D:
+    """Lifted keypoints of one database image: xyz (K, 3) float32 map frame, descriptors
+    (K, B) uint8 (ORB) or float32 (SIFT)."""
+
+    xyz: np.ndarray
+    descriptors: np.ndarray
+
+
+@dataclass(frozen=True)
+class PnPResult:
+    T_cam_map: Pose
+    num_inliers: int
+    num_matches: int
+
+
+def _cv2():
+    try:
+        import cv2
+    except ImportError as exc:  # pragma: no cover - depends on the install
+        raise ImportError("OpenCV is needed: pip install 'cloudvision[server]'") from exc
+    return cv2
+
+
+def depth_buffer(points: np.ndarray, camera: Camera, T_map_cam: Pose, cell: int):
+    """Nearest depth per ``cell`` x ``cell`` pixel block of the points (N, 3) float map frame
+    -> (H // cell + 1, W // cell + 1) float32, inf where no point falls."""
+    cv2 = _cv2()
+    p_cam = T_map_cam.inverse().transform(points)
+    uv, ok = camera.project(p_cam)
+    hb, wb = camera.height // cell + 1, camera.width // cell + 1
+    zb = np.full(hb * wb, np.inf, dtype=np.float32)
+    if np.any(ok):
+        cx = np.clip(((uv[ok, 0] + 0.5) // cell).astype(np.int64), 0, wb - 1)
+        cy = np.clip(((uv[ok, 1] + 0.5) // cell).astype(np.int64), 0, hb - 1)
+        np.minimum.at(zb, cy * wb + cx, p_cam[ok, 2].astype(np.float32))
+    zb = zb.reshape(hb, wb)
+    filled = cv2.erode(zb, np.ones((3, 3), np.uint8), borderType=cv2.BORDER_CONSTANT,
+                       borderValue=np.inf)
+    return np.where(np.isfinite(zb), zb, filled)
+
+
+class SparseInitializer:
+    """Keypoints at ingest (``prepare``) and PnP-RANSAC at query time (``estimate``)."""
+
+    def __init__(self, kind: str = "orb", num_keypoints: int = 1500, ratio: float = 0.85,
+                 pnp_method: str = "magsac", threshold_px: float = 4.0, min_inliers: int = 12):
+        if kind not in ("orb", "sift"):
+            raise ValueError(f"unknown keypoints {kind!r}; valid: ['orb', 'sift']")
+        if pnp_method not in ("magsac", "usac_default", "ransac"):
+            raise ValueError(f"unknown pnp_method {pnp_method!r}; valid: magsac, usac_default, ransac")
+        self.kind, self.num_keypoints, self.ratio = kind, int(num_keypoints), float(ratio)
+        self.pnp_method, self.threshold_px = pnp_method, float(threshold_px)
+        self.min_inliers = int(min_inliers)
+        self._detector = None
+
+    # ------------------------------------------------------------------ keypoints
+    def detector(self):
+        if self._detector is None:
+            cv2 = _cv2()
+            if self.kind == "orb":
+                self._detector = cv2.ORB_create(nfeatures=self.num_keypoints, fastThreshold=7)
+            else:
+                self._detector = cv2.SIFT_create(nfeatures=self.num_keypoints)
+        return self._detector
+
+    def detect(self, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(H, W, 3) uint8 RGB -> keypoints (K, 2) float64 pixels, descriptors (K, B)."""
+        cv2 = _cv2()
+        gray = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
+        kps, desc = self.detector().detectAndCompute(gray, None)
+        if desc is None or not kps:
+            dt = np.uint8 if self.kind == "orb" else np.float32
+            return np.zeros((0, 2)), np.zeros((0, 32 if self.kind == "orb" else 128), dt)
+        uv = np.array([k.pt for k in kps], dtype=np.float64)
+        return uv, desc
+
+    def prepare(self, image: np.ndarray, camera: Camera, T_map_cam: Pose,
+                points: np.ndarray) -> Keypoints3D:
+        """Detect and lift a database image's keypoints through its co-visible ``points``
+        (n, 3) float map frame; keypoints without a depth are dropped."""
+        uv, desc = self.detect(image)
+        if len(uv) == 0 or len(points) == 0:
+            return Keypoints3D(np.zeros((0, 3), np.float32), desc[:0])
+        cell = int(np.clip(np.sqrt(2.0 * camera.width * camera.height / max(len(points), 1)), 2, 16))
+        zb = depth_buffer(points, camera, T_map_cam, cell)
+        cx = np.clip(((uv[:, 0] + 0.5) // cell).astype(np.int64), 0, zb.shape[1] - 1)
+        cy = np.clip(((uv[:, 1] + 0.5) // cell).astype(np.int64), 0, zb.shape[0] - 1)
+        z = zb[cy, cx].astype(np.float64)
+        ok = np.isfinite(z)
+        rays = camera.unproject(uv[ok])
+        xyz = T_map_cam.transform(rays * z[ok, None]).astype(np.float32)
+        return Keypoints3D(xyz, np.ascontiguousarray(desc[ok]))
+
+    # ------------------------------------------------------------------ matching + PnP
+    def match(self, desc_q: np.ndarray, desc_ref: np.ndarray) -> np.ndarray:
+        """Ratio-test matches -> (M, 2) int64 pairs (query index, reference index)."""
+        if len(desc_q) < 2 or len(desc_ref) < 2:
+            return np.zeros((0, 2), np.int64)
+        cv2 = _cv2()
+        norm = cv2.NORM_HAMMING if self.kind == "orb" else cv2.NORM_L2
+        knn = cv2.BFMatcher(norm).knnMatch(desc_q, desc_ref, k=2)
+        pairs = [(m[0].queryIdx, m[0].trainIdx) for m in knn
+                 if len(m) == 2 and m[0].distance < self.ratio * m[1].distance]
+        return np.array(pairs, dtype=np.int64).reshape(-1, 2)
+
+    def estimate(self, image: np.ndarray, camera: Camera, refs: list[Keypoints3D]) -> PnPResult | None:
+        """PnP-RANSAC of the query against the references' lifted keypoints; None when there
+        are too few matches or inliers (logged)."""
+        cv2 = _cv2()
+        uv, desc = self.detect(image)
+        obj, img = [], []
+        for ref in refs:
+            m = self.match(desc, np.asarray(ref.descriptors))
+            if len(m):
+                obj.append(np.asarray(ref.xyz)[m[:, 1]])
+                img.append(uv[m[:, 0]])
+        n = int(sum(len(o) for o in obj))
+        if n < max(self.min_inliers, 6):
+            log.debug("PnP: %d matches (< %d)", n, self.min_inliers)
+            return None
+        obj = np.concatenate(obj).astype(np.float64)
+        img = np.concatenate(img)
+        # undistort through the camera model, then into its pinhole equivalent
+        K = camera.K
+        rays = camera.unproject(img)
+        img_u = rays[:, :2] * [K[0, 0], K[1, 1]] + K[:2, 2]
+        flags = {"magsac": cv2.USAC_MAGSAC, "usac_default": cv2.USAC_DEFAULT,
+                 "ransac": cv2.SOLVEPNP_EPNP}[self.pnp_method]
+        try:
+            ok, rvec, tvec, inliers = cv2.solvePnPRansac(
+                obj, img_u, K, None, iterationsCount=2000, reprojectionError=self.threshold_px,
+                confidence=0.9999, flags=flags)
+        except cv2.error as exc:
+            log.debug("PnP failed: %s", exc)
+            return None
+        n_in = 0 if inliers is None else len(inliers)
+        if not ok or n_in < self.min_inliers:
+            log.debug("PnP: %d inliers of %d matches (< %d)", n_in, n, self.min_inliers)
+            return None
+        rvec, tvec = np.asarray(rvec, np.float64).ravel(), np.asarray(tvec, np.float64).ravel()
+        if not (np.all(np.isfinite(rvec)) and np.all(np.isfinite(tvec))):
+            return None
+        return PnPResult(Pose(so3_exp(rvec), tvec), n_in, n)

@@ -1,0 +1,106 @@
+"""Hypotheses and verdict: pick the best alignment, its covariance and a confidence, or say
+``not_localized`` rather than return a wrong pose.
+
+Every hypothesis is aligned on the same points, so the final robust costs compare directly;
+the lowest wins. Its *support* is the fraction of the selected points that project into the
+query with a squared feature residual below ``inlier_threshold`` at the finest level. The
+covariance is ``sigma2 * inv(H)`` of the Gauss-Newton Hessian (residual variance scaled),
+moved from the solver's left perturbation of ``T_cam_map`` to the left perturbation of
+``T_map_cam``: with ``T_cam_map <- exp(d) T_cam_map``, ``T_map_cam <- exp(-Ad(T_map_cam) d)
+T_map_cam``. Confidence grows with support and with the agreement of other hypotheses.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from cloudvision.geometry import Pose
+
+from . import lm
+
+
+@dataclass(frozen=True)
+class Hypothesis:
+    """An initial ``T_cam_map`` and where it came from ("prior", "pnp", "reference:<name>")."""
+
+    source: str
+    T_cam_map: Pose
+
+
+@dataclass(frozen=True)
+class Verdict:
+    localized: bool
+    best: int | None           # index into the hypotheses (None: none succeeded)
+    T_map_cam: Pose | None
+    covariance: np.ndarray | None
+    confidence: float
+    support: float
+    message: str
+
+
+def support_fraction(points: np.ndarray, level: lm.Level, T_cam_map: Pose, opts: lm.LMOptions,
+                     threshold: float) -> float:
+    """Fraction of ``points`` (N, 3) with a valid projection and |r|^2 < ``threshold``."""
+    if len(points) == 0:
+        return 0.0
+    ev = lm.evaluate(points, level, T_cam_map, opts)
+    return float(np.mean(ev.valid & (ev.sq_norms < threshold)))
+
+
+def covariance_map_cam(H: np.ndarray, sigma2: float, T_cam_map: Pose) -> np.ndarray | None:
+    """(6, 6) covariance of the left perturbation of T_map_cam over (x, y, z, rx, ry, rz), or
+    None when H is singular or the numbers are not finite."""
+    H = np.asarray(H, dtype=np.float64)
+    if H.shape != (6, 6) or not np.all(np.isfinite(H)) or not np.isfinite(sigma2):
+        return None
+    try:
+        if np.linalg.cond(H) > 1e14:
+            return None
+        cov_d = sigma2 * np.linalg.inv(H)
+    except np.linalg.LinAlgError:
+        return None
+    A = T_cam_map.inverse().adjoint()
+    cov = A @ cov_d @ A.T
+    return 0.5 * (cov + cov.T)
+
+
+class Verifier:
+    """Chooses among aligned hypotheses and decides whether to trust the result."""
+
+    def __init__(self, inlier_threshold: float = 0.5, min_support: float = 0.25,
+                 min_confidence: float = 0.2, agree_m: float = 0.05, agree_deg: float = 2.0):
+        self.inlier_threshold = float(inlier_threshold)
+        self.min_support = float(min_support)
+        self.min_confidence = float(min_confidence)
+        self.agree_m, self.agree_deg = float(agree_m), float(agree_deg)
+
+    def __call__(self, points: np.ndarray, finest: lm.Level, opts: lm.LMOptions,
+                 hypotheses: list[Hypothesis], results: list[lm.AlignResult]) -> Verdict:
+        ok = [i for i, r in enumerate(results) if r.success]
+        if not ok:
+            why = "; ".join(f"{h.source}: {r.status} ({r.message})" for h, r in zip(hypotheses, results))
+            return Verdict(False, None, None, None, 0.0, 0.0, f"alignment failed: {why or 'no hypotheses'}")
+        best = min(ok, key=lambda i: results[i].cost)
+        res = results[best]
+        sup = support_fraction(points, finest, res.T_cam_map, opts, self.inlier_threshold)
+        T_map_cam = res.T_cam_map.inverse()
+        agree = sum(
+            1 for i in ok if i != best
+            and (lambda d: d[0] <= self.agree_m and d[1] <= self.agree_deg)(
+                results[i].T_cam_map.inverse().distance(T_map_cam))
+        )
+        conf = float(np.clip((sup - 0.5 * self.min_support) / (1.5 * self.min_support), 0.0, 1.0))
+        if len(ok) > 1:
+            conf = float(np.clip(conf * (0.8 + 0.2 * agree / (len(ok) - 1)) + 0.1 * (agree > 0), 0, 1))
+        cov = covariance_map_cam(res.H, res.sigma2, res.T_cam_map)
+        src = hypotheses[best].source
+        if sup < self.min_support:
+            return Verdict(False, best, None, None, conf, sup,
+                           f"support {sup:.2f} below {self.min_support:.2f} (best: {src})")
+        if conf < self.min_confidence:
+            return Verdict(False, best, None, None, conf, sup, f"confidence {conf:.2f} too low")
+        if cov is None:
+            return Verdict(False, best, None, None, conf, sup, "degenerate geometry (singular Hessian)")
+        return Verdict(True, best, T_map_cam, cov, conf, sup,
+                       f"from {src}: {res.status}, support {sup:.2f}, {agree} agreeing")
