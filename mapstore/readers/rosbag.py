@@ -120,12 +120,13 @@ def read_rosbag(
     max_dt: float = 0.05,
 ) -> Recording:
     from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
 
     path = Path(path)
     if not path.exists():
         raise RecordingError(path, "bag not found")
     try:
-        reader = AnyReader([path])
+        reader = AnyReader([path], default_typestore=get_typestore(Stores.LATEST))
         reader.open()
     except Exception as exc:  # rosbags raises several unrelated types for unreadable bags
         raise RecordingError(path, f"cannot open bag: {exc}") from None
@@ -154,6 +155,7 @@ def read_rosbag(
             elif conn.topic == t_odom:
                 odom.append((stamp(msg), msg.header.frame_id, msg.child_frame_id,
                              pose_from_ros(msg.pose.pose.position, msg.pose.pose.orientation)))
+        decode = _decoder(reader.typestore, reader.is2)
     finally:
         reader.close()
     if not clouds:
@@ -178,11 +180,10 @@ def read_rosbag(
         if T_cam_lidar is None:
             raise RecordingError(path, f"no tf_static chain {cam_frame} <- {lidar_frame} and no "
                                  "extrinsic given")
-    # ---- LiDAR poses at the scan stamps
-    t_scan = np.array([c[0] for c in clouds])
+    # ---- LiDAR pose source: t -> T_world_lidar (None outside its time range)
     if pose_source == "auto":
         pose_source = "odom" if odom else ("tf" if world_frame else "none")
-    T_world_lidar: list[Pose] | None = None
+    pose_at = None
     if pose_source == "odom":
         if not odom:
             raise RecordingError(path, "pose source 'odom' but no Odometry messages")
@@ -191,46 +192,43 @@ def read_rosbag(
         T_child_lidar = Pose.identity() if child == lidar_frame else tf.lookup(child, lidar_frame, None)
         if T_child_lidar is None:
             raise RecordingError(path, f"no tf_static chain {child} <- {lidar_frame} for the odometry")
-        T_world_lidar = _interp(np.array([o[0] for o in odom]), [o[3] for o in odom], t_scan,
-                                f"{path}:{t_odom}")
-        T_world_lidar = [T @ T_child_lidar for T in T_world_lidar]
+        pose_at = _trajectory_lookup(np.array([o[0] for o in odom]),
+                                     [o[3] @ T_child_lidar for o in odom])
     elif pose_source == "tf":
         if not world_frame:
             raise RecordingError(path, "pose source 'tf' needs a world frame")
-        T_world_lidar = []
-        for t in t_scan:
-            T = tf.lookup(world_frame, lidar_frame, t)
-            if T is None:
-                raise RecordingError(path, f"no tf {world_frame} <- {lidar_frame} at t = {t:.6f}")
-            T_world_lidar.append(T)
+        pose_at = lambda t: tf.lookup(world_frame, lidar_frame, t)  # noqa: E731
     elif pose_source != "none":
         tp, traj = read_tum_trajectory(Path(pose_source))
-        T_world_lidar = _interp(tp, traj, t_scan, pose_source)
+        pose_at = _trajectory_lookup(tp, traj)
 
     # ---- pair each scan with its nearest image
+    t_scan = np.array([c[0] for c in clouds])
     t_img_arr = np.array([m[0] for m in images])
     j, dt = nearest_index(t_img_arr, t_scan)
     T_lidar_cam = T_cam_lidar.inverse()
-    frames = []
+    frames, dropped = [], 0
     for k, (ts, _, raw, mt) in enumerate(clouds):
         if dt[k] > max_dt:
             log.info("%s: scan at %.6f has no image within %.3f s; skipped", path, ts, max_dt)
             continue
         ti, _, iraw, imt = images[j[k]]
-        T_wc = None
-        if T_world_lidar is not None:
-            T_wl_img = _interp(t_scan, T_world_lidar, np.array([ti]), str(path))[0] if len(t_scan) > 1 \
-                else T_world_lidar[0]
+        T_wl = T_wc = None
+        if pose_at is not None:
+            T_wl, T_wl_img = pose_at(ts), pose_at(ti)
+            if T_wl is None or T_wl_img is None:
+                dropped += 1
+                continue
             T_wc = T_wl_img @ T_lidar_cam
         where_c, where_i = f"{path}:{t_cloud}@{ts:.6f}", f"{path}:{t_img}@{ti:.6f}"
         frames.append(Frame(
             name=f"{ti:.6f}.{'jpg' if imt == CIMAGE else 'png'}", camera=camera,
-            load_image=_lazy_image(reader, iraw, imt, where_i), T_world_cam=T_wc, timestamp=ti,
-            lidar=LidarScan(load=_lazy_cloud(reader, raw, mt, where_c), T_cam_lidar=T_cam_lidar,
-                            timestamp=ts,
-                            T_world_lidar=T_world_lidar[k] if T_world_lidar is not None else None,
-                            source=where_c),
+            load_image=_lazy_image(decode, iraw, imt, where_i), T_world_cam=T_wc, timestamp=ti,
+            lidar=LidarScan(load=_lazy_cloud(decode, raw, mt, where_c), T_cam_lidar=T_cam_lidar,
+                            timestamp=ts, T_world_lidar=T_wl, source=where_c),
         ))
+    if dropped:
+        log.info("%s: %d frames outside the %s poses' time range; skipped", path, dropped, pose_source)
     if not frames:
         raise RecordingError(path, f"no scan has an image within {max_dt} s")
     return Recording(frames, str(path), "rosbag", {
@@ -239,24 +237,34 @@ def read_rosbag(
     })
 
 
-def _interp(times: np.ndarray, poses: list[Pose], t: np.ndarray, where: str) -> list[Pose]:
-    """Interpolate, clamping stamps within 1 ms outside the trajectory to its ends."""
-    if len(times) == 1:
-        if np.all(np.abs(t - times[0]) < 1e-3):
-            return [poses[0]] * len(t)
-        raise RecordingError(where, "a single pose cannot be interpolated")
-    t = np.where((t < times[0]) & (t > times[0] - 1e-3), times[0], t)
-    t = np.where((t > times[-1]) & (t < times[-1] + 1e-3), times[-1], t)
-    try:
-        return interpolate_poses(times, poses, t)
-    except ValueError as exc:
-        raise RecordingError(where, f"poses do not cover the stamps: {exc}") from None
+def _trajectory_lookup(times: np.ndarray, poses: list[Pose], slack: float = 1e-3):
+    """t -> pose interpolated on SE(3), or None more than ``slack`` s outside the samples."""
+    order = np.argsort(times, kind="stable")
+    times = np.asarray(times, np.float64)[order]
+    poses = [poses[k] for k in order]
+    keep = np.concatenate([[True], np.diff(times) > 0])
+    times, poses = times[keep], [p for p, k in zip(poses, keep) if k]
+
+    def at(t: float) -> Pose | None:
+        if t < times[0] - slack or t > times[-1] + slack:
+            return None
+        if len(times) == 1:
+            return poses[0]
+        return interpolate_poses(times, poses, [float(np.clip(t, times[0], times[-1]))])[0]
+
+    return at
 
 
-def _lazy_cloud(reader, raw, msgtype, where):
-    # AnyReader.deserialize only needs the typestore, which stays usable after close().
-    return lambda: pointcloud2_to_xyzi(reader.deserialize(raw, msgtype), where)
+def _decoder(typestore, is2: bool):
+    """(raw, msgtype) -> message, with the bag's own types (kept after the reader closes)."""
+    if is2:
+        return typestore.deserialize_cdr
+    return typestore.deserialize_ros1
 
 
-def _lazy_image(reader, raw, msgtype, where):
-    return lambda: image_msg_to_bytes(reader.deserialize(raw, msgtype), msgtype, where)
+def _lazy_cloud(decode, raw, msgtype, where):
+    return lambda: pointcloud2_to_xyzi(decode(raw, msgtype), where)
+
+
+def _lazy_image(decode, raw, msgtype, where):
+    return lambda: image_msg_to_bytes(decode(raw, msgtype), msgtype, where)
