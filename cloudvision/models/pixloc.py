@@ -130,6 +130,27 @@ class PixLocUNet(nn.Module):
         return outs + confs
 
 
+class PaddedPixLoc(nn.Module):
+    """PixLocUNet on inputs of any size: replicate-pads to a multiple of 16, crops the outputs.
+
+    Level l then covers the input exactly: (ceil(H / s_l), ceil(W / s_l)) pixels with
+    ``x_l = (x + 0.5) / s_l - 0.5``. On sizes that are multiples of 16 it is PixLoc unchanged.
+    """
+
+    def __init__(self, unet: PixLocUNet):
+        super().__init__()
+        self.unet = unet
+        self.multiple = 2 ** unet.conf["num_downsample"]
+
+    def forward(self, image: torch.Tensor) -> list[torch.Tensor]:
+        h, w = image.shape[2], image.shape[3]
+        m = self.multiple
+        image = F.pad(image, (0, (m - w % m) % m, 0, (m - h % m) % m), mode="replicate")
+        outs = self.unet(image)
+        scales = self.unet.scales * 2
+        return [o[:, :, :(h + s - 1) // s, :(w + s - 1) // s] for o, s in zip(outs, scales)]
+
+
 def extractor_conf(checkpoint_conf: dict) -> dict:
     """The extractor part of a PixLoc training conf (full conf, model conf or extractor conf)."""
     conf = checkpoint_conf
@@ -175,7 +196,7 @@ def convert_pixloc(checkpoint: str | Path, out: str | Path) -> Path:
         "strides": model.scales,
         "channels": model.channels(),
         "pixel_convention": PIXEL_CONVENTION,
-        "recommended_input": "640x480; level sizes are floor(size / 16) * 16 / stride",
+        "recommended_input": "640x480 (any size; padded to a multiple of 16 inside)",
         "source": f"cloudvision models convert-pixloc {Path(checkpoint).name}",
     }
-    return export_onnx(model, out, dense_output_names(len(model.scales)), metadata)
+    return export_onnx(PaddedPixLoc(model), out, dense_output_names(len(model.scales)), metadata)

@@ -8,7 +8,13 @@ from conftest import textured_image
 from test_default_models import check_dense_contract
 
 from cloudvision.models.export import onnx_session, run_onnx
-from cloudvision.models.pixloc import DEFAULT_CONF, PixLocUNet, convert_pixloc, load_pixloc
+from cloudvision.models.pixloc import (
+    DEFAULT_CONF,
+    PaddedPixLoc,
+    PixLocUNet,
+    convert_pixloc,
+    load_pixloc,
+)
 from cloudvision.models.registry import read_model_info
 
 # Keys of the released PixLoc checkpoints' extractor (UNet over torchvision's vgg19.features).
@@ -62,17 +68,19 @@ def test_convert_matches_torch_and_meets_contract(fake_checkpoint, tmp_path):
     assert info["kind"] == "dense_features" and info["strides"] == [1, 4, 16]
     assert info["channels"] == [32, 128, 128]
     session = onnx_session(out)
-    for hw in [(64, 96), (72, 100)]:  # the second is not a multiple of 16 (cropping path)
+    for hw in [(64, 96), (72, 100)]:  # the second is not a multiple of 16 (padding path)
         image = textured_image(*hw, seed=1)
         got = run_onnx(session, image)
-        with torch.no_grad():
-            ref = model(torch.from_numpy(image))
+        with torch.no_grad():  # the unpadded official network where sizes allow, else padded
+            net = model if hw[0] % 16 == 0 and hw[1] % 16 == 0 else PaddedPixLoc(model)
+            ref = net(torch.from_numpy(image))
         names = [f"features_{i}" for i in range(3)] + [f"confidence_{i}" for i in range(3)]
         for name, r in zip(names, ref):
             err = np.abs(got[name] - r.numpy()).max()
             assert err < 1e-4, (hw, name, err)
         check_dense_contract(got, info["strides"], info["channels"], hw)
-        assert got["features_0"].shape[2:] == (hw[0] // 16 * 16, hw[1] // 16 * 16)
+        for level, s in enumerate(info["strides"]):
+            assert got[f"features_{level}"].shape[2:] == (-(-hw[0] // s), -(-hw[1] // s))
 
 
 def test_loaded_checkpoint_equals_saved_model(fake_checkpoint):
