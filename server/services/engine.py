@@ -50,11 +50,13 @@ EngineFactory = Callable[[Any], Engine]
 class RealEngine:
     """``cloudvision.server.engine.Localizer`` behind the ``Engine`` protocol."""
 
-    def __init__(self, engine_options: dict):
-        from cloudvision.server.engine import EngineConfig, Localizer  # heavy: onnxruntime
+    # API option name -> EngineConfig key (options are per-query config overrides)
+    OPTION_KEYS = {"top_k": "num_references"}
 
-        config = EngineConfig.from_dict(engine_options) if engine_options else EngineConfig()
-        self.localizer = Localizer.from_config(config)
+    def __init__(self, engine_options: dict):
+        from cloudvision.server.engine import Localizer  # heavy: onnxruntime, faiss
+
+        self.localizer = Localizer.from_config(dict(engine_options))
 
     def prepare_map(self, map_data, progress=None):
         return self.localizer.prepare_map(map_data, progress=progress)
@@ -71,8 +73,9 @@ class RealEngine:
 
             engine_prior = Prior(T_map_cam=prior.T_map_cam, sigma_t_m=prior.sigma_t_m,
                                  sigma_r_deg=prior.sigma_r_deg)
+        engine_options = {self.OPTION_KEYS.get(k, k): v for k, v in (options or {}).items()}
         return self.localizer.localize(prepared, image_rgb, camera, prior=engine_prior,
-                                       options=options or None)
+                                       options=engine_options or None)
 
     def prepared_nbytes(self, prepared, folder: Path) -> int:
         return _nbytes(prepared, folder)

@@ -92,6 +92,7 @@ class IngestService:
             summary = self._build(job, Path(job.source), staging)
             self.store.publish_map(job.map_id, staging, summary)
             staging = None
+            Path(job.source).unlink(missing_ok=True)
             self.store.update_job(job.job_id, state="succeeded", progress=1.0, message="ready")
             self._count("succeeded")
             logger.info("map %s ready (%d points, %d images)", job.map_id,
@@ -106,11 +107,12 @@ class IngestService:
             else:
                 logger.exception("ingest job %s failed", job.job_id)
                 reason = f"ingest failed: {type(exc).__name__}: {exc}"
-            self._fail(job, reason)
-        finally:
+            # clean up first: once the job reads 'failed', nothing of it is left on disk
             if staging is not None:
                 shutil.rmtree(staging, ignore_errors=True)
             Path(job.source).unlink(missing_ok=True)
+            self._fail(job, reason)
+        finally:
             with self._lock:
                 self._futures.pop(job.job_id, None)
 
@@ -123,10 +125,11 @@ class IngestService:
         map_data = read_map(map_dir, verify=False)  # unpack_map verified the checksums
         self._progress(job, 0.2, "preparing map", force=True)
 
-        def progress(fraction=None, *args, **kwargs):
+        def progress(done, total=None, *args, **kwargs):  # (done, total) or (fraction,)
             try:
-                f = min(max(float(fraction), 0.0), 1.0)
-            except (TypeError, ValueError):
+                f = float(done) / float(total) if total else float(done)
+                f = min(max(f, 0.0), 1.0)
+            except (TypeError, ValueError, ZeroDivisionError):
                 return
             self._progress(job, 0.2 + 0.7 * f, "preparing map")
 

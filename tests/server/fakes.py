@@ -91,7 +91,7 @@ class FakeEngine:
 
     def prepare_map(self, map_data, progress=None):
         if progress:
-            progress(0.5)
+            progress(1, 2)
         if self.fail_prepare:
             raise RuntimeError("engine exploded")
         return FakePrepared([im.name for im in map_data.images],

@@ -96,3 +96,32 @@ def test_uvicorn_round_trip_fake_engine(tmp_path, archive):
     finally:
         _stop(proc)
     assert proc.returncode in (0, -15)
+
+
+def _real_engine_missing() -> str | None:
+    """Why the real engine cannot run here, or None."""
+    try:
+        from cloudvision.server.engine.networks import resolve_model
+
+        for kind in ("dense_features", "global_descriptor"):
+            resolve_model("default", kind)
+        from cloudvision.server.engine import Localizer  # noqa: F401
+    except (ImportError, FileNotFoundError, KeyError, ValueError) as exc:
+        return f"real engine not available yet: {type(exc).__name__}: {exc}"
+    return None
+
+
+def test_uvicorn_round_trip_real_engine(tmp_path, archive):
+    reason = _real_engine_missing()
+    if reason:
+        pytest.skip(reason)
+    port = _free_port()
+    proc, base = _start([sys.executable, "-m", "cloudvision.cli.main", "serve", "--port",
+                         str(port), "--store", str(tmp_path / "store")],
+                        tmp_path / "store", port, timeout=60,
+                        CLOUDVISION_ENGINE=json.dumps({"num_threads": 1}))
+    try:
+        body = _round_trip(base, archive, query_image(value=2), CAMERA.to_dict(), timeout=60)
+        assert {"decode", "total"} <= set(body["timings_ms"])
+    finally:
+        _stop(proc)
