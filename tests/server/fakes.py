@@ -85,13 +85,17 @@ class FakeEngine:
     ``fail_prepare`` makes ingest fail inside the engine."""
 
     gate: threading.Event | None = None
+    prepare_gate: threading.Event | None = None
     fail_prepare: bool = False
+    fail_localize: bool = False
     calls: list = field(default_factory=list)
     prepared_loads: int = 0
 
     def prepare_map(self, map_data, progress=None):
         if progress:
             progress(1, 2)
+        if self.prepare_gate is not None:
+            assert self.prepare_gate.wait(10)
         if self.fail_prepare:
             raise RuntimeError("engine exploded")
         return FakePrepared([im.name for im in map_data.images],
@@ -110,6 +114,8 @@ class FakeEngine:
         self.calls.append({"prior": prior, "options": options})
         if self.gate is not None:
             assert self.gate.wait(10)
+        if self.fail_localize:
+            raise RuntimeError("engine bug")
         timings = {"retrieval": 1.0, "features": 2.0, "alignment": 3.0, "verdict": 0.5}
         if image_rgb.max() == 0:
             return FakeResult("not_localized", None, None, 0.0, [], 0, timings, "dark image")
