@@ -47,8 +47,9 @@ class EngineConfig:
     max_shift_deg: float = 90.0
     # --- wide-basin initialisation (sparse keypoints + PnP)
     use_sparse_init: bool = True          # PnP-RANSAC on keypoint matches before LM
-    keypoints: str = "orb"                # "orb" (fast) or "sift"
-    num_keypoints: int = 1500             # per image
+    keypoints: str = "sift"               # "sift" (robust on smooth texture) or "orb" (fast)
+    num_keypoints: int = 1000             # per image
+    keypoint_max_side: int | None = None  # detect on the image resized to this max side
     match_ratio: float = 0.85             # Lowe ratio test
     pnp_method: str = "magsac"            # "magsac", "usac_default" or "ransac"
     pnp_threshold_px: float = 4.0         # RANSAC reprojection threshold
@@ -56,6 +57,7 @@ class EngineConfig:
     # --- hypotheses and verdict
     use_reference_hypotheses: bool = True # also start LM from the retrieved references' poses
     max_hypotheses: int = 3
+    early_accept_support: float = 0.6     # stop trying hypotheses once one has this support
     inlier_threshold: float = 0.5         # squared feature residual norm counted as support
     min_support: float = 0.25             # fraction of points with low residual to accept
     min_confidence: float = 0.2           # below: not_localized

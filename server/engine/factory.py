@@ -20,6 +20,7 @@ class Stages:
     initializer: SparseInitializer | None
     use_reference_hypotheses: bool
     max_hypotheses: int
+    early_accept_support: float
     verifier: Verifier
     seed: int
 
@@ -35,6 +36,7 @@ def build_stages(config: EngineConfig) -> Stages:
     initializer = SparseInitializer(
         kind=c.keypoints, num_keypoints=c.num_keypoints, ratio=c.match_ratio,
         pnp_method=c.pnp_method, threshold_px=c.pnp_threshold_px, min_inliers=c.pnp_min_inliers,
+        max_side=c.keypoint_max_side,
     ) if c.use_sparse_init else None
     verifier = Verifier(inlier_threshold=c.inlier_threshold, min_support=c.min_support,
                         min_confidence=c.min_confidence)
@@ -43,6 +45,7 @@ def build_stages(config: EngineConfig) -> Stages:
         prior_max_angle_deg=c.prior_max_angle_deg, max_points=c.max_points, levels=c.levels,
         lm_options=lm_options, initializer=initializer,
         use_reference_hypotheses=c.use_reference_hypotheses, max_hypotheses=c.max_hypotheses,
+        early_accept_support=c.early_accept_support,
         verifier=verifier, seed=c.seed,
     )
 
@@ -50,4 +53,5 @@ def build_stages(config: EngineConfig) -> Stages:
 def keypoint_initializer(config: EngineConfig) -> SparseInitializer:
     """The keypoint extractor used at ingest (always built: the cache does not depend on
     ``use_sparse_init``, so the switch can change per query)."""
-    return SparseInitializer(kind=config.keypoints, num_keypoints=config.num_keypoints)
+    return SparseInitializer(kind=config.keypoints, num_keypoints=config.num_keypoints,
+                             max_side=config.keypoint_max_side)

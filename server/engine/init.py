@@ -6,7 +6,7 @@ be 30 cm / 25 deg from the nearest database image. At ingest each database image
 co-visible points (nearest point per cell, holes filled from the 3 x 3 neighbourhood) and the
 keypoint's ray is scaled by it. At query time the query's keypoints are matched to each
 reference (ratio test), undistorted through the camera model and fed to
-``cv2.solvePnPRansac`` (USAC MAGSAC++ by default). Its pose then starts the dense LM.
+``cv2.solvePnPRansac`` (USAC MAGSAC++ by default; "ransac" is classic RANSAC with SQPnP). Its pose then starts the dense LM.
 """
 from __future__ import annotations
 
@@ -16,6 +16,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from cloudvision.geometry import Camera, Pose, so3_exp
+
+from .networks import resize_for
 
 log = logging.getLogger(__name__)
 
@@ -66,7 +68,8 @@ class SparseInitializer:
     """Keypoints at ingest (``prepare``) and PnP-RANSAC at query time (``estimate``)."""
 
     def __init__(self, kind: str = "orb", num_keypoints: int = 1500, ratio: float = 0.85,
-                 pnp_method: str = "magsac", threshold_px: float = 4.0, min_inliers: int = 12):
+                 pnp_method: str = "magsac", threshold_px: float = 4.0, min_inliers: int = 12,
+                 max_side: int | None = None):
         if kind not in ("orb", "sift"):
             raise ValueError(f"unknown keypoints {kind!r}; valid: ['orb', 'sift']")
         if pnp_method not in ("magsac", "usac_default", "ransac"):
@@ -74,6 +77,7 @@ class SparseInitializer:
         self.kind, self.num_keypoints, self.ratio = kind, int(num_keypoints), float(ratio)
         self.pnp_method, self.threshold_px = pnp_method, float(threshold_px)
         self.min_inliers = int(min_inliers)
+        self.max_side = max_side
         self._detector = None
 
     # ------------------------------------------------------------------ keypoints
@@ -87,15 +91,18 @@ class SparseInitializer:
         return self._detector
 
     def detect(self, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(H, W, 3) uint8 RGB -> keypoints (K, 2) float64 pixels, descriptors (K, B)."""
+        """(H, W, 3) uint8 RGB -> keypoints (K, 2) float64 pixels, descriptors (K, B).
+        Detection runs on the image resized to ``max_side`` (if set); keypoints come back in
+        the pixels of the full image."""
         cv2 = _cv2()
-        gray = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
+        small, scale = resize_for(image, self.max_side)
+        gray = cv2.cvtColor(small, cv2.COLOR_RGB2GRAY)
         kps, desc = self.detector().detectAndCompute(gray, None)
         if desc is None or not kps:
             dt = np.uint8 if self.kind == "orb" else np.float32
             return np.zeros((0, 2)), np.zeros((0, 32 if self.kind == "orb" else 128), dt)
         uv = np.array([k.pt for k in kps], dtype=np.float64)
-        return uv, desc
+        return (uv + 0.5) / scale - 0.5, desc
 
     def prepare(self, image: np.ndarray, camera: Camera, T_map_cam: Pose,
                 points: np.ndarray) -> Keypoints3D:
@@ -148,7 +155,7 @@ class SparseInitializer:
         rays = camera.unproject(img)
         img_u = rays[:, :2] * [K[0, 0], K[1, 1]] + K[:2, 2]
         flags = {"magsac": cv2.USAC_MAGSAC, "usac_default": cv2.USAC_DEFAULT,
-                 "ransac": cv2.SOLVEPNP_EPNP}[self.pnp_method]
+                 "ransac": cv2.SOLVEPNP_SQPNP}[self.pnp_method]
         try:
             ok, rvec, tvec, inliers = cv2.solvePnPRansac(
                 obj, img_u, K, None, iterationsCount=2000, reprojectionError=self.threshold_px,

@@ -181,7 +181,7 @@ def evaluate(points: np.ndarray, level: Level, T_cam_map: Pose, opts: LMOptions,
         grad = None
     valid &= in_front & np.all(np.isfinite(feats), axis=1)
     r = feats - level.ref_features
-    sq = np.where(valid, np.einsum("nc,nc->n", r, r, dtype=np.float64), INVALID_SQ_NORM)
+    sq = np.where(valid, np.einsum("nc,nc->n", r, r).astype(np.float64), INVALID_SQ_NORM)
     w = level.ref_conf.astype(np.float64)
     if level.query_conf is not None:
         w = np.where(valid, w * sample_scalar(level.query_conf, uv), w)
@@ -205,14 +205,15 @@ def normal_equations(ev: Evaluation, opts: LMOptions) -> tuple[np.ndarray, np.nd
     m = ev.valid
     _, drho = robust_loss(opts.loss, ev.sq_norms[m], opts.loss_scale)
     wt = ev.weights[m] * drho
-    G = ev.grad_uv[m].astype(np.float64)          # (n, C, 2)
-    r = ev.residuals[m].astype(np.float64)        # (n, C)
-    Jp = ev.J_pose[m]                             # (n, 2, 6)
-    GtG = np.einsum("nci,ncj->nij", G, G)
-    Gtr = np.einsum("nci,nc->ni", G, r)
-    A = np.transpose(Jp, (0, 2, 1)) @ GtG         # (n, 6, 2)
-    H = np.einsum("n,nia,naj->ij", wt, A, Jp)
-    g = np.einsum("n,nia,na->i", wt, np.transpose(Jp, (0, 2, 1)), Gtr)
+    G = ev.grad_uv[m]                             # (n, C, 2) float32
+    r = ev.residuals[m]                           # (n, C)
+    Jp = ev.J_pose[m]                             # (n, 2, 6) float64
+    Gt = np.transpose(G, (0, 2, 1))
+    GtG = (Gt @ G).astype(np.float64)             # (n, 2, 2)
+    Gtr = (Gt @ r[:, :, None])[:, :, 0].astype(np.float64)  # (n, 2)
+    WA = (np.transpose(Jp, (0, 2, 1)) @ GtG) * wt[:, None, None]  # (n, 6, 2)
+    H = np.tensordot(WA, Jp, axes=([0, 2], [0, 1]))
+    g = np.tensordot(Jp, Gtr * wt[:, None], axes=([0, 1], [0, 1]))
     dof = max(int(m.sum()) * r.shape[1] - 6, 1)
     sigma2 = float(np.sum(wt * ev.sq_norms[m]) / dof)
     return g, H, sigma2

@@ -22,12 +22,13 @@ from .ingest import prepare_map
 from .networks import DenseFeatureNet, GlobalDescriptorNet, check_image, resolve_model
 from .prepared import PreparedMap
 from .results import LOCALIZED, NOT_LOCALIZED, LocalizationResult, Prior
-from .verify import Hypothesis
+from .verify import Hypothesis, support_fraction
 
 log = logging.getLogger(__name__)
 
 FIXED_KEYS = ("dense_features", "global_descriptor", "num_threads", "dense_max_side",
-              "retrieval_max_side", "keypoints", "num_keypoints", "max_points_per_image",
+              "retrieval_max_side", "keypoints", "num_keypoints", "keypoint_max_side",
+              "max_points_per_image",
               "index_type", "ivf_nlist", "pq_m")
 
 
@@ -93,7 +94,8 @@ class Localizer:
                                           np.random.default_rng(st.seed))
             levels = self._levels(sel, dense, prepared, st)
         with timer("align"):
-            results = [lm.align(sel.xyz, levels, h.T_cam_map, st.lm_options) for h in hyps]
+            results = self._align(sel, levels, hyps, st)
+        hyps = hyps[: len(results)]
         with timer("verify"):
             verdict = st.verifier(sel.xyz, levels[-1], st.lm_options, hyps, results)
         timer["total"] = 1e3 * (time.perf_counter() - t_start)
@@ -145,6 +147,18 @@ class Localizer:
         if not hyps:  # no references at all: nothing to start from
             raise ValueError("map has no database images")
         return hyps[: st.max_hypotheses]
+
+    def _align(self, sel, levels: list[lm.Level], hyps: list[Hypothesis], st: Stages):
+        """LM from each hypothesis in turn, stopping early at a well-supported success."""
+        results = []
+        for h in hyps:
+            res = lm.align(sel.xyz, levels, h.T_cam_map, st.lm_options)
+            results.append(res)
+            if res.success and support_fraction(
+                sel.xyz, levels[-1], res.T_cam_map, st.lm_options, st.verifier.inlier_threshold
+            ) >= st.early_accept_support:
+                break
+        return results
 
     def _levels(self, sel: select.Selection, dense, prepared: PreparedMap, st: Stages) -> list[lm.Level]:
         if tuple(dense.strides) != tuple(prepared.strides):

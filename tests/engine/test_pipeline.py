@@ -1,0 +1,150 @@
+"""End to end on the synthetic room: ingest, save/load, localize, prior, not_localized."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cloudvision.geometry import Camera, pose_errors
+from cloudvision.server.engine import EngineConfig, Localizer, PreparedMap, Prior
+
+from synthetic import RoomScene, make_map, orbit_poses, perturb
+
+CAM = Camera.pinhole(240, 180, 180.0, 180.0, 119.5, 89.5)
+STAGES = {"retrieve", "extract", "init", "select", "align", "verify", "total"}
+
+
+def _shipped_global():
+    try:
+        from cloudvision.models.registry import get_model_path
+
+        return get_model_path("global_descriptor")
+    except Exception:  # registry or file missing in this checkout
+        return None
+
+
+@pytest.fixture(scope="module")
+def world(tiny_models):
+    """Tiny dense model; the shipped retrieval model when present (the tiny colour-layout
+    descriptor only retrieves for small viewpoint changes)."""
+    scene = RoomScene(3)
+    db = orbit_poses(10)
+    m = make_map(scene, CAM, db, spacing=0.04)
+    glob = _shipped_global() or tiny_models[1]
+    cfg = EngineConfig(dense_features=str(tiny_models[0]), global_descriptor=str(glob),
+                       num_threads=1, num_references=2)
+    loc = Localizer.from_config(cfg)
+    seen = []
+    pm = loc.prepare_map(m, progress=lambda i, n: seen.append((i, n)))
+    assert seen[-1] == (10, 10)
+    return scene, db, loc, pm
+
+
+def _queries(scene, db, n, dt, dr, seed=0):
+    rng = np.random.default_rng(seed)
+    out = []
+    for k in range(n):
+        T = perturb(db[(3 * k) % len(db)], dt, dr, rng)
+        out.append((T, scene.render(CAM, T)[0]))
+    return out
+
+
+def test_localizes_off_the_database_views(world):
+    """Retrieval -> PnP -> LM, 30 cm / 20 deg away from the database views."""
+    if _shipped_global() is None:
+        pytest.skip("shipped global descriptor model not built (cloudvision models build)")
+    scene, db, loc, pm = world
+    errs = []
+    for T_true, img in _queries(scene, db, 4, 0.3, 20.0):
+        res = loc.localize(pm, img, CAM)
+        assert res.status == "localized", res.message
+        errs.append(pose_errors(res.T_map_cam, T_true))
+        assert set(res.timings_ms) >= STAGES
+        assert res.covariance.shape == (6, 6)
+        assert np.all(np.linalg.eigvalsh(res.covariance) > 0)
+        assert 0.0 <= res.confidence <= 1.0 and res.num_points >= 10
+        assert res.references and all(r in pm.names for r in res.references)
+    et, er = np.array(errs).T
+    assert np.median(et) < 0.01 and np.median(er) < 0.3, errs
+
+
+def test_sparse_init_widens_the_basin(world):
+    """30 cm / 25 deg from the nearest database view (references from a coarse prior): the
+    PnP initialisation gets there, dense LM from the reference alone does not."""
+    scene, db, loc, pm = world
+    rng = np.random.default_rng(5)
+    ok_pnp = ok_dense = 0
+    for k in range(3):
+        T_true = perturb(db[3 * k], 0.3, 25.0, rng)
+        img = scene.render(CAM, T_true)[0]
+        prior = Prior(db[3 * k], 0.5, 30.0)
+        opts = {"use_reference_hypotheses": False, "prior_max_angle_deg": 90.0}
+        a = loc.localize(pm, img, CAM, prior=prior, options={**opts, "use_sparse_init": True})
+        b = loc.localize(pm, img, CAM, prior=prior, options={**opts, "use_sparse_init": False})
+        ea, eb = pose_errors(a.T_map_cam, T_true), pose_errors(b.T_map_cam, T_true)
+        ok_pnp += a.localized and ea[0] < 0.01 and ea[1] < 0.3
+        ok_dense += b.localized and eb[0] < 0.01 and eb[1] < 0.3
+        assert not (b.localized and eb[0] > 0.1), "a wrong pose must not be reported"
+    assert ok_pnp == 3 and ok_dense < 3
+
+
+def test_dense_only_from_reference_needs_small_offset(world):
+    """Without the sparse initialisation, LM from the reference pose handles small offsets."""
+    scene, db, loc, pm = world
+    for T_true, img in _queries(scene, db, 2, 0.04, 2.0, seed=1):
+        res = loc.localize(pm, img, CAM, options={"use_sparse_init": False})
+        assert res.localized, res.message
+        assert res.details["hypotheses"][0].startswith("reference:")
+        dt, dr = pose_errors(res.T_map_cam, T_true)
+        assert dt < 0.02 and dr < 0.5
+
+
+def test_prior_skips_retrieval(world):
+    scene, db, loc, pm = world
+    (T_true, img), = _queries(scene, db, 1, 0.05, 3.0, seed=2)
+    res = loc.localize(pm, img, CAM, prior=Prior(T_true, 0.1, 5.0),
+                       options={"use_sparse_init": False})
+    assert res.localized and res.details["hypotheses"][0] == "prior"
+    assert pose_errors(res.T_map_cam, T_true)[0] < 0.01
+
+
+def test_unrelated_image_is_not_localized(world):
+    _, _, loc, pm = world
+    rng = np.random.default_rng(0)
+    noise = rng.integers(0, 255, (CAM.height, CAM.width, 3), dtype=np.uint8)
+    for img in (noise, np.full_like(noise, 128)):
+        res = loc.localize(pm, img, CAM)
+        assert res.status == "not_localized" and res.T_map_cam is None, res.message
+        assert res.message
+
+
+def test_save_load_roundtrip(world, tmp_path):
+    scene, db, loc, pm = world
+    pm.save(tmp_path / "prep")
+    with pytest.raises(FileExistsError):
+        pm.save(tmp_path / "prep")
+    pm2 = PreparedMap.load(tmp_path / "prep")
+    assert pm2.names == pm.names and isinstance(pm2.ref_features[0], np.memmap)
+    (T_true, img), = _queries(scene, db, 1, 0.1, 5.0, seed=3)
+    a, b = loc.localize(pm, img, CAM), loc.localize(pm2, img, CAM)
+    assert a.localized and b.localized
+    assert a.T_map_cam.distance(b.T_map_cam)[0] < 1e-6
+    with pytest.raises(FileNotFoundError, match="prepared"):
+        PreparedMap.load(tmp_path)
+
+
+def test_input_and_config_errors(world):
+    _, _, loc, pm = world
+    with pytest.raises(ValueError, match="camera"):
+        loc.localize(pm, np.zeros((10, 10, 3), np.uint8), CAM)
+    with pytest.raises(ValueError, match="uint8"):
+        loc.localize(pm, np.zeros((CAM.height, CAM.width, 3), np.float32), CAM)
+    with pytest.raises(ValueError, match="valid"):
+        loc.localize(pm, np.zeros((CAM.height, CAM.width, 3), np.uint8), CAM, options={"nope": 1})
+    with pytest.raises(ValueError, match="fixed"):
+        loc.localize(pm, np.zeros((CAM.height, CAM.width, 3), np.uint8), CAM,
+                     options={"dense_features": "x"})
+    with pytest.raises(ValueError, match="unknown engine option"):
+        EngineConfig.from_dict({"lm_iterations": 3})
+    with pytest.raises(ValueError, match="loss"):
+        EngineConfig(loss="l3")
+    assert EngineConfig.from_dict({"max_points": 5}).max_points == 5
