@@ -43,10 +43,10 @@ class ScenarioSpec:
 
 
 SCENARIOS: dict[str, ScenarioSpec] = {
-    "office": ScenarioSpec(layouts.office_layout, 600, 300, False,
+    "office": ScenarioSpec(layouts.office_layout, 400, 300, False,
                            "six rooms around a corridor ring (79 m loop), doors, furniture"),
-    "small": ScenarioSpec(layouts.small_layout, 60, 40, False, "one furnished room (fast tests)"),
-    "office-changed": ScenarioSpec(layouts.office_layout, 600, 300, True,
+    "small": ScenarioSpec(layouts.small_layout, 50, 30, False, "one furnished room (fast tests)"),
+    "office-changed": ScenarioSpec(layouts.office_layout, 400, 300, True,
                                    "office; the robot runs under other lighting/exposure with objects moved"),
 }
 

@@ -29,6 +29,7 @@ from .textures import TextureSampler
 
 log = logging.getLogger(__name__)
 SHADOW_EPS = 2e-3
+LIGHT_RADIUS = 9.0      # m: lights reach no further (windowed inverse-square falloff)
 
 
 class Scene:
@@ -78,8 +79,8 @@ class Scene:
 
     def cast(self, origins: np.ndarray, dirs: np.ndarray) -> dict[str, np.ndarray]:
         """origins, dirs (N, 3) (dirs need not be unit) -> ``t`` (N,) float64 in units of the
-        direction length (inf: no hit), ``tri`` (N,) int64 (-1: no hit), ``bary`` (N, 2),
-        ``normal`` (N, 3) float64 unit geometric normals."""
+        direction length (inf: no hit), ``tri`` (N,) int64 (-1: no hit), ``bary`` (N, 2) float32,
+        ``normal`` (N, 3) float32 unit geometric normals."""
         import open3d as o3d
 
         o = np.asarray(origins, np.float32).reshape(-1, 3)
@@ -92,8 +93,8 @@ class Scene:
         tri = r["primitive_ids"].numpy().astype(np.int64)
         hit = np.isfinite(t)
         tri[~hit] = -1
-        return {"t": t, "tri": tri, "bary": r["primitive_uvs"].numpy().astype(np.float64),
-                "normal": r["primitive_normals"].numpy().astype(np.float64)}
+        return {"t": t, "tri": tri, "bary": r["primitive_uvs"].numpy(),
+                "normal": r["primitive_normals"].numpy()}
 
     def distance(self, points: np.ndarray) -> np.ndarray:
         """(N, 3) points -> (N,) float64 distance to the nearest surface."""
@@ -121,26 +122,36 @@ class Scene:
 
     def irradiance(self, points: np.ndarray, normals: np.ndarray, shadows: bool = True,
                    light_gain: np.ndarray | None = None) -> np.ndarray:
-        """Irradiance (N, 3) float64 at surface ``points`` (N, 3) with unit ``normals`` (N, 3)
-        facing the viewer: ambient + point lights (1 / (d^2 + 0.25) falloff, cosine law,
-        hard shadows by occlusion rays)."""
+        """Irradiance (N, 3) float32 at surface ``points`` (N, 3) with unit ``normals`` (N, 3)
+        facing the viewer: ambient + point lights (inverse-square falloff windowed to zero at
+        ``LIGHT_RADIUS``, cosine law, hard shadows by occlusion rays)."""
         import open3d as o3d
 
-        E = np.full((len(points), 3), self.ambient)
+        pts = np.asarray(points, np.float32)
+        nrm = np.asarray(normals, np.float32)
+        E = np.full((len(pts), 3), self.ambient, np.float32)
         gains = np.ones(len(self.light_pos)) if light_gain is None else np.asarray(light_gain, float)
-        for L, col, g in zip(self.light_pos, self.light_color, gains):
-            v = L - points
+        R2 = np.float32(LIGHT_RADIUS ** 2)
+        for L, col, g in zip(self.light_pos.astype(np.float32), self.light_color, gains):
+            if g <= 0:
+                continue
+            v = L[None] - pts
             d2 = np.einsum("ij,ij->i", v, v)
-            cos = np.einsum("ij,ij->i", v, normals) / np.sqrt(d2)
-            w = g * np.clip(cos, 0, None) / (d2 + 0.25)
+            near = np.nonzero(d2 < R2)[0]
+            if len(near) == 0:
+                continue
+            v, d2 = v[near], d2[near]
+            cos = np.einsum("ij,ij->i", v, nrm[near]) / np.sqrt(d2)
+            window = np.square(np.clip(1.0 - np.square(d2 / R2), 0.0, 1.0))
+            w = np.float32(g) * np.clip(cos, 0, None) * window / (d2 + np.float32(0.25))
             lit = w > 1e-3
-            if shadows and np.any(lit):
-                idx = np.nonzero(lit)[0]
-                o = points[idx] + normals[idx] * SHADOW_EPS
-                rays = np.ascontiguousarray(np.concatenate([o, L - o], 1), np.float32)
+            idx, w = near[lit], w[lit]
+            if shadows and len(idx):
+                o = pts[idx] + nrm[idx] * np.float32(SHADOW_EPS)
+                rays = np.ascontiguousarray(np.concatenate([o, L[None] - o], 1), np.float32)
                 occ = self.raycaster.test_occlusions(o3d.core.Tensor(rays), tnear=0.0, tfar=0.999).numpy()
-                w[idx[occ]] = 0.0
-            E += w[:, None] * col[None, :]
+                idx, w = idx[~occ], w[~occ]
+            E[idx] += w[:, None] * col[None, :].astype(np.float32)
         return E
 
     # ------------------------------------------------------------------ rendering
@@ -148,16 +159,26 @@ class Scene:
         key = (camera.model, camera.width, camera.height, camera.params.tobytes())
         if key not in self._rays:
             u, v = np.meshgrid(np.arange(camera.width), np.arange(camera.height))
-            self._rays = {key: camera.unproject(np.stack([u.ravel(), v.ravel()], -1).astype(np.float64))}
+            rays = camera.unproject(np.stack([u.ravel(), v.ravel()], -1).astype(np.float64))
+            self._rays = {key: np.ascontiguousarray(rays.T, np.float32)}       # (3, N)
         return self._rays[key]
+
+    def _world_dirs(self, camera: Camera, R_world_cam: np.ndarray) -> np.ndarray:
+        """(N, 3) float32 ray directions in the world frame, camera-frame z = 1 (no BLAS:
+        three fused multiply-adds are faster and thread-free)."""
+        r = self._camera_rays(camera)
+        R = R_world_cam.astype(np.float32)
+        out = np.empty((r.shape[1], 3), np.float32)
+        for i in range(3):
+            out[:, i] = R[i, 0] * r[0] + R[i, 1] * r[1] + R[i, 2] * r[2]
+        return out
 
     def render_linear(self, camera: Camera, T_world_cam: Pose, shadows: bool = True,
                       light_gain: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """-> radiance (H, W, 3) float32 (linear, ~[0, 1]) and depth (H, W) float32 metres."""
         if not isinstance(camera, Camera) or not isinstance(T_world_cam, Pose):
             raise TypeError("render needs a Camera and a Pose T_world_cam")
-        rays_cam = self._camera_rays(camera)                       # (N, 3), z = 1
-        dirs = rays_cam @ T_world_cam.R.T
+        dirs = self._world_dirs(camera, T_world_cam.R)             # camera z = 1
         hit = self.cast(T_world_cam.t[None], dirs)
         ok = hit["tri"] >= 0
         H, W = camera.height, camera.width
@@ -167,14 +188,14 @@ class Scene:
         if np.any(ok):
             idx = np.nonzero(ok)[0]
             d = dirs[idx]
-            dn = np.linalg.norm(d, axis=1)
-            n = hit["normal"][idx]
+            t = hit["t"][idx].astype(np.float32)
+            dn = np.sqrt(np.einsum("ij,ij->i", d, d))
+            n = hit["normal"][idx].astype(np.float32)
             cosv = np.einsum("ij,ij->i", n, d) / dn
-            n = np.where(cosv[:, None] > 0, -n, n)                 # two-sided: face the viewer
-            dist = hit["t"][idx] * dn
-            pts = T_world_cam.t[None] + d * hit["t"][idx, None]
+            n[cosv > 0] *= -1                                      # two-sided: face the viewer
+            pts = T_world_cam.t[None].astype(np.float32) + d * t[:, None]
             f = 0.5 * (camera.fx + camera.fy)
-            footprint = dist / f / np.maximum(np.abs(cosv), 0.2)    # metres per pixel on the surface
+            footprint = t * dn / np.float32(f) / np.maximum(np.abs(cosv), 0.2)  # m per pixel
             alb = self.albedo(hit["tri"][idx], hit["bary"][idx], footprint)
             rad[idx] = alb * self.irradiance(pts, n, shadows, light_gain)
         return rad.reshape(H, W, 3), depth.reshape(H, W)
@@ -187,8 +208,7 @@ class Scene:
 
     def render_depth(self, camera: Camera, T_world_cam: Pose) -> np.ndarray:
         """-> depth (H, W) float32: z in the camera frame, metres, 0 where no hit."""
-        rays_cam = self._camera_rays(camera)
-        hit = self.cast(T_world_cam.t[None], rays_cam @ T_world_cam.R.T)
+        hit = self.cast(T_world_cam.t[None], self._world_dirs(camera, T_world_cam.R))
         t = np.where(hit["tri"] >= 0, hit["t"], 0.0)
         return t.astype(np.float32).reshape(camera.height, camera.width)
 

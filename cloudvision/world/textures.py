@@ -106,35 +106,43 @@ class TextureSampler:
             self.levels.append(np.stack([cv2.resize(t, (t.shape[1] // 2, t.shape[0] // 2),
                                                     interpolation=cv2.INTER_AREA) for t in prev]))
 
-    def _bilinear(self, level: int, tile: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
-        tex = self.levels[level]
-        s = tex.shape[1]
-        flat = tex.reshape(-1, 3)
-        x, y = u * s - 0.5, v * s - 0.5
+        # all levels in one flat buffer: level l of tile k starts at offset[l] + k * s_l^2
+        self._sizes = np.array([lv.shape[1] for lv in self.levels], np.int64)
+        counts = np.array([lv.shape[1] * lv.shape[2] * lv.shape[0] for lv in self.levels], np.int64)
+        self._offsets = np.concatenate([[0], np.cumsum(counts)[:-1]])
+        self._flat = np.concatenate([lv.reshape(-1, 3) for lv in self.levels])
+
+    def _bilinear(self, level: np.ndarray, tile: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Bilinear lookup with wrap-around at per-sample mip ``level`` (N,) int64."""
+        s = self._sizes[level]
+        sf = s.astype(np.float32)
+        x, y = u * sf - 0.5, v * sf - 0.5
         x0, y0 = np.floor(x), np.floor(y)
         fx, fy = (x - x0)[:, None], (y - y0)[:, None]
-        x0, y0 = x0.astype(np.int64) % s, y0.astype(np.int64) % s
-        x1, y1 = (x0 + 1) % s, (y0 + 1) % s
-        base = tile.astype(np.int64) * (s * s)
-        c00, c01 = flat[base + y0 * s + x0], flat[base + y0 * s + x1]
-        c10, c11 = flat[base + y1 * s + x0], flat[base + y1 * s + x1]
-        return (c00 * (1 - fx) + c01 * fx) * (1 - fy) + (c10 * (1 - fx) + c11 * fx) * fy
+        x0, y0 = np.mod(x0.astype(np.int64), s), np.mod(y0.astype(np.int64), s)
+        x1, y1 = x0 + 1, y0 + 1
+        x1[x1 == s] = 0
+        y1[y1 == s] = 0
+        base = self._offsets[level] + tile.astype(np.int64) * s * s
+        r0, r1 = base + y0 * s, base + y1 * s
+        flat = self._flat
+        top = flat[r0 + x0] * (1 - fx) + flat[r0 + x1] * fx
+        bot = flat[r1 + x0] * (1 - fx) + flat[r1 + x1] * fx
+        return top * (1 - fy) + bot * fy
 
     def sample(self, tile: np.ndarray, u: np.ndarray, v: np.ndarray, texels: np.ndarray | None = None) -> np.ndarray:
         """tile (N,) int, u, v (N,) float in tile units (1.0 = one repeat), texels (N,) the
         pixel footprint in level-0 texels (None: level 0) -> (N, 3) float32 linear albedo."""
-        u = np.asarray(u, np.float64)
-        v = np.asarray(v, np.float64)
+        tile = np.asarray(tile, np.int64)
+        # wrap first so float32 keeps sub-texel precision far from the origin
+        u = np.mod(np.asarray(u, np.float64), 1.0).astype(np.float32)
+        v = np.mod(np.asarray(v, np.float64), 1.0).astype(np.float32)
         if texels is None:
-            return self._bilinear(0, tile, u, v).astype(np.float32)
-        lod = np.clip(np.log2(np.maximum(texels, 1e-6)), 0.0, len(self.levels) - 1.0)
-        lo = np.floor(lod).astype(np.int64)
-        out = np.empty((len(u), 3), np.float64)
-        for lv in np.unique(lo):
-            m = lo == lv
-            a = (lod[m] - lv)[:, None]
-            c = self._bilinear(int(lv), tile[m], u[m], v[m])
-            if lv + 1 < len(self.levels):
-                c = c * (1 - a) + self._bilinear(int(lv) + 1, tile[m], u[m], v[m]) * a
-            out[m] = c
-        return out.astype(np.float32)
+            return self._bilinear(np.zeros(len(u), np.int64), tile, u, v).astype(np.float32)
+        top = len(self.levels) - 1
+        lod = np.clip(np.log2(np.maximum(np.asarray(texels, np.float32), 1e-6)), 0.0, float(top))
+        lo = np.minimum(lod.astype(np.int64), top)
+        a = (lod - lo)[:, None].astype(np.float32)
+        c = self._bilinear(lo, tile, u, v)
+        c = c * (1 - a) + self._bilinear(np.minimum(lo + 1, top), tile, u, v) * a
+        return c.astype(np.float32)
