@@ -72,7 +72,11 @@ def cmd_build(args: argparse.Namespace) -> int:
     from cloudvision.mapstore.format import MapFormatError, write_map
     from cloudvision.mapstore.readers import RecordingError, read_recording
 
+    from pathlib import Path
+
     t0 = time.perf_counter()
+    if Path(args.out).exists() and not args.overwrite:
+        raise CommandError(f"{args.out} already exists (use --overwrite to replace it)")
     opt = BuildOptions(
         frames=args.frames, every=args.every, min_dist=args.min_dist, min_angle=args.min_angle,
         db_list=args.db_list, voxel=args.voxel, raw=args.raw, poses=args.poses,
@@ -93,7 +97,7 @@ def cmd_build(args: argparse.Namespace) -> int:
             print(f"calibration refinement: reprojection error {report['rmse_before_px']:.3f} px "
                   f"-> {report['rmse_after_px']:.3f} px", file=sys.stderr)
         out = write_map(m, args.out, overwrite=args.overwrite)
-    except (RecordingError, MapFormatError, FileNotFoundError, ValueError) as exc:
+    except (RecordingError, MapFormatError, OSError, ValueError) as exc:
         raise CommandError(str(exc)) from None
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     s = opt.stats

@@ -2,12 +2,16 @@
 
 A point is seen by an image when it is in front of the camera within ``max_range``, projects
 inside the image, and is not occluded. Occlusion is tested against a z-buffer at reduced
-resolution (``scale``, e.g. 1/4): every point is splatted into the buffer over a
-(2 * ``splat`` + 1)^2 neighbourhood of low-resolution pixels (a min-filter of the per-pixel
-minimum, which is the same thing and cheaper), so that the gaps between sparse map points
-cannot let hidden points show through; a point is visible when its depth is within
+resolution (``scale``, e.g. 1/4): every point is splatted into the buffer over a square of
+(2 r + 1)^2 low-resolution pixels, so that the gaps between map points cannot let hidden points
+show through. The splat is as large as the point spacing seen at the point's depth,
+``r = round(f * scale * spacing / (2 z))`` (at least ``splat``, at most ``max_splat``): near
+points get a wide splat, far points none. A fixed splat would be wrong at grazing angles
+(a floor seen from 1.4 m changes depth by ~0.3 m per low-resolution pixel at 5 m, so a
+neighbour's splat hides the floor itself). A point is visible when its depth is within
 ``abs_tol + rel_tol * depth`` of the buffer's depth at its pixel.
-Vectorised numpy: one ``np.minimum.at`` and one min-filter per image.
+Vectorised numpy: per splat size one ``np.minimum.at`` and one min-filter (a min-filter of the
+per-pixel minimum is the same as splatting every point, and cheaper).
 """
 from __future__ import annotations
 
@@ -40,8 +44,8 @@ def _min_filter(buf: np.ndarray, r: int) -> np.ndarray:
 
 def visible_points(
     points: np.ndarray, camera: Camera, T_map_cam: Pose, max_range: float = np.inf,
-    min_depth: float = 0.05, scale: float = 0.25, splat: int = 1, rel_tol: float = 0.02,
-    abs_tol: float = 0.05,
+    min_depth: float = 0.05, scale: float = 0.5, splat: int = 0, rel_tol: float = 0.05,
+    abs_tol: float = 0.05, spacing: float | None = 0.05, max_splat: int = 6,
 ) -> np.ndarray:
     """Ids (K,) int32, sorted, of the points (N, 3) float32 (map frame) visible in one image."""
     p = np.asarray(points)
@@ -72,9 +76,19 @@ def visible_points(
     iu = np.clip(((u + 0.5) * scale).astype(np.int64), 0, w - 1)
     iv = np.clip(((v + 0.5) * scale).astype(np.int64), 0, h - 1)
     idx = iv * w + iu
-    buf = np.full(w * h, np.inf, np.float32)
-    np.minimum.at(buf, idx, zc.astype(np.float32))
-    buf = _min_filter(buf.reshape(h, w), splat).reshape(-1)
+    zc = zc.astype(np.float32)
+    if spacing:
+        f_low = 0.5 * (camera.fx + camera.fy) * scale
+        r = np.clip(np.rint(f_low * spacing / (2.0 * zc)), splat, max_splat).astype(np.int64)
+    else:
+        r = np.full(len(zc), splat, np.int64)
+    buf = np.full((h, w), np.inf, np.float32)
+    for radius in np.unique(r):
+        sel = r == radius
+        b = np.full(w * h, np.inf, np.float32)
+        np.minimum.at(b, idx[sel], zc[sel])
+        buf = np.minimum(buf, _min_filter(b.reshape(h, w), int(radius)))
+    buf = buf.reshape(-1)
     vis = zc <= buf[idx] + abs_tol + rel_tol * zc
     return np.sort(cand[vis]).astype(np.int32)
 

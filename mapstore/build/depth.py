@@ -21,7 +21,7 @@ def flying_pixel_mask(depth: np.ndarray, rel_threshold: float = 0.02, radius: in
         raise ValueError(f"depth must be (H, W), got {d.shape}")
     valid = d > 0
     keep = valid.copy()
-    pad = np.pad(d, radius, mode="constant", constant_values=0)
+    pad = np.pad(d, radius, mode="edge")  # the image border is not an edge
     H, W = d.shape
     tol = rel_threshold * d
     for dy in range(-radius, radius + 1):

@@ -48,9 +48,9 @@ class BuildOptions:
     depth_stride: int = 1                # back-project every N-th depth pixel per direction
     tsdf: bool = False                   # fuse depth with ScalableTSDFVolume instead
     covis_max_range: float | None = None  # None: max_range, else 100 m (LiDAR) / 10 m (depth)
-    covis_scale: float = 0.25
-    covis_splat: int = 1
-    covis_rel_tol: float = 0.02
+    covis_scale: float = 0.5
+    covis_splat: int = 0                 # minimum splat radius (low-res pixels)
+    covis_rel_tol: float = 0.05
     covis_abs_tol: float = 0.05
     progress: bool = False
     stats: dict = field(default_factory=dict, repr=False)  # filled in: timings, counts
@@ -213,7 +213,7 @@ def build_map(recording: Recording, options: BuildOptions | None = None):
     indptr, indices = covisibility(
         points, [im.camera for im in images], [im.T_map_cam for im in images],
         progress=opt.progress, max_range=cmax, scale=opt.covis_scale, splat=opt.covis_splat,
-        rel_tol=opt.covis_rel_tol, abs_tol=opt.covis_abs_tol,
+        rel_tol=opt.covis_rel_tol, abs_tol=opt.covis_abs_tol, spacing=voxel or 0.05,
     )
     timings["covis_s"] = time.perf_counter() - t2
     timings["total_s"] = time.perf_counter() - t0

@@ -21,9 +21,15 @@ log = logging.getLogger(__name__)
 
 def kiss_icp_poses(
     recording: Recording, max_range: float | None = None, min_range: float = 0.0,
-    voxel_size: float | None = None, progress: bool = False,
+    voxel_size: float | None = None, initial_threshold: float | None = None,
+    progress: bool = False,
 ) -> list[Pose]:
-    """-> T_world_lidar (one per frame) estimated by kiss-icp from the frames' scans."""
+    """-> T_world_lidar (one per frame) estimated by kiss-icp from the frames' scans.
+
+    Defaults follow kiss-icp (voxel = max range / 100, max range = the first scan's 99.5th
+    range percentile when not given) except the initial correspondence threshold, which is
+    scaled to the scene: kiss-icp's 2 m suits cars; ``max_range / 20`` (0.3 m in a room with
+    6 m range) keeps the first registrations from being pulled toward zero motion."""
     try:
         from kiss_icp.config import load_config
         from kiss_icp.kiss_icp import KissICP
@@ -41,6 +47,8 @@ def kiss_icp_poses(
         config.mapping.voxel_size = float(voxel_size)
     else:
         config.mapping.voxel_size = config.data.max_range / 100.0
+    config.adaptive_threshold.initial_threshold = float(
+        initial_threshold or min(2.0, config.data.max_range / 20.0))
     config.registration.max_num_threads = 1
     odo = KissICP(config)
     frames = recording.frames

@@ -16,7 +16,8 @@ T_CAM_LIDAR = Pose(R_CAM_LIDAR, [0.05, -0.10, 0.02])
 
 
 class Room:
-    """Walls of a 12 x 8 x 3 m room, a 1.5 m box and a pillar."""
+    """Walls of a 12 x 8 x 3 m room, a 1.5 m box, a pillar and ten smaller boxes along the
+    long walls (some floating: shelves), clear of the trajectory."""
 
     def __init__(self) -> None:
         import open3d as o3d
@@ -31,6 +32,14 @@ class Room:
         pillar = o3d.geometry.TriangleMesh.create_box(0.4, 0.4, 3)
         pillar.translate((-2.0, -2.5, 0))
         meshes.append(pillar)
+        rng = np.random.default_rng(3)  # furniture: structure for LiDAR odometry
+        for _ in range(10):
+            sx, sy, sz = rng.uniform(0.3, 1.0, 3)
+            b = o3d.geometry.TriangleMesh.create_box(sx, sy, sz)
+            b.rotate(o3d.geometry.get_rotation_matrix_from_xyz((0, 0, rng.uniform(0, 1.5))), (0, 0, 0))
+            x, y = rng.uniform(-5.5, 5.0), rng.choice([rng.uniform(-3.8, -2.2), rng.uniform(2.2, 3.5)])
+            b.translate((x, y, rng.uniform(0, 1.5)))
+            meshes.append(b)
         mesh = meshes[0]
         for m in meshes[1:]:
             mesh += m
@@ -59,10 +68,15 @@ class Room:
         z = np.where(np.isfinite(t), t / n[:, 0], 0.0)
         return z.reshape(camera.height, camera.width).astype(np.float32)
 
-    def scan(self, T_world_lidar: Pose, beams: int = 16, azimuths: int = 360) -> np.ndarray:
-        """A spinning-LiDAR scan -> (N, 3) float32 in the LiDAR frame."""
+    def scan(self, T_world_lidar: Pose, beams: int = 32, azimuths: int = 360,
+             seed: int | None = None) -> np.ndarray:
+        """A spinning-LiDAR scan -> (N, 3) float32 in the LiDAR frame. With ``seed``, the
+        firing azimuths are jittered per scan (like a real sensor, which does not fire at the
+        same angles every turn: exact repeats make point-to-point ICP stick)."""
+        rng = np.random.default_rng(seed)
         el = np.radians(np.linspace(-25, 25, beams))
-        az = np.radians(np.arange(azimuths) * 360.0 / azimuths)
+        jitter = rng.uniform(0, 1, (azimuths, 1)) if seed is not None else 0.0
+        az = np.radians((np.arange(azimuths)[:, None] + jitter) * 360.0 / azimuths).ravel()
         E, A = np.meshgrid(el, az)
         d = np.stack([np.cos(E) * np.cos(A), np.cos(E) * np.sin(A), np.sin(E)], -1).reshape(-1, 3)
         t = self.cast(T_world_lidar.t, d @ T_world_lidar.R.T)
@@ -70,13 +84,14 @@ class Room:
         return (d[ok] * t[ok, None]).astype(np.float32)
 
 
-def trajectory(n: int) -> list[Pose]:
-    """Camera poses (T_world_cam) moving along x at 1.4 m height and turning slowly."""
+def trajectory(n: int, step: float = 0.5) -> list[Pose]:
+    """Camera poses (T_world_cam) moving ``step`` m per frame along x at 1.4 m height and
+    turning 0.16 rad per metre."""
     out = []
     for i in range(n):
-        yaw = 0.08 * i
+        yaw = 0.16 * step * i
         R_world_lidar = so3_exp(np.array([0, 0, yaw]))
-        T_world_lidar = Pose(R_world_lidar, [-3.0 + 0.5 * i, -0.5 + 0.1 * i, 1.4])
+        T_world_lidar = Pose(R_world_lidar, [-3.0 + step * i, -0.5 + 0.2 * step * i, 1.4])
         out.append(T_world_lidar @ T_CAM_LIDAR.inverse())
     return out
 
@@ -88,12 +103,13 @@ def texture_png(seed: int, camera: Camera = CAM) -> bytes:
     return cv2.imencode(".png", img)[1].tobytes()
 
 
-def write_kitti(root: Path, room: Room, n: int = 6, baseline: float = 0.0) -> list[Pose]:
+def write_kitti(root: Path, room: Room, n: int = 6, baseline: float = 0.0,
+                step: float = 0.5) -> list[Pose]:
     """KITTI layout. Poses are of camera 0; image_2 sits ``baseline`` m to the right of it
     (P2 = K [I | -K b e_x]), like KITTI's colour camera. -> true T_world_cam2."""
     for d in ("velodyne", "image_2"):
         (root / d).mkdir(parents=True, exist_ok=True)
-    T_wc2 = trajectory(n)
+    T_wc2 = trajectory(n, step)
     T_cam2_cam0 = Pose(np.eye(3), [-baseline, 0, 0])
     T_cam0_lidar = T_cam2_cam0.inverse() @ T_CAM_LIDAR
     K = CAM.K
@@ -107,7 +123,7 @@ def write_kitti(root: Path, room: Room, n: int = 6, baseline: float = 0.0) -> li
     for i, T in enumerate(T_wc2):
         T_w_c0 = T @ T_cam2_cam0
         lines.append(" ".join(f"{x:.12e}" for x in T_w_c0.matrix()[:3].ravel()))
-        pts = room.scan(T @ T_CAM_LIDAR)
+        pts = room.scan(T @ T_CAM_LIDAR, seed=i)
         np.hstack([pts, np.ones((len(pts), 1), np.float32)]).astype(np.float32).tofile(
             root / "velodyne" / f"{i:06d}.bin")
         (root / "image_2" / f"{i:06d}.png").write_bytes(texture_png(i))
