@@ -129,13 +129,18 @@ def markdown_table(rows: Sequence[RowResult]) -> str:
             _num(s["median_r_deg"], 3),
             _num(100 * s["recall"]["5cm_2deg"], 1),
             _num(100 * s["recall"]["5cm_5deg"], 1),
-            "-" if s["map_points_M"] is None else _num(s["map_points_M"], 3),
+            "-" if s["map_points_M"] is None else _millions(s["map_points_M"]),
             "-" if s["retrieval_recall1"] is None else _num(100 * s["retrieval_recall1"], 1),
             _num(s["p50_latency_ms"], 1),
             f"{s['failed']}/{s['n']}",
         ]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def _millions(x: float) -> str:
+    """3 decimals, or 3 significant digits for maps under 10 000 points."""
+    return f"{x:.3f}" if x >= 0.01 or x == 0 else f"{x:.3g}"
 
 
 def _num(x: float, digits: int) -> str:
@@ -184,8 +189,8 @@ def plot_cdf(rows: Sequence[RowResult], path: str | Path) -> Path:
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
-    grid_t = np.logspace(-1, 2.5, 400)  # cm
-    grid_r = np.logspace(-2, 1.5, 400)  # deg
+    grid_t = np.logspace(-2, 2.5, 500)  # cm
+    grid_r = np.logspace(-3, 1.5, 500)  # deg
     for row in rows:
         errs = np.array([r.errors for r in row.records], dtype=np.float64).reshape(-1, 2)
         n = max(len(errs), 1)

@@ -58,6 +58,8 @@ def test_markdown_json_and_plot(tmp_path):
     assert len(lines) == 4 and lines[0].startswith("| Method")
     assert "| ours (LiDAR map) | 0.50 | 0.065 | 100.0 | 100.0 | 0.720 | 100.0 |" in lines[2]
     assert "| retrieval only | inf |" in lines[3] and lines[3].endswith("| 1/2 |")
+    tiny = RowResult("sfm", "sfm", [_rec("a", 0.01, 0.1)], 148)
+    assert "| 0.000148 |" in markdown_table([tiny])
     paths = write_outputs(rows, tmp_path, {"world": "x"})
     data = json.loads(paths["json"].read_text())  # strict JSON: no NaN / Infinity
     assert data["rows"][1]["queries"][1]["status"] == "failed"
