@@ -253,8 +253,8 @@ def _robot_run(out: Path, scene: Scene, map_scene: Scene, path: LoopPath, cam: C
         xy, head, _ = path.at(s)
         left = np.stack([-np.sin(head), np.cos(head)], -1)
         xy = xy + left * lateral[:, None]
-        yaw = head + head_off + np.deg2rad(35.0) * np.tanh(smooth_signal(rng, t, 1.2, 3.0))
-        pitch = np.deg2rad(5.0 + smooth_signal(rng, t, 12.0, 3.0))
+        yaw = head + head_off + np.deg2rad(35.0) * np.tanh(smooth_signal(rng, t, 1.2, 2.0))
+        pitch = np.deg2rad(5.0 + smooth_signal(rng, t, 12.0, 1.5))
         roll = np.deg2rad(smooth_signal(rng, t, 4.0, 2.0))
         zc = HANDHELD_HEIGHT + 0.025 * np.sin(2 * np.pi * 1.8 * t) + smooth_signal(rng, t, 0.05, 4.0)
         from .sensors import R_BASE_OPTICAL

@@ -200,7 +200,7 @@ def _ellipse(cx, cy, a, b, n) -> np.ndarray:
 
 
 def office_layout(rng: np.random.Generator) -> Layout:
-    """A 28 m x 18 m floor: a corridor ring (3.2 m wide, centre loop 79 m) around six rooms
+    """A 28 m x 18 m floor: a corridor ring (3.05 m wide, centre loop ~78 m) around six rooms
     (two rows of three), each opening onto the corridor by a door; furniture in the rooms and
     along the corridor walls; pictures along the corridor; ceiling lights."""
     W, D, H, cw = 28.0, 18.0, 2.8, 3.2
@@ -240,16 +240,18 @@ def office_layout(rng: np.random.Generator) -> Layout:
     boxes += wall_y(by0, by1, bx0 - t, H, "wall", name="in-w")
     boxes += wall_y(by0, by1, bx1 + t, H, "wall", name="in-e")
     # corridor: pictures, furniture against the walls, lights
-    loop = np.array([[cw / 2, cw / 2], [W - cw / 2, cw / 2], [W - cw / 2, D - cw / 2], [cw / 2, D - cw / 2]])
+    corners = np.array([[cw / 2, cw / 2], [W - cw / 2, cw / 2], [W - cw / 2, D - cw / 2], [cw / 2, D - cw / 2]])
+    # distance from the corridor centre line to the wall surface: inner side (+1), outer (-1)
+    half = {1: cw / 2 - WALL_T, -1: cw / 2}
     for i in range(4):
-        p, q = loop[i], loop[(i + 1) % 4]
+        p, q = corners[i], corners[(i + 1) % 4]
         d = (q - p) / np.linalg.norm(q - p)
         n_in = np.array([-d[1], d[0]])            # towards the inner block (loop is ccw)
         L = float(np.linalg.norm(q - p))
         for s in np.arange(2.5, L - 1.0, 4.0):
             side = 1 if int(s / 4.0) % 2 == 0 else -1
             c = p + d * (s + rng.uniform(-0.6, 0.6))
-            wall_pt = c + side * n_in * (cw / 2)
+            wall_pt = c + side * n_in * half[side]
             ang = float(np.rad2deg(np.arctan2(-side * n_in[1], -side * n_in[0])))
             boxes.append(poster_on_wall(tuple(wall_pt), ang, float(rng.uniform(1.3, 1.6)),
                                         float(rng.uniform(0.7, 1.4)), float(rng.uniform(0.6, 1.0)),
@@ -258,7 +260,7 @@ def office_layout(rng: np.random.Generator) -> Layout:
             side = -1 if int(s / 5.5) % 2 == 0 else 1
             c = p + d * (s + rng.uniform(-1.0, 1.0))
             depth = float(rng.uniform(0.3, 0.42))
-            pos = c + side * n_in * (cw / 2 - depth / 2 - 0.02)
+            pos = c + side * n_in * (half[side] - depth / 2 - 0.02)
             if rng.random() < 0.35:
                 cyls.append(Cylinder((float(pos[0]), float(pos[1])), 0.0, float(rng.uniform(0.5, 1.1)),
                                      depth / 2, "furniture", name=f"corr-bin{i}-{int(s)}", movable=True))
@@ -271,6 +273,8 @@ def office_layout(rng: np.random.Generator) -> Layout:
         for s in np.arange(2.0, L, 5.0):
             c = p + d * s
             lights.append(Light((float(c[0]), float(c[1]), 2.6), 1.6, (1.0, 0.97, 0.9)))
+    # the runs start in the middle of the south corridor, heading east (counter-clockwise)
+    loop = np.vstack([[(W / 2, cw / 2)], corners[1:], corners[:1]])
     return Layout("office", boxes, cyls, lights, loop, 1.0, (0.0, 0.0, W, D), H,
                   notes={"corridor_width_m": cw})
 

@@ -29,7 +29,7 @@ from .textures import TextureSampler
 
 log = logging.getLogger(__name__)
 SHADOW_EPS = 2e-3
-LIGHT_RADIUS = 9.0      # m: lights reach no further (windowed inverse-square falloff)
+LIGHT_RADIUS = 7.5      # m: lights reach no further (windowed inverse-square falloff)
 
 
 class Scene:

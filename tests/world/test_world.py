@@ -200,3 +200,30 @@ def test_errors(tmp_path):
     assert (tmp_path / "full" / "keep.txt").read_text() == "mine"
     with pytest.raises(FileNotFoundError):
         load_scene(tmp_path / "full")
+
+
+def test_office_changed_moves_objects_and_light(tmp_path):
+    w = generate_world("office-changed", tmp_path / "oc", seed=1, scout_frames=3, robot_frames=2,
+                       image_scale=0.1)
+    meta = json.loads((w / "world.json").read_text())
+    assert meta["site"]["loop_length_m"] >= 60
+    assert meta["robot"]["scene"] == "scene_robot" and len(meta["robot"]["moved_objects"]) >= 3
+    assert meta["robot"]["camera_effects"]["exposure"] != 1.0
+    a, b = load_scene(w, "scout"), load_scene(w, "robot")
+    assert a.triangles.shape == b.triangles.shape
+    moved = np.any(np.abs(a.vertices - b.vertices) > 0.1, axis=1).reshape(-1, 3).any(1)
+    names = {b.object_names[i] for i in np.unique(b.tri_object[moved])}
+    assert names == set(meta["robot"]["moved_objects"])
+    assert not np.allclose(a.light_color, b.light_color)
+
+
+def test_handheld_and_heading_offset(tmp_path):
+    w = generate_world("small", tmp_path / "hh", seed=2, scout_frames=3, robot_frames=60,
+                       image_scale=0.1, handheld=True, heading_offset_deg=30)
+    rows = [r.split() for r in (w / "robot" / "poses.txt").read_text().splitlines()]
+    T = [Pose.from_quat_xyzw(np.array(r[4:8], float), np.array(r[1:4], float)) for r in rows]
+    z = np.array([p.t[2] for p in T])
+    assert np.all((z > 1.1) & (z < 1.6))
+    # the optical axis swings up and down (pitch), not just along the floor
+    pitch = np.rad2deg(np.arcsin(-np.array([p.R[2, 2] for p in T])))
+    assert pitch.max() - pitch.min() > 8
