@@ -82,22 +82,25 @@ start() {
   if [ "$(id -u)" -eq 0 ]; then
     PG_USER=postgres  # initdb refuses root; the Debian package creates this user
     id "$PG_USER" >/dev/null 2>&1 || useradd --system --no-create-home "$PG_USER"
-    chmod 755 "$DIR"
   fi
-  local pgdata="$DIR/pgdata" pgport s3port password
+  # the cluster lives in its own folder owned by the cluster's user (DIR may sit below a
+  # folder that user cannot enter, e.g. pytest's private temp folders)
+  local pgroot pgdata pgport s3port password
+  pgroot=$(mktemp -d "${TMPDIR:-/tmp}/cloudvision-pg.XXXXXX")
+  echo "$pgroot" > "$DIR/pgroot"
+  pgdata="$pgroot/data"
   pgport=$(free_port)
   s3port=$(free_port)
   password=$("$PY" -c 'import secrets; print(secrets.token_hex(12))')
-  mkdir -p "$pgdata" "$DIR/run"
-  [ "$(id -u)" -eq 0 ] && chown "$PG_USER" "$pgdata" "$DIR/run"
-  printf '%s\n' "$password" > "$DIR/pwfile"
-  [ "$(id -u)" -eq 0 ] && chown "$PG_USER" "$DIR/pwfile"
-  as_pg "$bin/initdb" -D "$pgdata" -U cloudvision --pwfile="$DIR/pwfile" -A scram-sha-256 \
+  mkdir -p "$pgdata" "$pgroot/run"
+  printf '%s\n' "$password" > "$pgroot/pwfile"
+  [ "$(id -u)" -eq 0 ] && chown -R "$PG_USER" "$pgroot"
+  as_pg "$bin/initdb" -D "$pgdata" -U cloudvision --pwfile="$pgroot/pwfile" -A scram-sha-256 \
     -E UTF8 --no-locale >"$DIR/initdb.log" 2>&1 || { cat "$DIR/initdb.log" >&2; exit 1; }
-  rm -f "$DIR/pwfile"
-  as_pg "$bin/pg_ctl" -D "$pgdata" -l "$DIR/run/postgres.log" -w -t 30 \
-    -o "-c listen_addresses=127.0.0.1 -p $pgport -k $DIR/run -c fsync=off -c max_connections=200" \
-    start >/dev/null || { cat "$DIR/run/postgres.log" >&2; exit 1; }
+  rm -f "$pgroot/pwfile"
+  as_pg "$bin/pg_ctl" -D "$pgdata" -l "$pgroot/run/postgres.log" -w -t 30 \
+    -o "-c listen_addresses=127.0.0.1 -p $pgport -k $pgroot/run -c fsync=off -c max_connections=300" \
+    start >/dev/null || { cat "$pgroot/run/postgres.log" >&2; exit 1; }
   PGPASSWORD=$password "$bin/psql" -h 127.0.0.1 -p "$pgport" -U cloudvision -d postgres -qAt \
     -c "CREATE DATABASE cloudvision" >/dev/null
 
@@ -123,10 +126,13 @@ EOF
 stop() {
   [ -d "$DIR" ] || return 0
   local bin
-  if [ -d "$DIR/pgdata" ] && bin=$(pg_bin); then
-    PG_USER=$(stat -c %U "$DIR/pgdata")
-    as_pg "$bin/pg_ctl" -D "$DIR/pgdata" -m fast -w -t 20 stop >/dev/null 2>&1 || true
+  local pgroot=""
+  [ -f "$DIR/pgroot" ] && pgroot=$(cat "$DIR/pgroot")
+  if [ -n "$pgroot" ] && [ -d "$pgroot/data" ] && bin=$(pg_bin); then
+    PG_USER=$(stat -c %U "$pgroot/data")
+    as_pg "$bin/pg_ctl" -D "$pgroot/data" -m fast -w -t 20 stop >/dev/null 2>&1 || true
   fi
+  case "$pgroot" in */cloudvision-pg.*) rm -rf "$pgroot" ;; esac
   if [ -f "$DIR/moto.pid" ]; then
     local pid
     pid=$(cat "$DIR/moto.pid")
