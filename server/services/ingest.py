@@ -135,7 +135,14 @@ class IngestService:
 
         prepared = self.engine.prepare_map(map_data, progress=progress)
         self._progress(job, 0.9, "saving prepared map", force=True)
-        prepared.save(staging / PREPARED_SUBDIR)  # creates the folder (atomically)
+        target = staging / PREPARED_SUBDIR
+        try:
+            prepared.save(target)  # PreparedMap.save creates the folder (atomically)
+        except FileNotFoundError:
+            if target.exists():
+                raise
+            target.mkdir()  # an engine whose save() writes into an existing folder
+            prepared.save(target)
         points = np.asarray(map_data.points)
         has_points = points.ndim == 2 and len(points) > 0
         return MapSummary(
