@@ -35,8 +35,8 @@ def register(cli) -> None:
     p.add_argument("--db-step", type=int, default=10, help="7-Scenes: database = every N-th frame")
     p.add_argument("--maps-dir", type=Path, default=None, help="where built maps go (default OUT/maps)")
     p.add_argument("--rebuild", action="store_true", help="rebuild maps even if --maps-dir has them")
-    p.add_argument("--retriever", default="auto", choices=("auto", "onnx", "thumbnail"),
-                   help="global descriptor of the retrieval and SIFT rows")
+    p.add_argument("--retriever", default="auto", choices=("auto", "engine", "onnx", "thumbnail"),
+                   help="global descriptor of the retrieval and SIFT rows (auto: the engine's)")
     p.add_argument("--engine-option", action="append", default=[], metavar="KEY=VALUE",
                    help="EngineConfig override (value parsed as JSON when it can be); repeatable")
     p.add_argument("--build-option", action="append", default=[], metavar="KEY=VALUE",

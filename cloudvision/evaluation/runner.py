@@ -31,7 +31,7 @@ ROWS: dict[str, str] = {
 
 @dataclass
 class EvalOptions:
-    retriever: str = "auto"  # "auto" | "onnx" | "thumbnail" (retrieval and SIFT rows)
+    retriever: str = "auto"  # "auto" | "engine" | "onnx" | "thumbnail" (retrieval and SIFT rows)
     engine_options: dict = field(default_factory=dict)  # EngineConfig overrides
     sift: dict = field(default_factory=dict)  # SiftPnPConfig overrides
     sfm: dict = field(default_factory=dict)  # SfmConfig overrides
@@ -87,7 +87,7 @@ def build_row(key: str, maps: dict, options: EvalOptions, cache: dict):
     if key in ("retrieval", "sift") and "retriever" not in cache:
         from .baselines.retrieval import make_retriever
 
-        cache["retriever"] = make_retriever(options.retriever).fit(cache["images"])
+        cache["retriever"] = make_retriever(options.retriever, options.engine_options).fit(cache["images"])
     if key in ("ours", "raw", "sfm") and "engine" not in cache:
         from .baselines.engine_row import make_engine
 

@@ -99,3 +99,17 @@ def test_sfm_pair_selection():
 def test_sift_on_blank_image_is_empty():
     f = extract_sift(np.zeros((40, 40, 3), np.uint8))
     assert len(f) == 0 and f.descriptors.shape == (0, 128)
+
+
+def test_retriever_names(plane_map):
+    m, tex = plane_map
+    with pytest.raises(ValueError, match="valid: auto, engine, onnx, thumbnail"):
+        make_retriever("bogus")
+    for name in ("onnx", "engine"):
+        try:
+            r = make_retriever(name)
+        except (LookupError, ImportError) as exc:  # checkout without the shipped models/engine
+            pytest.skip(f"{name} retriever unavailable: {exc}")
+        row = RetrievalOnly.from_map(m, r)
+        _, info = row.localize(P.render(tex, m.images[2].T_map_cam), P.CAMERA)
+        assert info["references"] == [m.images[2].name]

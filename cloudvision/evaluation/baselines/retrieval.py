@@ -1,7 +1,10 @@
 """Image retrieval for the baselines, and the *retrieval only* row.
 
-Two global descriptors, picked by name (``make_retriever``):
+Global descriptors, picked by name (``make_retriever``):
 
+- ``engine``: the engine's own retrieval network (``GlobalDescriptorNet`` with the
+  ``EngineConfig``'s model and ``retrieval_max_side``), so this row retrieves exactly what the
+  engine rows retrieve;
 - ``onnx``: the shipped global-descriptor model (``cloudvision.models.registry``, kind
   ``global_descriptor``; the one the engine uses): input ``image`` float32 (1, 3, H, W) RGB in
   [0, 1], output ``descriptor`` (1, D) L2-normalised;
@@ -32,6 +35,10 @@ class Retriever:
         self._describe = describe
         self.name = name
         self._db: np.ndarray | None = None
+
+    @property
+    def fitted(self) -> bool:
+        return self._db is not None
 
     def describe(self, image_rgb: np.ndarray) -> np.ndarray:
         """(H, W, 3) uint8 RGB -> (D,) float32 unit-norm descriptor."""
@@ -91,17 +98,31 @@ def onnx_describer(model_name: str = "default", max_side: int = 640) -> Callable
     return describe
 
 
-RETRIEVERS = ("onnx", "thumbnail")
+RETRIEVERS = ("engine", "onnx", "thumbnail")
 
 
-def make_retriever(name: str = "onnx") -> Retriever:
-    """``onnx`` | ``thumbnail`` | ``auto`` (onnx when the model file exists, else thumbnail)."""
+def engine_describer(engine_options: dict | None = None) -> Callable[[np.ndarray], np.ndarray]:
+    """The engine's retrieval network, configured like ``EngineConfig.from_dict(engine_options)``."""
+    from cloudvision.server.engine import EngineConfig
+    from cloudvision.server.engine.networks import GlobalDescriptorNet, resolve_model
+
+    c = EngineConfig.from_dict(engine_options or {})
+    return GlobalDescriptorNet(resolve_model(c.global_descriptor, "global_descriptor"),
+                               c.num_threads, c.retrieval_max_side)
+
+
+def make_retriever(name: str = "auto", engine_options: dict | None = None) -> Retriever:
+    """``engine`` | ``onnx`` | ``thumbnail`` | ``auto`` (the first of these that loads)."""
     if name == "auto":
-        try:
-            return make_retriever("onnx")
-        except (LookupError, ImportError) as exc:
-            log.warning("global-descriptor model unavailable (%s); retrieval falls back to thumbnails", exc)
-            return make_retriever("thumbnail")
+        for candidate in ("engine", "onnx"):
+            try:
+                return make_retriever(candidate, engine_options)
+            except (LookupError, ImportError, FileNotFoundError) as exc:
+                log.warning("%s retrieval unavailable (%s)", candidate, exc)
+        log.warning("retrieval falls back to thumbnails")
+        return make_retriever("thumbnail")
+    if name == "engine":
+        return Retriever(engine_describer(engine_options), "engine")
     if name == "onnx":
         return Retriever(onnx_describer(), "onnx")
     if name == "thumbnail":
@@ -126,7 +147,7 @@ class RetrievalOnly:
         """Index the map's database images (decoded here unless ``images_rgb`` is given)."""
         imgs = images_rgb if images_rgb is not None else [
             decode_image(im.data, f"map image {im.name}") for im in map_data.images]
-        if retriever._db is None:
+        if not retriever.fitted:
             retriever.fit(imgs)
         return cls([im.name for im in map_data.images], [im.T_map_cam for im in map_data.images], retriever)
 

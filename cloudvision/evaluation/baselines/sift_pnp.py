@@ -101,7 +101,7 @@ class SiftPnP:
         """Ingest: SIFT and lifting on every database image; the retriever is fitted if needed."""
         imgs = images_rgb if images_rgb is not None else [
             decode_image(im.data, f"map image {im.name}") for im in map_data.images]
-        if retriever._db is None:
+        if not retriever.fitted:
             retriever.fit(imgs)
         points = np.asarray(map_data.points, dtype=np.float64)
         entries, lifted = [], 0
