@@ -132,15 +132,19 @@ class Scene:
         E = np.full((len(pts), 3), self.ambient, np.float32)
         gains = np.ones(len(self.light_pos)) if light_gain is None else np.asarray(light_gain, float)
         R2 = np.float32(LIGHT_RADIUS ** 2)
+        if len(pts) == 0:
+            return E
+        lo, hi = pts.min(0) - LIGHT_RADIUS, pts.max(0) + LIGHT_RADIUS
+        p2 = np.einsum("ij,ij->i", pts, pts)
         for L, col, g in zip(self.light_pos.astype(np.float32), self.light_color, gains):
-            if g <= 0:
-                continue
-            v = L[None] - pts
-            d2 = np.einsum("ij,ij->i", v, v)
+            if g <= 0 or np.any(L < lo) or np.any(L > hi):
+                continue                                 # off or out of reach of every point
+            d2 = p2 - 2.0 * (pts @ L) + np.float32(L @ L)
             near = np.nonzero(d2 < R2)[0]
             if len(near) == 0:
                 continue
-            v, d2 = v[near], d2[near]
+            v = L[None] - pts[near]
+            d2 = np.einsum("ij,ij->i", v, v)
             cos = np.einsum("ij,ij->i", v, nrm[near]) / np.sqrt(d2)
             window = np.square(np.clip(1.0 - np.square(d2 / R2), 0.0, 1.0))
             w = np.float32(g) * np.clip(cos, 0, None) * window / (d2 + np.float32(0.25))

@@ -66,9 +66,24 @@ def build_atlas(rng: np.random.Generator, size: int = 256) -> tuple[np.ndarray, 
             if "poster" not in pools:      # posters keep their framing; textures may be flipped
                 if rng.random() < 0.5:
                     crop = crop[:, ::-1]
-            tiles.append(cv2.resize(crop, (size, size), interpolation=cv2.INTER_AREA))
+            tile = cv2.resize(crop, (size, size), interpolation=cv2.INTER_AREA)
+            if "poster" not in pools:
+                tile = make_seamless(tile)
+            tiles.append(tile)
             info.append({"source": name, "crop": [y, x, side], "pools": list(pools)})
     return np.stack(tiles), info
+
+
+def make_seamless(tile: np.ndarray) -> np.ndarray:
+    """(S, S, 3) uint8 -> a tile that wraps without seams: the borders are taken from the
+    tile shifted by half its size (whose edges meet continuously), cross-faded into the
+    original towards the centre."""
+    S = tile.shape[0]
+    shifted = np.roll(tile, (S // 2, S // 2), axis=(0, 1)).astype(np.float32)
+    r = np.abs(np.arange(S) - (S - 1) / 2) / ((S - 1) / 2)           # 0 centre .. 1 edge
+    edge = np.clip((np.maximum(r[:, None], r[None, :]) - 0.55) / 0.4, 0.0, 1.0)[..., None]
+    out = tile.astype(np.float32) * (1 - edge) + shifted * edge
+    return np.clip(out + 0.5, 0, 255).astype(np.uint8)
 
 
 def pick_material(rng: np.random.Generator, info: list[dict], surface: str) -> tuple[int, np.ndarray]:
