@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import sys
 from dataclasses import asdict
 from pathlib import Path
@@ -23,6 +24,8 @@ IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 
 def make_client(args: argparse.Namespace) -> Client:
     """The SDK client from ``--server``/``--api-key`` (or the environment)."""
+    if getattr(args, "verbose", 0) < 2:  # httpx logs every request at INFO: noise here
+        logging.getLogger("httpx").setLevel(logging.WARNING)
     try:
         return Client(args.server, args.api_key)
     except ValueError as exc:

@@ -57,9 +57,14 @@ def _stamp_ok(stamp: Path, params: dict, *required: Path) -> bool:
         return False
 
 
+def world_params(preset: str, seed: int) -> dict:
+    """What identifies a generated world (its stamp)."""
+    return {"step": "world", "preset": preset, "seed": seed, "version": STAMP_VERSION}
+
+
 def ensure_world(out: Path, preset: str, seed: int) -> Path:
     """The synthetic world at ``out`` (generated unless already there with these params)."""
-    params = {"step": "world", "preset": preset, "seed": seed, "version": STAMP_VERSION}
+    params = world_params(preset, seed)
     stamp = out.parent / f"{out.name}.stamp.json"
     if _stamp_ok(stamp, params, out / "robot" / "poses.txt", out / "scout"):
         log.info("reusing the world in %s", out)
@@ -207,12 +212,18 @@ def plot_cumulative(per_query: list[dict], path: Path) -> Path:
     fig = Figure(figsize=(9, 3.6), dpi=100)
     FigureCanvasAgg(fig)
     n = max(len(per_query), 1)
-    for ax, key, scale, unit, lim in (
-        (fig.add_subplot(1, 2, 1), "error_t_m", 100.0, "cm", 25.0),
-        (fig.add_subplot(1, 2, 2), "error_r_deg", 1.0, "deg", 5.0),
+    for ax, key, scale, unit, floor, cap, marks in (
+        (fig.add_subplot(1, 2, 1), "error_t_m", 100.0, "cm", 1.0, 25.0, (1, 2, 5, 25)),
+        (fig.add_subplot(1, 2, 2), "error_r_deg", 1.0, "deg", 0.5, 5.0, (1, 2, 5)),
     ):
         e = np.sort([q[key] * scale for q in per_query if np.isfinite(q[key])])
-        ax.step(np.concatenate([[0.0], e]), np.arange(len(e) + 1) / n * 100, where="post")
+        # zoom on the errors seen (at least `floor`, at most `cap`); failures never reach 100 %
+        lim = min(cap, max(floor, 1.15 * float(e[-1]) if len(e) else floor))
+        ax.step(np.concatenate([[0.0], e, [lim]]),
+                np.concatenate([np.arange(len(e) + 1), [len(e)]]) / n * 100, where="post")
+        for m in marks:
+            if m <= lim:
+                ax.axvline(m, color="grey", lw=0.8, ls="--")
         ax.set_xlim(0, lim)
         ax.set_ylim(0, 100)
         ax.set_xlabel(f"{'translation' if unit == 'cm' else 'rotation'} error ({unit})")
@@ -245,8 +256,7 @@ def run_demo(opt: DemoOptions, say: Callable[[str], None] = lambda s: None) -> d
 
     t0 = time.perf_counter()
     say(f"[2/5] map from the scout recording -> {work / 'map'}")
-    world_stamp = json.loads((work / "world.stamp.json").read_text())
-    map_dir = ensure_map(world / "scout", work / "map", world_stamp)
+    map_dir = ensure_map(world / "scout", work / "map", world_params(opt.preset, opt.seed))
     timings["map_s"] = time.perf_counter() - t0
 
     robot = world / "robot"

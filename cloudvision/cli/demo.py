@@ -5,6 +5,7 @@ Light at import; the demo's steps import what they need (cloudvision.demo).
 from __future__ import annotations
 
 import argparse
+import logging
 import time
 from pathlib import Path
 
@@ -16,6 +17,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
     if args.max_queries is not None and args.max_queries < 1:
         raise CommandError(f"--max-queries must be >= 1, got {args.max_queries}")
+    if args.verbose < 2:  # one line per request is noise here
+        logging.getLogger("httpx").setLevel(logging.WARNING)
     opt = DemoOptions(workdir=Path(args.workdir), max_queries=args.max_queries,
                       keep_server=args.keep_server, progress=not args.no_progress)
     t0 = time.perf_counter()
