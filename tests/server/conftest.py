@@ -20,7 +20,7 @@ def archive(tmp_path_factory):
 @pytest.fixture
 def settings(tmp_path):
     return Settings(store_dir=tmp_path / "store", api_keys=API_KEYS, max_upload_bytes=2_000_000,
-                    max_inflight=2, localize_workers=2)
+                    max_inflight=2, localize_workers=2, max_image_bytes=200_000)
 
 
 @pytest.fixture

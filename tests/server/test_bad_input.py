@@ -241,3 +241,23 @@ def test_validation_error_of_fastapi_is_wrapped(client):
     r = client.post("/v1/maps", params={"name": "x" * 500}, content=b"1",
                     headers={**auth("scout"), "Content-Type": "application/octet-stream"})
     assert_error(r, 422, "invalid_input")
+
+
+def test_oversized_query_image_413_even_when_streamed(client, ready_map, settings):
+    import httpx
+
+    big = b"\x89PNG\r\n\x1a\n" + b"\0" * (settings.max_image_bytes + 10)
+    req = httpx.Request("POST", "http://x", files={"image": ("q.png", big, "image/png")},
+                        data={"request": json.dumps({"camera": CAMERA.to_dict()})})
+    body = req.read()
+    headers = {**auth("robot"), "Content-Type": req.headers["Content-Type"]}
+
+    def chunks():
+        for i in range(0, len(body), 1 << 16):
+            yield body[i:i + (1 << 16)]
+
+    r = client.post(f"/v1/maps/{ready_map}/localize", content=chunks(), headers=headers)
+    assert_error(r, 413, "payload_too_large")
+    r = client.post(f"/v1/maps/{ready_map}/localize", content=b"--x\r\nbroken",
+                    headers={**auth("robot"), "Content-Type": "multipart/form-data; boundary=x"})
+    assert r.status_code in (400, 422) and "error" in r.json()

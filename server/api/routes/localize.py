@@ -7,6 +7,7 @@ import logging
 from fastapi import APIRouter, Request
 from fastapi.concurrency import run_in_threadpool
 from starlette.datastructures import UploadFile
+from starlette.formparsers import MultiPartException, MultiPartParser
 
 from cloudvision.mapstore.store import MapConflict, MapNotFound
 
@@ -35,6 +36,26 @@ _MULTIPART_BODY = {
         }, "encoding": {"request": {"contentType": "application/json"}}}},
     }
 }
+
+
+async def _parse_form(request: Request, limit: int):
+    """The multipart body, refused (413) as soon as more than ``limit`` bytes arrive, also
+    when no Content-Length was declared."""
+
+    async def limited():
+        size = 0
+        async for chunk in request.stream():
+            size += len(chunk)
+            if size > limit:
+                raise ApiError(413, "payload_too_large", f"request body exceeds {limit} bytes")
+            yield chunk
+
+    parser = MultiPartParser(request.headers, limited(), max_files=2, max_fields=2,
+                             max_part_size=_REQUEST_PART_LIMIT)
+    try:
+        return await parser.parse()
+    except MultiPartException as exc:
+        raise ApiError(400, "bad_request", f"malformed multipart body: {exc.message}") from None
 
 
 async def _read_part(part, limit: int, what: str) -> bytes:
@@ -77,7 +98,7 @@ async def localize(request: Request, principal: RobotKey, map_id: MapId,
                        "retry later", {"Retry-After": str(s.retry_after_s)})
     form = None
     try:
-        form = await request.form(max_files=2, max_fields=2, max_part_size=_REQUEST_PART_LIMIT)
+        form = await _parse_form(request, s.max_image_bytes + _REQUEST_PART_LIMIT + 4096)
         if "image" not in form or "request" not in form:
             raise InvalidQuery("invalid_input", "multipart body needs parts 'image' and "
                                                 f"'request', got {sorted(form.keys())}")
