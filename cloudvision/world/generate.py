@@ -147,6 +147,7 @@ def generate_world(scenario: str, out: Path, seed: int = 0, **options) -> Path:
     lay = spec.build(_rng(seed, RNG_LAYOUT))
     atlas = build_atlas(_rng(seed, RNG_ATLAS))
     scene = build_scene(lay, seed, atlas)
+    scene.bake(shadows=bool(o["shadows"]))
     scene.save(out / "scene")
     robot_scene, moved, lighting = scene, [], {}
     if spec.changed:
@@ -156,6 +157,7 @@ def generate_world(scenario: str, out: Path, seed: int = 0, **options) -> Path:
         gains[crng.random(len(lay.lights)) < 0.2] = 0.0          # some lights off
         tint = np.array([1.0, 0.9, 0.72])                          # warmer light
         robot_scene = build_scene(lay_r, seed, atlas, gains, tint, ambient=0.08)
+        robot_scene.bake(shadows=bool(o["shadows"]))
         robot_scene.save(out / "scene_robot")
         lighting = {"light_gain": [round(float(g), 4) for g in gains], "tint": tint.tolist(), "ambient": 0.08}
     log.info("scene: %d triangles, %d lights (%.1f s)", len(scene.triangles), len(scene.light_pos),
@@ -218,7 +220,7 @@ def _scout_run(out: Path, scene: Scene, path: LoopPath, cam: Camera, lidar: Lida
     rgbd = SevenScenesWriter(out / "scout_rgbd") if o["rgbd"] else None
     for i, T_world_base in enumerate(bases):
         T_world_cam = T_world_base @ T_BASE_SCOUT_CAM
-        rad, depth = scene.render_linear(cam, T_world_cam, o["shadows"])
+        rad, depth = scene.render_linear(cam, T_world_cam)
         rgb = develop_image(rad, fx, noise_rng)
         scan = lidar_scan(scene, T_world_base @ T_BASE_LIDAR, lidar, noise_rng)
         kitti.add(rgb, scan, T_world_cam, float(t[i]))
@@ -276,7 +278,7 @@ def _robot_run(out: Path, scene: Scene, map_scene: Scene, path: LoopPath, cam: C
     writer = RobotWriter(out / "robot")
     t_start = 1000.0
     for i, T_map_cam in enumerate(poses):
-        rad, _ = scene.render_linear(cam, T_map_cam, o["shadows"])
+        rad, _ = scene.render_linear(cam, T_map_cam)
         writer.add(develop_image(rad, fx, noise_rng), T_map_cam, t_start + float(t[i]))
     writer.finish(cam)
     lat = np.abs(lateral)

@@ -8,11 +8,14 @@ Saved layout (``OUT/scene/``):
                         units (1.0 = one repeat; lookup wraps inside the tile);
 - ``tri_material.npy``  (T,) int32 material of each triangle;
 - ``tri_object.npy``    (T,) int32 object of each triangle (names in ``scene.json``);
+- ``lightmap.npy``      (S, 3) float16 baked irradiance, ``lightmap_n.npy`` (T,) int32 its grid
+                        steps per triangle (see ``cloudvision.world.lightmap``);
 - ``scene.json``        materials (tile, gain, texels_per_m), lights, ambient, objects.
 
 Rendering: one ray per pixel through ``Camera.unproject`` (any camera model); the hit
 triangle's barycentric coordinates interpolate its uv; trilinear mip-mapped texture lookup;
-Lambertian shading by point lights with hard shadows plus an ambient term; display gamma 2.2.
+Lambertian shading by point lights with shadows plus an ambient term, baked once per scene into
+a per-triangle lightmap (``lightmap.py``); display gamma 2.2.
 Depth is the z coordinate in the camera frame (metres, 0 where no hit).
 """
 from __future__ import annotations
@@ -37,7 +40,7 @@ class Scene:
 
     def __init__(self, vertices, triangles, tri_uv, tri_material, atlas, mat_tile, mat_gain,
                  mat_texels_per_m, light_pos, light_color, ambient=0.12, tri_object=None,
-                 object_names=None):
+                 object_names=None, lightmap=None, lightmap_n=None):
         self.vertices = np.ascontiguousarray(vertices, np.float32)
         self.triangles = np.ascontiguousarray(triangles, np.int32)
         T = len(self.triangles)
@@ -62,6 +65,14 @@ class Scene:
         self.ambient = float(ambient)
         self.tri_object = None if tri_object is None else np.asarray(tri_object, np.int32)
         self.object_names = list(object_names or [])
+        self.lightmap = None if lightmap is None else np.asarray(lightmap, np.float32)
+        self.lightmap_n = None if lightmap_n is None else np.asarray(lightmap_n, np.int64)
+        if self.lightmap is not None:
+            from .lightmap import offsets
+
+            if self.lightmap_n is None or self.lightmap_n.shape != (T,) or \
+                    self.lightmap.shape != (offsets(self.lightmap_n)[-1], 3):
+                raise ValueError("lightmap does not match the triangles / lightmap_n")
         self._rc = None
         self._sampler = None
         self._rays: dict = {}
@@ -158,6 +169,29 @@ class Scene:
             E[idx] += w[:, None] * col[None, :].astype(np.float32)
         return E
 
+    def bake(self, shadows: bool = True, chunk: int = 400_000) -> None:
+        """Bake the lighting (irradiance with hard shadows) into the per-triangle lightmap."""
+        from .lightmap import resolution, sample_points
+
+        n = resolution(self.vertices, self.triangles)
+        pts, nrm = sample_points(self.vertices, self.triangles, n)
+        E = np.empty((len(pts), 3), np.float32)
+        for a in range(0, len(pts), chunk):
+            E[a:a + chunk] = self.irradiance(pts[a:a + chunk], nrm[a:a + chunk], shadows)
+        # store at the precision it is saved with, so fresh and reloaded scenes render alike
+        self.lightmap, self.lightmap_n = E.astype(np.float16).astype(np.float32), n
+        log.info("baked lighting: %d samples, %d lights", len(pts), len(self.light_pos))
+
+    def shading(self, tri: np.ndarray, bary: np.ndarray) -> np.ndarray:
+        """Irradiance (N, 3) float32 at hits from the baked lightmap (baked on first use)."""
+        from .lightmap import lookup, offsets
+
+        if self.lightmap is None:
+            self.bake()
+        if getattr(self, "_lm_off", None) is None or len(self._lm_off) != len(self.lightmap_n) + 1:
+            self._lm_off = offsets(self.lightmap_n)
+        return lookup(self.lightmap, self._lm_off, self.lightmap_n, tri, bary)
+
     # ------------------------------------------------------------------ rendering
     def _camera_rays(self, camera: Camera) -> np.ndarray:
         key = (camera.model, camera.width, camera.height, camera.params.tobytes())
@@ -177,8 +211,7 @@ class Scene:
             out[:, i] = R[i, 0] * r[0] + R[i, 1] * r[1] + R[i, 2] * r[2]
         return out
 
-    def render_linear(self, camera: Camera, T_world_cam: Pose, shadows: bool = True,
-                      light_gain: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def render_linear(self, camera: Camera, T_world_cam: Pose) -> tuple[np.ndarray, np.ndarray]:
         """-> radiance (H, W, 3) float32 (linear, ~[0, 1]) and depth (H, W) float32 metres."""
         if not isinstance(camera, Camera) or not isinstance(T_world_cam, Pose):
             raise TypeError("render needs a Camera and a Pose T_world_cam")
@@ -196,18 +229,15 @@ class Scene:
             dn = np.sqrt(np.einsum("ij,ij->i", d, d))
             n = hit["normal"][idx].astype(np.float32)
             cosv = np.einsum("ij,ij->i", n, d) / dn
-            n[cosv > 0] *= -1                                      # two-sided: face the viewer
-            pts = T_world_cam.t[None].astype(np.float32) + d * t[:, None]
             f = 0.5 * (camera.fx + camera.fy)
             footprint = t * dn / np.float32(f) / np.maximum(np.abs(cosv), 0.2)  # m per pixel
-            alb = self.albedo(hit["tri"][idx], hit["bary"][idx], footprint)
-            rad[idx] = alb * self.irradiance(pts, n, shadows, light_gain)
+            tri, bary = hit["tri"][idx], hit["bary"][idx]
+            rad[idx] = self.albedo(tri, bary, footprint) * self.shading(tri, bary)
         return rad.reshape(H, W, 3), depth.reshape(H, W)
 
-    def render(self, camera: Camera, T_world_cam: Pose, exposure: float = 1.0,
-               shadows: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    def render(self, camera: Camera, T_world_cam: Pose, exposure: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
         """-> rgb (H, W, 3) uint8 (noise-free) and depth (H, W) float32 metres (0: no hit)."""
-        rad, depth = self.render_linear(camera, T_world_cam, shadows)
+        rad, depth = self.render_linear(camera, T_world_cam)
         return to_srgb8(rad * exposure), depth
 
     def render_depth(self, camera: Camera, T_world_cam: Pose) -> np.ndarray:
@@ -231,6 +261,10 @@ class Scene:
         np.save(folder / "tri_material.npy", self.tri_material)
         if self.tri_object is not None:
             np.save(folder / "tri_object.npy", self.tri_object)
+        if self.lightmap is None:
+            self.bake()
+        np.save(folder / "lightmap.npy", self.lightmap.astype(np.float16))
+        np.save(folder / "lightmap_n.npy", self.lightmap_n.astype(np.int32))
         meta = {
             "atlas_tile_size": int(S), "atlas_tiles": int(K), "ambient": self.ambient,
             "materials": [{"tile": int(t), "gain": [round(float(x), 6) for x in g],
@@ -269,6 +303,8 @@ class Scene:
             [lt["position"] for lt in meta["lights"]], [lt["color"] for lt in meta["lights"]],
             meta.get("ambient", 0.12),
             np.load(obj_path) if obj_path.is_file() else None, meta.get("objects"),
+            *((np.load(folder / "lightmap.npy").astype(np.float32), np.load(folder / "lightmap_n.npy"))
+              if (folder / "lightmap.npy").is_file() else (None, None)),
         )
 
 
