@@ -69,7 +69,12 @@ class Settings(BaseSettings):
 
 
 # CLOUDVISION_* variables read by other parts of the product (not typos of ours)
-OTHER_ENV_NAMES = {"CLOUDVISION_SHARED", "CLOUDVISION_URL", "CLOUDVISION_API_KEY"}
+OTHER_ENV_NAMES = {"CLOUDVISION_SHARED", "CLOUDVISION_URL", "CLOUDVISION_API_KEY"} | {
+    # read by cloudvision.mapstore.store.factory.open_store (the store backend)
+    f"CLOUDVISION_{n.upper()}" for n in (
+        "store_backend", "database_url", "s3_bucket", "s3_endpoint_url", "s3_region",
+        "s3_key_prefix", "s3_create_bucket", "cache_dir", "job_lease_s")
+}
 
 
 def unknown_env_names(environ=None) -> list[str]:

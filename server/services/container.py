@@ -5,7 +5,7 @@ import logging
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
-from cloudvision.mapstore.store import LocalMapStore, MapStore
+from cloudvision.mapstore.store import MapStore
 
 from ..core.auth import KeyRing
 from ..core.metrics import Metrics
@@ -58,7 +58,9 @@ class Services:
     def start(self, engine_factory: EngineFactory) -> None:
         """Open the store, build the engine, resume jobs, preload maps (blocking)."""
         s = self.settings
-        self.store = LocalMapStore(s.store_dir)
+        from cloudvision.mapstore.store.factory import open_store
+
+        self.store = open_store(s)  # local by default; CLOUDVISION_STORE_BACKEND=cloud
         self.not_ready_reason = "loading models"
         self.engine = engine_factory(s)
         self.cache = MapCache(self.store, self.engine, s.map_cache_bytes, self.metrics)
