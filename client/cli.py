@@ -123,9 +123,10 @@ def cmd_map_list(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps([asdict(m) for m in maps], indent=2, default=str))
         return 0
-    print(f"{'MAP_ID':<24} {'STATE':<10} {'POINTS':>9} {'IMAGES':>7}  NAME")
+    w = max([len(m.map_id) for m in maps] + [6])
+    print(f"{'MAP_ID':<{w}}  {'STATE':<10} {'POINTS':>9} {'IMAGES':>7}  NAME")
     for m in maps:
-        print(f"{m.map_id:<24} {m.state:<10} {m.num_points:>9} {m.num_images:>7}  {m.name}")
+        print(f"{m.map_id:<{w}}  {m.state:<10} {m.num_points:>9} {m.num_images:>7}  {m.name}")
     return 0
 
 

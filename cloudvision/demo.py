@@ -127,7 +127,11 @@ class LocalServer:
             self.proc = subprocess.Popen(cmd, env=env, stdout=logf, stderr=subprocess.STDOUT,
                                          pass_fds=(sock.fileno(),), start_new_session=True)
         sock.close()  # the child holds its own copy
-        self._wait_ready()
+        try:
+            self._wait_ready()
+        except BaseException:
+            self.stop()
+            raise
         return self
 
     def _wait_ready(self) -> None:
