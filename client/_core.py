@@ -219,7 +219,7 @@ class Operations:
                 from cloudvision.mapstore.format import pack_map  # lazy: numpy-only
 
                 tmp = tempfile.TemporaryDirectory(prefix="cloudvision-upload-")
-                archive = Path(tmp.name) / f"{path.name or 'map'}.cvmap"
+                archive = Path(tmp.name) / f"{path.name or 'map'}.zip"
                 log.info("packing %s into %s", path, archive)
                 pack_map(path, archive)
             else:

@@ -58,8 +58,11 @@ def _stamp_ok(stamp: Path, params: dict, *required: Path) -> bool:
 
 
 def world_params(preset: str, seed: int) -> dict:
-    """What identifies a generated world (its stamp)."""
-    return {"step": "world", "preset": preset, "seed": seed, "version": STAMP_VERSION}
+    """What identifies a generated world (its stamp): a new generator version regenerates."""
+    from cloudvision.world.generate import GENERATOR_VERSION  # numpy-only at import
+
+    return {"step": "world", "preset": preset, "seed": seed, "version": STAMP_VERSION,
+            "generator_version": GENERATOR_VERSION}
 
 
 def ensure_world(out: Path, preset: str, seed: int) -> Path:
