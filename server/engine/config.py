@@ -24,7 +24,7 @@ class EngineConfig:
     dense_max_side: int | None = None     # resize images so max(W, H) <= this before the dense net
     retrieval_max_side: int | None = 320  # same for the global descriptor net
     # --- retrieval
-    num_references: int = 3               # top-k database images per query
+    num_references: int = 4               # top-k database images per query
     index_type: str = "flat"              # "flat" (exact inner product) or "ivfpq" (large maps)
     ivf_nlist: int = 64                   # IVF cells (ivfpq only)
     pq_m: int = 16                        # PQ sub-quantisers (ivfpq only)
@@ -56,8 +56,8 @@ class EngineConfig:
     pnp_min_inliers: int = 12
     # --- hypotheses and verdict
     use_reference_hypotheses: bool = True # also start LM from the retrieved references' poses
-    max_hypotheses: int = 3
-    early_accept_support: float = 0.6     # stop trying hypotheses once one has this support
+    max_hypotheses: int = 4
+    early_accept_support: float = 0.5     # stop trying hypotheses once one has this support
     inlier_threshold: float = 0.5         # squared feature residual norm counted as support
     min_support: float = 0.25             # fraction of points with low residual to accept
     min_confidence: float = 0.2           # below: not_localized

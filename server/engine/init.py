@@ -133,23 +133,30 @@ class SparseInitializer:
                  if len(m) == 2 and m[0].distance < self.ratio * m[1].distance]
         return np.array(pairs, dtype=np.int64).reshape(-1, 2)
 
-    def estimate(self, image: np.ndarray, camera: Camera, refs: list[Keypoints3D]) -> PnPResult | None:
-        """PnP-RANSAC of the query against the references' lifted keypoints; None when there
-        are too few matches or inliers (logged)."""
-        cv2 = _cv2()
+    def estimate(self, image: np.ndarray, camera: Camera, refs: list[Keypoints3D],
+                 per_reference: bool = True) -> list[PnPResult]:
+        """PnP-RANSAC of the query against the references' lifted keypoints.
+
+        With ``per_reference`` one pose per reference (repeated structures can make the pooled
+        matches agree on a wrong pose; the dense verification then picks among them), else one
+        from the pooled matches. -> results sorted by inlier count (may be empty; logged)."""
         uv, desc = self.detect(image)
-        obj, img = [], []
+        groups = []
         for ref in refs:
             m = self.match(desc, np.asarray(ref.descriptors))
-            if len(m):
-                obj.append(np.asarray(ref.xyz)[m[:, 1]])
-                img.append(uv[m[:, 0]])
-        n = int(sum(len(o) for o in obj))
+            groups.append((np.asarray(ref.xyz)[m[:, 1]], uv[m[:, 0]]))
+        if not per_reference:
+            groups = [(np.concatenate([g[0] for g in groups]), np.concatenate([g[1] for g in groups]))]
+        out = [r for r in (self._pnp(obj, img, camera) for obj, img in groups) if r is not None]
+        return sorted(out, key=lambda r: -r.num_inliers)
+
+    def _pnp(self, obj: np.ndarray, img: np.ndarray, camera: Camera) -> PnPResult | None:
+        cv2 = _cv2()
+        n = len(obj)
         if n < max(self.min_inliers, 6):
             log.debug("PnP: %d matches (< %d)", n, self.min_inliers)
             return None
-        obj = np.concatenate(obj).astype(np.float64)
-        img = np.concatenate(img)
+        obj = obj.astype(np.float64)
         # undistort through the camera model, then into its pinhole equivalent
         K = camera.K
         rays = camera.unproject(img)
@@ -158,8 +165,8 @@ class SparseInitializer:
                  "ransac": cv2.SOLVEPNP_SQPNP}[self.pnp_method]
         try:
             ok, rvec, tvec, inliers = cv2.solvePnPRansac(
-                obj, img_u, K, None, iterationsCount=2000, reprojectionError=self.threshold_px,
-                confidence=0.9999, flags=flags)
+                obj, img_u, K, None, iterationsCount=1000, reprojectionError=self.threshold_px,
+                confidence=0.999, flags=flags)
         except cv2.error as exc:
             log.debug("PnP failed: %s", exc)
             return None

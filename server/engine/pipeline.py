@@ -1,4 +1,5 @@
-"""``Localizer``: the recipe. retrieve -> extract -> init -> select points -> align -> verify.
+"""``Localizer``: the recipe. retrieve -> extract -> init -> (select points -> align) per
+hypothesis -> verify.
 
 Images are arrays (decode-free): ``(H, W, 3) uint8`` RGB with a ``Camera``. ``options`` is a
 mapping of EngineConfig keys overriding the engine's config for one query (model keys and
@@ -22,7 +23,7 @@ from .ingest import prepare_map
 from .networks import DenseFeatureNet, GlobalDescriptorNet, check_image, resolve_model
 from .prepared import PreparedMap
 from .results import LOCALIZED, NOT_LOCALIZED, LocalizationResult, Prior
-from .verify import Hypothesis, support_fraction
+from .verify import Hypothesis
 
 log = logging.getLogger(__name__)
 
@@ -88,24 +89,31 @@ class Localizer:
             dense = self.dense(image_rgb, camera)
         with timer("init"):
             hyps = self._hypotheses(prepared, image_rgb, camera, refs, prior, st)
-        with timer("select"):
-            sel = select.gather(prepared, refs)
-            sel = select.select_for_query(sel, camera, hyps[0].T_cam_map, st.max_points,
-                                          np.random.default_rng(st.seed))
-            levels = self._levels(sel, dense, prepared, st)
-        with timer("align"):
-            results = self._align(sel, levels, hyps, st)
+        results, supports, n_points, used = [], [], [], []
+        for h in hyps:  # LM from each hypothesis, stopping early at a well-supported one
+            with timer("select"):
+                sel, levels, h_refs = self._select(prepared, dense, camera, h, refs, st)
+            with timer("align"):
+                res = lm.align(sel.xyz, levels, h.T_cam_map, st.lm_options)
+            with timer("verify"):
+                sup = st.verifier.support(sel.xyz, levels[-1], st.lm_options, res)
+            results.append(res), supports.append(sup), n_points.append(len(sel))
+            used.append([prepared.names[i] for i in h_refs])
+            if sup >= st.early_accept_support:
+                break
         hyps = hyps[: len(results)]
         with timer("verify"):
-            verdict = st.verifier(sel.xyz, levels[-1], st.lm_options, hyps, results)
+            verdict = st.verifier(hyps, results, supports)
         timer["total"] = 1e3 * (time.perf_counter() - t_start)
-        details = {"hypotheses": [h.source for h in hyps], "support": verdict.support,
-                   "best": verdict.best, "lm": [(r.status, r.iterations, r.cost) for r in results]}
+        details = {"hypotheses": [h.source for h in hyps], "supports": supports,
+                   "support": verdict.support, "best": verdict.best,
+                   "lm": [(r.status, r.iterations, r.cost) for r in results]}
         if not verdict.localized:
             return LocalizationResult(NOT_LOCALIZED, None, None, verdict.confidence, names,
-                                      len(sel), dict(timer), verdict.message, details)
+                                      max(n_points, default=0), dict(timer), verdict.message,
+                                      details)
         return LocalizationResult(LOCALIZED, verdict.T_map_cam, verdict.covariance,
-                                  verdict.confidence, names, results[verdict.best].num_points,
+                                  verdict.confidence, used[verdict.best], results[verdict.best].num_points,
                                   dict(timer), verdict.message, details)
 
     # ------------------------------------------------------------------ steps
@@ -137,9 +145,8 @@ class Localizer:
             if prepared.info.get("keypoints", st.initializer.kind) != st.initializer.kind:
                 raise ValueError(f"map keypoints are {prepared.info['keypoints']!r}, "
                                  f"the engine's {st.initializer.kind!r}")
-            pnp = st.initializer.estimate(image, camera, [prepared.keypoints(i) for i in refs])
-            if pnp is not None:
-                hyps.append(Hypothesis("pnp", pnp.T_cam_map))
+            for pnp in st.initializer.estimate(image, camera, [prepared.keypoints(i) for i in refs]):
+                hyps.append(Hypothesis(f"pnp:{pnp.num_inliers}", pnp.T_cam_map))
         if st.use_reference_hypotheses or not hyps:
             n_ref = 1 if hyps else st.max_hypotheses
             hyps += [Hypothesis(f"reference:{prepared.names[i]}", prepared.T_map_cam[i].inverse())
@@ -148,17 +155,18 @@ class Localizer:
             raise ValueError("map has no database images")
         return hyps[: st.max_hypotheses]
 
-    def _align(self, sel, levels: list[lm.Level], hyps: list[Hypothesis], st: Stages):
-        """LM from each hypothesis in turn, stopping early at a well-supported success."""
-        results = []
-        for h in hyps:
-            res = lm.align(sel.xyz, levels, h.T_cam_map, st.lm_options)
-            results.append(res)
-            if res.success and support_fraction(
-                sel.xyz, levels[-1], res.T_cam_map, st.lm_options, st.verifier.inlier_threshold
-            ) >= st.early_accept_support:
-                break
-        return results
+    def _select(self, prepared: PreparedMap, dense, camera: Camera, h: Hypothesis,
+                retrieved: list[int], st: Stages):
+        """Points and levels for one hypothesis: the references nearest to its pose (their
+        features resemble the query's most), else the retrieved ones."""
+        near = retrieve.references_near_prior(prepared.T_map_cam, h.T_cam_map.inverse(),
+                                              st.num_references, st.prior_max_distance_m,
+                                              st.prior_max_angle_deg)
+        refs = [int(i) for i in near] if len(near) else retrieved
+        sel = select.gather(prepared, refs)
+        sel = select.select_for_query(sel, camera, h.T_cam_map, st.max_points,
+                                      np.random.default_rng(st.seed))
+        return sel, self._levels(sel, dense, prepared, st), refs
 
     def _levels(self, sel: select.Selection, dense, prepared: PreparedMap, st: Stages) -> list[lm.Level]:
         if tuple(dense.strides) != tuple(prepared.strides):

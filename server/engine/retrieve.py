@@ -81,7 +81,7 @@ def references_near_prior(
     T_map_cam_db: list[Pose], prior: Pose, k: int, max_distance_m: float, max_angle_deg: float
 ) -> np.ndarray:
     """Database images near a prior ``T_map_cam``: camera centre within ``max_distance_m``
-    and optical axis within ``max_angle_deg``, ranked by distance + 1 cm per degree of
+    and optical axis within ``max_angle_deg``, ranked by distance + 2 cm per degree of
     viewing angle -> ids (k',) int64 (may be empty)."""
     if not T_map_cam_db:
         return np.zeros(0, dtype=np.int64)
@@ -90,6 +90,6 @@ def references_near_prior(
     dist = np.linalg.norm(centres - prior.t, axis=1)
     ang = np.degrees(np.arccos(np.clip(axes @ prior.R[:, 2], -1.0, 1.0)))
     ok = (dist <= max_distance_m) & (ang <= max_angle_deg)
-    score = dist + 0.01 * ang
+    score = dist + 0.02 * ang
     ids = np.flatnonzero(ok)
     return ids[np.argsort(score[ids], kind="stable")][:k].astype(np.int64)

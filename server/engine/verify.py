@@ -1,9 +1,11 @@
 """Hypotheses and verdict: pick the best alignment, its covariance and a confidence, or say
 ``not_localized`` rather than return a wrong pose.
 
-Every hypothesis is aligned on the same points, so the final robust costs compare directly;
-the lowest wins. Its *support* is the fraction of the selected points that project into the
-query with a squared feature residual below ``inlier_threshold`` at the finest level. The
+Each hypothesis is aligned on the points of the references nearest to it. The one with the highest *support* wins (the
+fraction of the selected points that project into the query with a squared feature residual
+below ``inlier_threshold`` at the finest level; ties: lowest cost). Support, not the robust
+cost, decides because the cost is weighted by the query's confidence, which a wrong pose can
+lower by looking at textureless parts of the image. The
 covariance is ``sigma2 * inv(H)`` of the Gauss-Newton Hessian (residual variance scaled),
 moved from the solver's left perturbation of ``T_cam_map`` to the left perturbation of
 ``T_map_cam``: with ``T_cam_map <- exp(d) T_cam_map``, ``T_map_cam <- exp(-Ad(T_map_cam) d)
@@ -75,15 +77,21 @@ class Verifier:
         self.min_confidence = float(min_confidence)
         self.agree_m, self.agree_deg = float(agree_m), float(agree_deg)
 
-    def __call__(self, points: np.ndarray, finest: lm.Level, opts: lm.LMOptions,
-                 hypotheses: list[Hypothesis], results: list[lm.AlignResult]) -> Verdict:
+    def support(self, points: np.ndarray, finest: lm.Level, opts: lm.LMOptions,
+                result: lm.AlignResult) -> float:
+        """Support of an aligned hypothesis (0 when the alignment failed)."""
+        if not result.success:
+            return 0.0
+        return support_fraction(points, finest, result.T_cam_map, opts, self.inlier_threshold)
+
+    def __call__(self, hypotheses: list[Hypothesis], results: list[lm.AlignResult],
+                 supports: list[float]) -> Verdict:
         ok = [i for i, r in enumerate(results) if r.success]
         if not ok:
             why = "; ".join(f"{h.source}: {r.status} ({r.message})" for h, r in zip(hypotheses, results))
             return Verdict(False, None, None, None, 0.0, 0.0, f"alignment failed: {why or 'no hypotheses'}")
-        best = min(ok, key=lambda i: results[i].cost)
-        res = results[best]
-        sup = support_fraction(points, finest, res.T_cam_map, opts, self.inlier_threshold)
+        best = max(ok, key=lambda i: (supports[i], -results[i].cost))
+        res, sup = results[best], supports[best]
         T_map_cam = res.T_cam_map.inverse()
         agree = sum(
             1 for i in ok if i != best

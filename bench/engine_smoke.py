@@ -1,0 +1,89 @@
+"""Engine smoke benchmark: prepare a map, localize a robot run, print errors and latency.
+
+    python bench/engine_smoke.py MAP_FOLDER ROBOT_FOLDER [--prepared DIR] [--max N]
+        [--option key=value ...]
+
+Prints median translation / rotation errors, recall at the standard thresholds, the
+localized fraction and per-stage latency percentiles (p50 / p90, milliseconds), plus
+``cpu_total``: the process CPU time per query (all threads), a proxy for latency that does
+not grow when other processes compete for the cores.
+"""
+from __future__ import annotations
+
+import argparse
+import ast
+import logging
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def _value(text: str):
+    try:
+        return ast.literal_eval(text)
+    except (ValueError, SyntaxError):
+        return text
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("map")
+    ap.add_argument("robot")
+    ap.add_argument("--prepared", help="cache folder for the PreparedMap (reused if present)")
+    ap.add_argument("--max", type=int, default=None, help="at most this many queries (spread)")
+    ap.add_argument("--option", action="append", default=[], help="EngineConfig key=value")
+    ap.add_argument("--query-option", action="append", default=[],
+                    help="per-query option key=value (localize(options=...))")
+    ap.add_argument("-v", "--verbose", action="store_true")
+    args = ap.parse_args()
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING)
+
+    from cloudvision.evaluation.queries import read_robot_run
+    from cloudvision.geometry import pose_errors, recall_table
+    from cloudvision.mapstore.format import read_map
+    from cloudvision.server.engine import EngineConfig, Localizer, PreparedMap
+
+    cfg = EngineConfig.from_dict(dict(kv.split("=", 1) for kv in args.option) and
+                                 {k: _value(v) for k, v in (kv.split("=", 1) for kv in args.option)})
+    qopts = {k: _value(v) for k, v in (kv.split("=", 1) for kv in args.query_option)}
+    loc = Localizer.from_config(cfg)
+    t0 = time.perf_counter()
+    if args.prepared and Path(args.prepared).is_dir():
+        prepared = PreparedMap.load(args.prepared)
+        how = "loaded"
+    else:
+        prepared = loc.prepare_map(read_map(args.map))
+        how = "prepared"
+        if args.prepared:
+            prepared.save(args.prepared)
+    print(f"map {how} in {time.perf_counter() - t0:.1f} s: {prepared.num_images} images, "
+          f"{len(prepared.points)} points")
+    queries = read_robot_run(args.robot).head(args.max)
+    et, er, timings, n_loc = [], [], [], 0
+    for q in queries.queries:
+        img = q.load_rgb()
+        c0 = time.process_time()
+        res = loc.localize(prepared, img, q.camera, options=qopts or None)
+        res.timings_ms["cpu_total"] = 1e3 * (time.process_time() - c0)
+        dt, dr = pose_errors(res.T_map_cam, q.T_map_cam)
+        et.append(dt)
+        er.append(dr)
+        n_loc += res.localized
+        timings.append(res.timings_ms)
+        if args.verbose or (res.localized and (dt > 0.05 or dr > 2)):
+            print(f"  {q.name}: {res.status} {dt * 100:.2f} cm {dr:.3f} deg conf {res.confidence:.2f}"
+                  f" {res.details.get('hypotheses')} {res.message}")
+    table = recall_table(et, er)
+    print(f"queries {table['n']}, localized {n_loc / max(table['n'], 1):.1%}")
+    print(f"median {table['median_t_m'] * 100:.2f} cm, {table['median_r_deg']:.3f} deg")
+    print("recall " + "  ".join(f"{k} {v:.1%}" for k, v in table["recall"].items()))
+    stages = list(timings[0]) if timings else []
+    for s in stages:
+        v = np.array([t.get(s, 0.0) for t in timings])
+        print(f"  {s:9s} p50 {np.percentile(v, 50):7.1f} ms   p90 {np.percentile(v, 90):7.1f} ms")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
