@@ -82,7 +82,7 @@ def cmd_build(args: argparse.Namespace) -> int:
         db_list=args.db_list, voxel=args.voxel, raw=args.raw, poses=args.poses,
         min_range=args.min_range, max_range=args.max_range, outlier_removal=args.outliers,
         flying_threshold=None if args.no_flying_filter else args.flying_threshold,
-        tsdf=args.tsdf, progress=not args.no_progress,
+        progress=not args.no_progress,
     )
     try:
         rec = read_recording(args.source, args.format, **_reader_options(args))
@@ -188,15 +188,14 @@ def register(cli) -> None:
     g.add_argument("--refine-calibration", action="store_true",
                    help="refine database intrinsics/extrinsic from the recording (slow)")
     g = p.add_argument_group("points")
-    g.add_argument("--voxel", type=float, help="voxel size in metres (default 0.05 LiDAR, 0.01 depth)")
+    g.add_argument("--voxel", type=float, help="voxel size in metres (default 0.05 LiDAR, 0.02 depth)")
     g.add_argument("--raw", action="store_true", help="keep raw points (no voxel downsampling)")
     g.add_argument("--min-range", type=float, default=0.0, help="drop range data nearer (m)")
     g.add_argument("--max-range", type=float, help="drop range data farther (m)")
     g.add_argument("--outliers", action="store_true", help="statistical outlier removal (open3d)")
-    g.add_argument("--flying-threshold", type=float, default=0.02,
+    g.add_argument("--flying-threshold", type=float, default=0.01,
                    help="depth: drop pixels differing from a neighbour by more than this fraction")
     g.add_argument("--no-flying-filter", action="store_true", help="depth: keep flying pixels")
-    g.add_argument("--tsdf", action="store_true", help="depth: fuse with ScalableTSDFVolume")
     g = p.add_argument_group("rosbag")
     g.add_argument("--cloud-topic")
     g.add_argument("--image-topic")

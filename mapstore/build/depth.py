@@ -59,27 +59,3 @@ def depth_to_points(
     rays = camera.unproject(uv.astype(np.float64))
     pts = (rays * d[v, u][:, None]).astype(np.float32)
     return pts, uv.astype(np.int32)
-
-
-def tsdf_fuse(frames, voxel: float = 0.01, sdf_trunc: float = 0.04, max_depth: float = 4.0):
-    """Fuse depth frames with open3d's ScalableTSDFVolume.
-
-    frames: iterable of (depth (H, W) float32 metres, depth Camera (pinhole), T_world_depth
-    Pose). -> points (K, 3) float64 of the extracted surface (world frame).
-    """
-    import open3d as o3d
-
-    vol = o3d.pipelines.integration.ScalableTSDFVolume(
-        voxel_length=voxel, sdf_trunc=sdf_trunc,
-        color_type=o3d.pipelines.integration.TSDFVolumeColorType.NoColor,
-    )
-    for depth, cam, T_world_depth in frames:
-        if not cam.is_pinhole:
-            raise ValueError("TSDF fusion needs a pinhole depth camera")
-        intr = o3d.camera.PinholeCameraIntrinsic(cam.width, cam.height, cam.fx, cam.fy, *cam.c)
-        d = o3d.geometry.Image(np.ascontiguousarray(depth, dtype=np.float32))
-        color = o3d.geometry.Image(np.zeros((cam.height, cam.width, 3), np.uint8))
-        rgbd = o3d.geometry.RGBDImage.create_from_color_and_depth(
-            color, d, depth_scale=1.0, depth_trunc=max_depth, convert_rgb_to_intensity=False)
-        vol.integrate(rgbd, intr, T_world_depth.inverse().matrix())
-    return np.asarray(vol.extract_point_cloud().points)

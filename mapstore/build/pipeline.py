@@ -19,13 +19,20 @@ from cloudvision.geometry import Pose
 from ..readers.recording import Recording, RecordingError
 from . import select
 from .covis import covisibility
-from .depth import depth_to_points, tsdf_fuse
+from .depth import depth_to_points
 from .voxel import remove_statistical_outliers, voxel_downsample
 
 log = logging.getLogger(__name__)
 
-#: Default voxel sizes (metres) by range-data kind; measured in the package docstring of covis/depth.
-DEFAULT_VOXEL = {"lidar": 0.05, "depth": 0.01, "cloud": 0.05, "images": 0.05}
+#: Default voxel sizes (metres) by range-data kind, chosen by measurement on the synthetic
+#: world (tests/mapstore/measure_world.py):
+#: - LiDAR 5 cm: median distance of map points to the true mesh is 5.6 mm at 2, 5 and 10 cm
+#:   alike (the 1 cm range noise dominates), 5 cm keeps ~8,000 co-visible points per 640x480
+#:   image (one every ~6 px) with 24x fewer points than the raw scans; 10 cm leaves ~1,900.
+#: - depth 2 cm (with the 1 % flying-pixel filter): on Kinect-like depth the map rendered with
+#:   a nearest-point z-buffer sits 1.5 mm in front of the truth (raw 1 cm map: 8 mm; 2 % filter
+#:   at 1 cm: 6.5 mm); the 1 % filter keeps 92 % of the real 7-Scenes depth pixels.
+DEFAULT_VOXEL = {"lidar": 0.05, "depth": 0.02, "cloud": 0.05, "images": 0.05}
 CHUNK_POINTS = 4_000_000  # raw points buffered before an intermediate downsampling
 
 
@@ -44,9 +51,8 @@ class BuildOptions:
     outlier_removal: bool = False        # open3d statistical outlier removal
     outlier_neighbors: int = 20
     outlier_std: float = 2.0
-    flying_threshold: float | None = 0.02  # relative depth jump; None disables the filter
+    flying_threshold: float | None = 0.01  # relative depth jump; None disables the filter
     depth_stride: int = 1                # back-project every N-th depth pixel per direction
-    tsdf: bool = False                   # fuse depth with ScalableTSDFVolume instead
     covis_max_range: float | None = None  # None: max_range, else 100 m (LiDAR) / 10 m (depth)
     covis_scale: float = 0.5
     covis_splat: int = 0                 # minimum splat radius (low-res pixels)
@@ -123,25 +129,17 @@ def _accumulate(rec: Recording, T_world_cam: list[Pose], T_world_lidar: list[Pos
             T = T_world_lidar[i]
             acc.add(T.transform(pts[keep]), None if inten is None else inten[keep])
     elif kind == "depth":
-        if opt.tsdf:
-            frames = ((f.depth.load(), f.depth.camera, T_world_cam[i] @ f.depth.T_cam_depth)
-                      for i, f in enumerate(rec.frames))
-            pts = tsdf_fuse(_progress(frames, opt.progress, desc="tsdf", total=len(rec.frames)),
-                            voxel=voxel or 0.01, max_depth=opt.max_range or 4.0)
-            acc.voxel = None
-            acc.add(pts, None)
-        else:
-            for i in _progress(range(len(rec.frames)), opt.progress, desc="depth", unit="frame"):
-                f = rec.frames[i]
-                d = f.depth.load()
-                try:
-                    pts, _ = depth_to_points(d, f.depth.camera, opt.flying_threshold,
-                                             min_depth=opt.min_range,
-                                             max_depth=opt.max_range or np.inf,
-                                             stride=opt.depth_stride)
-                except ValueError as exc:
-                    raise RecordingError(f.depth.source, str(exc)) from None
-                acc.add((T_world_cam[i] @ f.depth.T_cam_depth).transform(pts), None)
+        for i in _progress(range(len(rec.frames)), opt.progress, desc="depth", unit="frame"):
+            f = rec.frames[i]
+            d = f.depth.load()
+            try:
+                pts, _ = depth_to_points(d, f.depth.camera, opt.flying_threshold,
+                                         min_depth=opt.min_range,
+                                         max_depth=opt.max_range or np.inf,
+                                         stride=opt.depth_stride)
+            except ValueError as exc:
+                raise RecordingError(f.depth.source, str(exc)) from None
+            acc.add((T_world_cam[i] @ f.depth.T_cam_depth).transform(pts), None)
     else:
         raise RecordingError(rec.source, "the recording has no range data (no scans, depth or cloud)")
     return acc.result()
