@@ -55,7 +55,7 @@ def sample_points(vertices: np.ndarray, triangles: np.ndarray, n: np.ndarray):
 def lookup(lightmap: np.ndarray, off: np.ndarray, n: np.ndarray, tri: np.ndarray,
            bary: np.ndarray) -> np.ndarray:
     """Irradiance (N, 3) float32 at hits: tri (N,) ids, bary (N, 2) = (a, b)."""
-    nt = n[tri]
+    nt = np.take(n, tri)
     x = np.clip(bary[:, 0], 0, 1) * nt
     y = np.clip(bary[:, 1], 0, 1) * nt
     i0 = np.minimum(np.floor(x).astype(np.int64), nt - 1)
@@ -63,7 +63,7 @@ def lookup(lightmap: np.ndarray, off: np.ndarray, n: np.ndarray, tri: np.ndarray
     j0 = np.maximum(j0, 0)
     fx, fy = x - i0, y - j0
     upper = fx + fy > 1.0
-    base = off[tri]
+    base = np.take(off, tri)
 
     def at(i, j):
         return base + i * (nt + 1) - i * (i - 1) // 2 + j
@@ -75,8 +75,8 @@ def lookup(lightmap: np.ndarray, off: np.ndarray, n: np.ndarray, tri: np.ndarray
     i_c = np.where(upper, i0 + 1, i0)
     j_c = np.where(upper, j0 + 1, j0)
     ok_c = i_c + j_c <= nt                          # the upper corner exists inside the grid
-    c0 = lightmap[at(i_c, np.where(ok_c, j_c, j0))]
-    c1 = lightmap[at(i0 + 1, j0)]
-    c2 = lightmap[at(i0, j0 + 1)]
+    c0 = np.take(lightmap, at(i_c, np.where(ok_c, j_c, j0)), axis=0)
+    c1 = np.take(lightmap, at(i0 + 1, j0), axis=0)
+    c2 = np.take(lightmap, at(i0, j0 + 1), axis=0)
     out = (c0 * w0[:, None] + c1 * w1[:, None] + c2 * w2[:, None]).astype(np.float32)
     return out

@@ -124,12 +124,13 @@ class Scene:
     def albedo(self, tri: np.ndarray, bary: np.ndarray, footprint_m: np.ndarray | None = None) -> np.ndarray:
         """Linear albedo (N, 3) float32 at hits (tri (N,) valid ids, bary (N, 2)); the pixel
         ``footprint_m`` (N,) (metres on the surface) selects the mip level."""
-        uv3 = self.tri_uv[tri]                           # (N, 3, 2)
+        uv3 = np.take(self.tri_uv.reshape(-1, 6), tri, axis=0)      # (N, 6): 3 corners x (u, v)
         a, b = bary[:, 0:1], bary[:, 1:2]
-        uv = (1 - a - b) * uv3[:, 0] + a * uv3[:, 1] + b * uv3[:, 2]
-        mat = self.tri_material[tri]
-        texels = None if footprint_m is None else footprint_m * self.mat_texels_per_m[mat]
-        return self.sampler.sample(self.mat_tile[mat], uv[:, 0], uv[:, 1], texels) * self.mat_gain[mat]
+        uv = (1 - a - b) * uv3[:, 0:2] + a * uv3[:, 2:4] + b * uv3[:, 4:6]
+        mat = np.take(self.tri_material, tri)
+        texels = None if footprint_m is None else footprint_m * np.take(self.mat_texels_per_m, mat)
+        return self.sampler.sample(np.take(self.mat_tile, mat), uv[:, 0], uv[:, 1], texels) * \
+            np.take(self.mat_gain, mat, axis=0)
 
     def irradiance(self, points: np.ndarray, normals: np.ndarray, shadows: bool = True,
                    light_gain: np.ndarray | None = None) -> np.ndarray:

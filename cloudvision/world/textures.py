@@ -141,8 +141,9 @@ class TextureSampler:
         base = self._offsets[level] + tile.astype(np.int64) * s * s
         r0, r1 = base + y0 * s, base + y1 * s
         flat = self._flat
-        top = flat[r0 + x0] * (1 - fx) + flat[r0 + x1] * fx
-        bot = flat[r1 + x0] * (1 - fx) + flat[r1 + x1] * fx
+        tk = np.take                                  # much faster than fancy indexing
+        top = tk(flat, r0 + x0, axis=0) * (1 - fx) + tk(flat, r0 + x1, axis=0) * fx
+        bot = tk(flat, r1 + x0, axis=0) * (1 - fx) + tk(flat, r1 + x1, axis=0) * fx
         return top * (1 - fy) + bot * fy
 
     def sample(self, tile: np.ndarray, u: np.ndarray, v: np.ndarray, texels: np.ndarray | None = None) -> np.ndarray:
