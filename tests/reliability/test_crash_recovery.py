@@ -5,15 +5,12 @@ from __future__ import annotations
 
 import shutil
 import time
-from contextlib import contextmanager
 
 import pytest
-from fastapi.testclient import TestClient
 
-from cloudvision.mapstore.store import ACTIVE_JOB_STATES, JobRecord, LocalMapStore
-from cloudvision.server.app import create_app
-from cloudvision.server.core.settings import Settings
+from cloudvision.mapstore.store import JobRecord, LocalMapStore
 from reliability import crash, procs
+from reliability.inproc import app_on, ingest, wait_settled
 
 
 @pytest.mark.slow
@@ -30,35 +27,6 @@ def test_sigkill_during_upload_and_ingest(tmp_path, archive, query):
 
 
 # ------------------------------------------------------------------ exact crash windows
-@contextmanager
-def app_on(store_dir):
-    settings = Settings(store_dir=store_dir, api_keys=procs.API_KEYS,
-                        engine={"num_threads": 1})
-    with TestClient(create_app(settings), raise_server_exceptions=False) as c:
-        yield c
-
-
-def wait_settled(client, timeout: float = 30.0) -> list[dict]:
-    """Maps once no job is active and no map ingesting (or the last list seen)."""
-    store = client.app.state.services.store
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < timeout:
-        maps = client.get("/v1/maps", headers=procs.headers("robot")).json()["maps"]
-        if not store.list_jobs(ACTIVE_JOB_STATES) and all(
-                m["state"] != "ingesting" for m in maps):
-            return maps
-        time.sleep(0.05)
-    return maps
-
-
-def ingest(client, archive) -> tuple[str, str]:
-    r = client.post("/v1/maps", content=archive.read_bytes(),
-                    headers={**procs.headers("scout"), "Content-Type": "application/zip"})
-    assert r.status_code == 202, r.text
-    wait_settled(client)
-    return r.json()["map_id"], r.json()["job"]["job_id"]
-
-
 @pytest.fixture
 def ready_store(tmp_path, archive):
     """A store with one ready map, its server stopped: -> (store folder, map id, job id)."""
