@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # One entry point for a fresh machine. Idempotent: re-running skips what is already done.
 #   ./dev.sh demo    set up, then run the main job (the demo on the synthetic world)
-#   ./dev.sh test    set up, then run the test suite
+#   ./dev.sh test    set up (plus the test services' Debian packages: PostgreSQL, Chromium),
+#                    then run the test suite
 #   ./dev.sh setup   set up only
 # Set-up = Debian packages the project needs, a virtual environment in .venv, the project
 # installed into it in editable mode with all extras, torch pinned to 2.13.0 (CPU build).
@@ -58,6 +59,6 @@ shift || true
 case "$cmd" in
   setup) setup ;;
   demo)  setup; exec "$VENV/bin/cloudvision" demo "$@" ;;
-  test)  setup; exec "$VENV/bin/python" -m pytest "$@" ;;
+  test)  setup; scripts/services.sh install; exec "$VENV/bin/python" -m pytest "$@" ;;
   *) echo "usage: ./dev.sh {demo|test|setup} [args...]" >&2; exit 2 ;;
 esac

@@ -472,6 +472,45 @@ paths:
       security:
       - bearer: []
       - apiKey: []
+  /viewer/api/maps/{map_id}/bev:
+    get:
+      tags:
+      - viewer
+      summary: Bird's-eye view of a map (viewer)
+      operationId: map_bev_viewer_api_maps__map_id__bev_get
+      parameters:
+      - name: map_id
+        in: path
+        required: true
+        schema:
+          type: string
+          description: map id
+          title: Map Id
+        description: map id
+      - name: max_points
+        in: query
+        required: false
+        schema:
+          type: integer
+          maximum: 50000
+          minimum: 1
+          default: 5000
+          title: Max Points
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                type: object
+                additionalProperties: true
+                title: Response Map Bev Viewer Api Maps  Map Id  Bev Get
+        '422':
+          description: Validation Error
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/HTTPValidationError'
 components:
   schemas:
     Bounds:

@@ -13,6 +13,7 @@ from fastapi import FastAPI
 from fastapi.concurrency import run_in_threadpool
 from fastapi.openapi.utils import get_openapi
 
+from . import viewer
 from .api.routes import jobs, localize, maps, probes
 from .api.schemas import LocalizeRequest
 from .core.auth import KeyRing
@@ -59,6 +60,7 @@ def create_app(settings: Settings | None = None,
     app.include_router(probes.router)
     for module in (maps, jobs, localize):
         app.include_router(module.router, prefix="/v1")
+    app.include_router(viewer.router)
     app.openapi = lambda: _openapi(app)
     return app
 

@@ -38,14 +38,16 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
 
 def cmd_store_check(args: argparse.Namespace) -> int:
-    from cloudvision.mapstore.store import LocalMapStore
-
     from cloudvision.cli.main import CommandError
+    from cloudvision.mapstore.store.factory import open_store
 
     settings = _settings(args)
-    if not (settings.store_dir / "cloudvision.sqlite").is_file():
+    if settings.store_backend == "local" and not (settings.store_dir / "cloudvision.sqlite").is_file():
         raise CommandError(f"{settings.store_dir}: not a map store (no cloudvision.sqlite)")
-    store = LocalMapStore(settings.store_dir)
+    try:
+        store = open_store(settings)
+    except ValueError as exc:
+        raise CommandError(str(exc)) from None
     try:
         findings = store.check(fix=args.fix)
     finally:
@@ -55,7 +57,7 @@ def cmd_store_check(args: argparse.Namespace) -> int:
         print(f"{f.kind:15s} {f.path}: {f.detail}{mark}")
     problems = [f for f in findings if f.kind != "unfinished_job" and not f.fixed]
     print(f"{len(findings)} finding(s), {sum(f.fixed for f in findings)} fixed, "
-          f"store {store.root}")
+          f"store {getattr(store, 'root', settings.store_backend)}")
     return 1 if problems else 0
 
 

@@ -43,6 +43,19 @@ class Settings(BaseSettings):
     engine: dict[str, Any] = Field(
         default_factory=dict, description="JSON keyword arguments of the engine's EngineConfig")
 
+    # --- map store backend (cloudvision.mapstore.store.factory.open_store)
+    store_backend: Literal["local", "cloud"] = Field(
+        "local", description="local = folder + SQLite; cloud = S3 files + PostgreSQL metadata")
+    database_url: str | None = Field(None, repr=False, description="PostgreSQL URL (cloud)")
+    s3_endpoint_url: str | None = Field(None, description="S3-compatible endpoint (cloud)")
+    s3_bucket: str | None = Field(None, description="bucket of map files (cloud)")
+    s3_region: str | None = Field(None, description="S3 region (cloud)")
+    s3_key_prefix: str = Field("", description="key prefix inside the bucket (cloud)")
+    s3_create_bucket: bool = Field(True, description="create the bucket if missing (cloud)")
+    cache_dir: Path | None = Field(None, description="local cache of remote maps "
+                                                     "(default <store_dir>/cache)")
+    job_lease_s: float = Field(30.0, gt=0, description="ingest job lease between replicas")
+
     @field_validator("api_keys")
     @classmethod
     def _keys_not_empty(cls, v: dict[str, str]) -> dict[str, str]:
@@ -69,12 +82,7 @@ class Settings(BaseSettings):
 
 
 # CLOUDVISION_* variables read by other parts of the product (not typos of ours)
-OTHER_ENV_NAMES = {"CLOUDVISION_SHARED", "CLOUDVISION_URL", "CLOUDVISION_API_KEY"} | {
-    # read by cloudvision.mapstore.store.factory.open_store (the store backend)
-    f"CLOUDVISION_{n.upper()}" for n in (
-        "store_backend", "database_url", "s3_bucket", "s3_endpoint_url", "s3_region",
-        "s3_key_prefix", "s3_create_bucket", "cache_dir", "job_lease_s")
-}
+OTHER_ENV_NAMES = {"CLOUDVISION_SHARED", "CLOUDVISION_URL", "CLOUDVISION_API_KEY"}
 
 
 def unknown_env_names(environ=None) -> list[str]:

@@ -23,6 +23,7 @@ from cloudvision.mapstore.store import (
     MapNotFound,
     MapStore,
     MapSummary,
+    StoreError,
 )
 
 from .engine import Engine
@@ -63,15 +64,22 @@ class IngestService:
             self._futures[job.job_id] = self._pool.submit(self._run, job)
 
     def resume_unfinished(self) -> None:
-        for job in self.store.list_jobs(("queued", "running")):
-            if job.kind == "ingest" and job.source and Path(job.source).is_file():
-                logger.info("resuming ingest job %s for map %s", job.job_id, job.map_id)
-                self.store.update_job(job.job_id, state="queued", progress=0.0,
-                                      message="queued again after a restart")
-                self._queue(job)
-            else:
-                self._fail(job, "the server stopped during the job and its upload is gone; "
-                                "upload the map again")
+        """Resume (or fail) the jobs this server may take over after a restart. A store shared
+        by several replicas hands out only jobs no live replica holds (``claim_unfinished``)."""
+        claim = getattr(self.store, "claim_unfinished", None)
+        jobs = claim() if claim is not None else self.store.list_jobs(("queued", "running"))
+        for job in jobs:
+            try:
+                if job.kind == "ingest" and job.source and Path(job.source).is_file():
+                    logger.info("resuming ingest job %s for map %s", job.job_id, job.map_id)
+                    self.store.update_job(job.job_id, state="queued", progress=0.0,
+                                          message="queued again after a restart")
+                    self._queue(job)
+                else:
+                    self._fail(job, "the server stopped during the job and its upload is "
+                                    "gone; upload the map again")
+            except StoreError as exc:  # e.g. another replica holds its lease now
+                logger.info("not resuming job %s: %s", job.job_id, exc)
 
     def wait(self, job_id: str, timeout: float | None = None) -> None:
         """Block until the job ends (tests, CLI)."""
@@ -166,6 +174,8 @@ class IngestService:
             self.store.set_map_state(job.map_id, "failed", reason)
         except MapNotFound:
             pass
+        except StoreError as exc:  # another replica holds the job's lease
+            logger.info("could not mark job %s failed: %s", job.job_id, exc)
         self._count("failed")
 
     def _count(self, state: str) -> None:
