@@ -1,0 +1,79 @@
+"""The benchmark's datasets: a map folder, its query images with ground truth, a name.
+
+- ``world``: the synthetic world (``cloudvision world generate --scenario small``), generated
+  once into the cache folder and reused (its stamp names the generator version); the map is
+  built from ``scout/`` (KITTI layout), the queries are ``robot/``.
+- ``7scenes``: the shared redkitchen frames; the map from the database frames 150, 160, ...,
+  190 only, the queries are the other 45 frames (``cloudvision.evaluation`` split, colour
+  camera 525 / 525 / 320 / 240).
+"""
+from __future__ import annotations
+
+import logging
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+log = logging.getLogger(__name__)
+
+REPO = Path(__file__).resolve().parents[2]
+DEFAULT_CACHE = Path(os.environ.get("CLOUDVISION_BENCH_CACHE", "/tmp/cv-bench-worlds"))
+DEFAULT_7SCENES = Path(os.environ.get("CLOUDVISION_SHARED", REPO.parent / "shared")) / \
+    "data" / "7scenes-redkitchen-50"
+
+
+@dataclass
+class Dataset:
+    name: str
+    map_dir: Path        # map format v1 folder
+    queries: list        # cloudvision.evaluation.queries.Query (name, image_path, camera, T_map_cam)
+    num_db_images: int
+
+    def subset(self, n: int | None) -> "Dataset":
+        """``n`` queries evenly spread over the run (all when None)."""
+        if n is None or n >= len(self.queries):
+            return self
+        import numpy as np
+
+        idx = np.unique(np.linspace(0, len(self.queries) - 1, n).round().astype(int))
+        return Dataset(self.name, self.map_dir, [self.queries[i] for i in idx], self.num_db_images)
+
+
+def world_dataset(cache: Path = DEFAULT_CACHE, preset: str = "small", seed: int = 0) -> Dataset:
+    """The synthetic world (generated on first use: ~1 min for "small" on 2 free cores)."""
+    from cloudvision.demo import ensure_map, ensure_world, world_params
+    from cloudvision.evaluation.queries import read_robot_run
+    from cloudvision.mapstore.format import read_map
+
+    cache = Path(cache)
+    cache.mkdir(parents=True, exist_ok=True)
+    world = ensure_world(cache / preset, preset, seed)
+    map_dir = ensure_map(world / "scout", cache / f"{preset}-map", world_params(preset, seed))
+    queries = read_robot_run(world / "robot").queries
+    return Dataset(f"world-{preset}", map_dir, queries, read_map(map_dir, verify=False).num_images)
+
+
+def seven_scenes_dataset(folder: Path = DEFAULT_7SCENES, cache: Path = DEFAULT_CACHE,
+                         step: int = 10) -> Dataset:
+    """The 7-Scenes split of ``folder`` (map built once into the cache folder)."""
+    from cloudvision.evaluation.maps import seven_scenes_maps
+
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise FileNotFoundError(f"{folder}: 7-Scenes frames not found (pass --7scenes DIR or "
+                                "--datasets world)")
+    maps_dir = Path(cache) / f"7scenes-{folder.name}-step{step}"
+    maps, queries = seven_scenes_maps(folder, maps_dir, kinds=("lidar",), step=step)
+    return Dataset("7scenes", maps_dir / "lidar", queries.queries, maps["lidar"].num_images)
+
+
+def load_datasets(names: list[str], cache: Path, seven_scenes: Path) -> list[Dataset]:
+    out = []
+    for name in names:
+        if name == "world":
+            out.append(world_dataset(cache))
+        elif name == "7scenes":
+            out.append(seven_scenes_dataset(seven_scenes, cache))
+        else:
+            raise ValueError(f"unknown dataset {name!r}; valid: world, 7scenes")
+    return out

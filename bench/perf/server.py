@@ -1,0 +1,121 @@
+"""A real CloudVision server for the benchmark: uvicorn in a subprocess on 127.0.0.1.
+
+The listening socket is bound here and handed to uvicorn (``--fd``), so the port is free by
+construction; API keys are generated per run. Engine options and server settings go in
+through the environment (``CLOUDVISION_ENGINE``, ``CLOUDVISION_LOCALIZE_WORKERS``, ...).
+"""
+from __future__ import annotations
+
+import json
+import logging
+import os
+import secrets
+import shutil
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+log = logging.getLogger(__name__)
+
+
+class BenchServer:
+    """Use as a context manager; the process and its temporary store are always removed."""
+
+    def __init__(self, engine: dict | None = None, settings: dict | None = None,
+                 timeout_s: float = 300.0):
+        self.engine = dict(engine or {})
+        self.settings = dict(settings or {})
+        self.timeout_s = timeout_s
+        self.keys = {"admin": "bench-admin-" + secrets.token_hex(16),
+                     "robot": "bench-robot-" + secrets.token_hex(16)}
+        self.proc: subprocess.Popen | None = None
+        self.url = ""
+        self.store = Path(tempfile.mkdtemp(prefix="cv-bench-store-"))
+        self.log_path = self.store.parent / f"{self.store.name}.log"
+
+    def __enter__(self) -> "BenchServer":
+        try:
+            self.start()
+        except BaseException:
+            self.close()
+            raise
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    def start(self) -> None:
+        sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        sock.bind(("127.0.0.1", 0))
+        sock.listen(128)
+        self.url = f"http://127.0.0.1:{sock.getsockname()[1]}"
+        env = {k: v for k, v in os.environ.items() if not k.startswith("CLOUDVISION_")}
+        env.update(CLOUDVISION_STORE_DIR=str(self.store),
+                   CLOUDVISION_API_KEYS=json.dumps({v: k for k, v in self.keys.items()}),
+                   CLOUDVISION_ENGINE=json.dumps(self.engine))
+        env.update({f"CLOUDVISION_{k.upper()}": str(v) for k, v in self.settings.items()})
+        env.setdefault("OMP_NUM_THREADS", "1")
+        cmd = [sys.executable, "-m", "uvicorn", "cloudvision.server.app:create_app", "--factory",
+               "--fd", str(sock.fileno()), "--log-level", "warning", "--no-access-log"]
+        with open(self.log_path, "ab") as logf:
+            self.proc = subprocess.Popen(cmd, env=env, stdout=logf, stderr=subprocess.STDOUT,
+                                         pass_fds=(sock.fileno(),), start_new_session=True)
+        sock.close()
+        self._wait_ready()
+
+    def _wait_ready(self) -> None:
+        import httpx
+
+        deadline = time.monotonic() + self.timeout_s
+        while time.monotonic() < deadline:
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"server exited with code {self.proc.returncode}:\n{self.log_tail()}")
+            try:
+                if httpx.get(f"{self.url}/readyz", timeout=2.0).status_code == 200:
+                    return
+            except httpx.HTTPError:
+                pass
+            time.sleep(0.2)
+        raise RuntimeError(f"server not ready after {self.timeout_s:g} s:\n{self.log_tail()}")
+
+    def log_tail(self, lines: int = 30) -> str:
+        try:
+            return "\n".join(self.log_path.read_text(errors="replace").splitlines()[-lines:])
+        except OSError:
+            return "(no server log)"
+
+    def client(self, role: str = "robot", timeout: float = 120.0):
+        from cloudvision.client import Client
+
+        return Client(self.url, self.keys[role], timeout=timeout, retries=0)
+
+    def upload(self, map_dir: Path, name: str, timeout_s: float = 3600.0) -> tuple[str, float]:
+        """Upload a map folder and wait for its ingest -> (map_id, seconds from the start of
+        the upload to the job's success)."""
+        t0 = time.perf_counter()
+        with self.client("admin") as admin:
+            job = admin.upload_map(map_dir, name=name)
+            job = admin.wait_for_job(job, timeout=timeout_s, poll=0.2)
+        return job.map_id, time.perf_counter() - t0
+
+    def close(self) -> None:
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(15)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(5)
+        shutil.rmtree(self.store, ignore_errors=True)
+        try:
+            self.log_path.unlink()
+        except OSError:
+            pass
