@@ -75,7 +75,7 @@ def bev_png(map_data, out: str | Path, max_points: int = 400_000, dpi: int = 150
 
 
 def overlay_png(map_data, index: int, out: str | Path, covisible_only: bool = True,
-                max_depth: float | None = None) -> Path:
+                max_depth: float | None = None, max_points: int = 12_000) -> Path:
     """Project the map points (those co-visible with image ``index``, or all in the frustum)
     onto that database image, coloured by depth."""
     import cv2
@@ -90,6 +90,8 @@ def overlay_png(map_data, index: int, out: str | Path, covisible_only: bool = Tr
         raise ValueError(f"image {im.name}: cannot decode")
     img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
     pts = map_data.points[map_data.covisible(index)] if covisible_only else map_data.points
+    if len(pts) > max_points:  # keep the picture readable: the image must show through
+        pts = pts[np.random.default_rng(0).choice(len(pts), max_points, replace=False)]
     pc = im.T_map_cam.inverse().transform(pts)
     uv, ok = im.camera.project(pc)
     if max_depth:
