@@ -11,7 +11,7 @@ import eval_plane as P
 from cloudvision.cli.main import main
 from cloudvision.evaluation.runner import evaluate, parse_rows
 from cloudvision.evaluation.queries import read_robot_run
-from cloudvision.geometry import so3_exp, Pose
+from cloudvision.geometry import Pose, so3_exp
 
 
 @pytest.fixture(scope="module")
