@@ -56,9 +56,11 @@ def register(cli) -> None:
     p.add_argument("--out", required=True, help="output folder (must be empty unless --overwrite)")
     p.add_argument("--seed", type=int, default=0, help="random seed (same seed -> identical files)")
     p.add_argument("--scout-frames", type=int, default=None,
-                   help="scout frames at 10 Hz over one loop (default: office 400, small 50)")
+                   help="scout frames at 10 Hz, at most 1.5 m/s: one loop when that suffices "
+                        "(default: office 520 = the whole 78 m loop, small 50)")
     p.add_argument("--robot-frames", type=int, default=None,
-                   help="robot query frames over one loop (default: office 300, small 30)")
+                   help="robot query frames at 5 Hz, at most 1.3 m/s (default: office 300 = one "
+                        "loop, small 30)")
     p.add_argument("--lateral-offset", type=float, default=1.0,
                    help="robot lateral offset from the scout path: varies smoothly in "
                         "[0.3, 1.0] x this (metres), reduced near obstacles")

@@ -43,10 +43,10 @@ class ScenarioSpec:
 
 
 SCENARIOS: dict[str, ScenarioSpec] = {
-    "office": ScenarioSpec(layouts.office_layout, 400, 300, False,
+    "office": ScenarioSpec(layouts.office_layout, 520, 300, False,
                            "six rooms around a corridor ring (79 m loop), doors, furniture"),
     "small": ScenarioSpec(layouts.small_layout, 50, 30, False, "one furnished room (fast tests)"),
-    "office-changed": ScenarioSpec(layouts.office_layout, 400, 300, True,
+    "office-changed": ScenarioSpec(layouts.office_layout, 520, 300, True,
                                    "office; the robot runs under other lighting/exposure with objects moved"),
 }
 
@@ -73,6 +73,8 @@ ROBOT_K = (470.0, 468.0, 322.8, 236.1)
 T_BASE_LIDAR = lidar_mount((0.05, 0.0, 0.92), yaw_deg=1.2, pitch_deg=0.6, roll_deg=-0.4)
 T_BASE_SCOUT_CAM = camera_mount((0.22, -0.03, 0.78), yaw_deg=-0.8, pitch_down_deg=4.0, roll_deg=0.3)
 T_BASE_ROBOT_CAM = camera_mount((0.15, 0.0, 0.55), yaw_deg=0.5, pitch_down_deg=2.0, roll_deg=-0.5)
+SCOUT_RATE_HZ, SCOUT_MAX_SPEED = 10.0, 1.5     # camera + LiDAR at 10 Hz, m/s
+ROBOT_RATE_HZ, ROBOT_MAX_SPEED = 5.0, 1.3      # query images at 5 Hz
 HANDHELD_HEIGHT = 1.35
 LIGHT_SCALE = 1.6      # global light level (radiance ~0.5 on a lit wall 2 m from a lamp)
 CLEARANCE = 0.45       # m, closest approach of the robot camera to any surface
@@ -207,8 +209,9 @@ def generate_world(scenario: str, out: Path, seed: int = 0, **options) -> Path:
 def _scout_run(out: Path, scene: Scene, path: LoopPath, cam: Camera, lidar: LidarSpec, n: int,
                seed: int, o: dict) -> dict:
     rng = _rng(seed, RNG_SCOUT)
-    s, speed = arc_positions(path, n, rng, s0=0.0, turn_slowdown=0.6, speed_noise=0.12)
-    t = np.arange(n) / 10.0
+    s, speed = arc_positions(path, n, rng, s0=0.0, turn_slowdown=0.6, speed_noise=0.12,
+                             rate_hz=SCOUT_RATE_HZ, max_speed=SCOUT_MAX_SPEED)
+    t = np.arange(n) / SCOUT_RATE_HZ
     yaw = np.deg2rad(smooth_signal(rng, t, 1.0, 2.0))
     roll = np.deg2rad(smooth_signal(rng, t, 0.5, 0.8))
     pitch = np.deg2rad(smooth_signal(rng, t, 0.5, 0.8))
@@ -229,7 +232,8 @@ def _scout_run(out: Path, scene: Scene, path: LoopPath, cam: Camera, lidar: Lida
     kitti.finish(cam, T_BASE_SCOUT_CAM.inverse() @ T_BASE_LIDAR)
     if rgbd is not None:
         rgbd.finish(cam)
-    return {"camera": cam.to_dict(), "rate_hz": 10.0, "mean_speed_mps": round(speed, 4),
+    return {"camera": cam.to_dict(), "rate_hz": SCOUT_RATE_HZ, "mean_speed_mps": round(speed, 4),
+            "loop_fraction": round(min(1.0, float(s[-1] - s[0] + speed / SCOUT_RATE_HZ) / path.length), 4),
             "T_base_cam": np.round(T_BASE_SCOUT_CAM.matrix(), 12).tolist(),
             "T_base_lidar": np.round(T_BASE_LIDAR.matrix(), 12).tolist(),
             "lidar": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(lidar).items()},
@@ -240,8 +244,9 @@ def _robot_run(out: Path, scene: Scene, map_scene: Scene, path: LoopPath, cam: C
                seed: int, o: dict, changed: bool) -> dict:
     rng = _rng(seed, RNG_ROBOT)
     s0 = float(rng.uniform(0, path.length))
-    s, speed = arc_positions(path, n, rng, s0=s0, turn_slowdown=0.3, speed_noise=0.25)
-    t = np.arange(n) / 10.0
+    s, speed = arc_positions(path, n, rng, s0=s0, turn_slowdown=0.3, speed_noise=0.25,
+                             rate_hz=ROBOT_RATE_HZ, max_speed=ROBOT_MAX_SPEED)
+    t = np.arange(n) / ROBOT_RATE_HZ
     hi = float(o["lateral_offset"])
     side = float(rng.choice([-1.0, 1.0]))
     frac = 0.5 + 0.5 * np.tanh(smooth_signal(rng, t, 1.2, 6.0))
@@ -282,7 +287,7 @@ def _robot_run(out: Path, scene: Scene, map_scene: Scene, path: LoopPath, cam: C
         writer.add(develop_image(rad, fx, noise_rng), T_map_cam, t_start + float(t[i]))
     writer.finish(cam)
     lat = np.abs(lateral)
-    return {"camera": cam.to_dict(), "rate_hz": 10.0, "mean_speed_mps": round(speed, 4),
+    return {"camera": cam.to_dict(), "rate_hz": ROBOT_RATE_HZ, "mean_speed_mps": round(speed, 4),
             "handheld": bool(o["handheld"]), "start_arc_m": round(s0, 4),
             "lateral_offset_m": {"min": round(float(lat.min()), 4), "mean": round(float(lat.mean()), 4),
                                  "max": round(float(lat.max()), 4), "side": "left" if side > 0 else "right"},

@@ -1,5 +1,5 @@
 """Preview of a generated world: a contact sheet of frames and a bird's-eye view of both
-trajectories over the floor plan (a horizontal slice of the mesh at 1 m)."""
+trajectories over the floor plan (a horizontal slice of the mesh at 0.5 m)."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -9,7 +9,7 @@ import numpy as np
 from .scene import read_ply
 
 
-def floor_plan_segments(vertices: np.ndarray, triangles: np.ndarray, z: float = 1.0) -> np.ndarray:
+def floor_plan_segments(vertices: np.ndarray, triangles: np.ndarray, z: float = 0.5) -> np.ndarray:
     """Intersection of the mesh with the plane at height ``z`` -> (S, 2, 2) float64 segments."""
     P = vertices[triangles].astype(np.float64)             # (T, 3, 3)
     d = P[:, :, 2] - z
@@ -78,7 +78,7 @@ def make_preview(world: Path, out: Path, frames: int = 4) -> Path:
     ax.legend(loc="upper right", fontsize=9)
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
-    ax.set_title(f"{world.name}: floor plan (mesh slice at z = 1 m) and trajectories")
+    ax.set_title(f"{world.name}: floor plan (mesh slice at z = 0.5 m) and trajectories")
     fig.tight_layout()
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)

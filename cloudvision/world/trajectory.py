@@ -81,21 +81,25 @@ def smooth_signal(rng: np.random.Generator, t: np.ndarray, std: float, timescale
 
 
 def arc_positions(path: LoopPath, n_frames: int, rng: np.random.Generator, s0: float = 0.0,
-                  turn_slowdown: float = 0.5, speed_noise: float = 0.15) -> tuple[np.ndarray, float]:
-    """Arc lengths (n,) of ``n_frames`` samples at 10 Hz covering the loop once from ``s0``,
-    slower in turns and with smooth speed changes. Returns (s, mean speed m/s)."""
+                  turn_slowdown: float = 0.5, speed_noise: float = 0.15, rate_hz: float = RATE_HZ,
+                  max_speed: float = 1.5) -> tuple[np.ndarray, float]:
+    """Arc lengths (n,) of ``n_frames`` samples at ``rate_hz`` from ``s0``, slower in turns and
+    with smooth speed changes. The run covers the whole loop once when that needs a mean
+    speed of at most ``max_speed`` m/s, else the part of it driven at ``max_speed``.
+    Returns (s, mean speed m/s)."""
     if n_frames < 2:
         raise ValueError(f"need at least 2 frames, got {n_frames}")
-    q = np.linspace(0, path.length, 4000, endpoint=False)
+    duration = n_frames / rate_hz
+    covered = min(path.length, max_speed * duration)
+    q = np.linspace(0, covered, 4000, endpoint=False)
     _, _, k = path.at(q + s0)
     rel = 1.0 / (1.0 + turn_slowdown * np.clip(np.abs(k), 0, 2.0))
     rel *= np.exp(smooth_signal(rng, q, speed_noise, path.length / 8))
-    tau = np.concatenate([[0], np.cumsum(np.full(len(q), path.length / len(q)) / rel)])
-    duration = n_frames / RATE_HZ
+    tau = np.concatenate([[0], np.cumsum(np.full(len(q), covered / len(q)) / rel)])
     tau *= duration / tau[-1]
-    t = np.arange(n_frames) / RATE_HZ
-    s = np.interp(t, tau, np.concatenate([q, [path.length]])) + s0
-    return s, path.length / duration
+    t = np.arange(n_frames) / rate_hz
+    s = np.interp(t, tau, np.concatenate([q, [covered]])) + s0
+    return s, covered / duration
 
 
 def base_poses(path: LoopPath, s: np.ndarray, lateral: np.ndarray, yaw_offset: np.ndarray,

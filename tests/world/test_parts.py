@@ -73,10 +73,15 @@ def test_loop_path_and_speed():
     sq = np.array([[0, 0], [10, 0], [10, 6], [0, 6.0]])
     path = LoopPath(sq, smoothing_m=0.8)
     assert 30.0 < path.length < 32.0                 # rounded corners shorten the 32 m square
-    s, v = arc_positions(path, 200, np.random.default_rng(0))
+    s, v = arc_positions(path, 200, np.random.default_rng(0), max_speed=5.0)
     step = np.diff(s)
     assert np.all(step > 0) and np.isclose(s[-1] + step.mean(), path.length, rtol=0.05)
     assert np.isclose(v, path.length / 20.0)
+    # too few frames for the whole loop at 1 m/s: it covers the part driven in 20 s
+    s1, v1 = arc_positions(path, 200, np.random.default_rng(0), max_speed=1.0)
+    assert np.isclose(v1, 1.0) and np.isclose(s1[-1] - s1[0], 20.0, rtol=0.05)
+    s2, _ = arc_positions(path, 50, np.random.default_rng(0), rate_hz=5.0, max_speed=5.0)
+    assert np.isclose(s2[-1] + np.diff(s2).mean(), path.length, rtol=0.05)
     _, _, k = path.at(s)
     # slower in the turns
     assert step[np.abs(k[:-1]) > 0.5].mean() < step[np.abs(k[:-1]) < 0.05].mean()
