@@ -28,7 +28,7 @@ from .trajectory import LoopPath, arc_positions, base_poses, clear_lateral, rot_
 from .writers import KittiWriter, RobotWriter, SevenScenesWriter
 
 log = logging.getLogger(__name__)
-GENERATOR_VERSION = "1.0"
+GENERATOR_VERSION = "1.1"
 # random streams (the second element of every Generator seed)
 RNG_LAYOUT, RNG_ATLAS, RNG_MESH, RNG_SCOUT, RNG_ROBOT, RNG_SCOUT_NOISE, RNG_ROBOT_NOISE, RNG_CHANGE = range(1, 9)
 

@@ -111,6 +111,11 @@ def poster_on_wall(p: tuple[float, float], normal_deg: float, z: float, w: float
                fit=True, name=name)
 
 
+def _floor(x0, y0, x1, y1, name: str) -> Box:
+    """A floor slab (top at z = 0) over [x0, x1] x [y0, y1]."""
+    return Box(((x0 + x1) / 2, (y0 + y1) / 2, -0.05), (x1 - x0, y1 - y0, 0.1), "floor", tile=1.2, name=name)
+
+
 def _room_shell(x0, y0, x1, y1, h) -> list[Box]:
     """Floor and ceiling slabs over [x0, x1] x [y0, y1]."""
     cx, cy, sx, sy = (x0 + x1) / 2, (y0 + y1) / 2, x1 - x0 + 2 * WALL_T, y1 - y0 + 2 * WALL_T
@@ -205,7 +210,11 @@ def office_layout(rng: np.random.Generator) -> Layout:
     along the corridor walls; pictures along the corridor; ceiling lights."""
     W, D, H, cw = 28.0, 18.0, 2.8, 3.2
     t = WALL_T / 2
-    boxes = _room_shell(0, 0, W, D, H)
+    # one floor slab per corridor strip and per room (each its own material), one ceiling
+    boxes = [b for b in _room_shell(0, 0, W, D, H) if b.surface == "ceiling"]
+    ex = WALL_T
+    boxes += [_floor(-ex, -ex, W + ex, cw, "floor-corr-s"), _floor(-ex, D - cw, W + ex, D + ex, "floor-corr-n"),
+              _floor(-ex, cw, cw, D - cw, "floor-corr-w"), _floor(W - cw, cw, W + ex, D - cw, "floor-corr-e")]
     cyls: list[Cylinder] = []
     lights: list[Light] = []
     # exterior walls: a few segments each so they get different materials
@@ -219,6 +228,9 @@ def office_layout(rng: np.random.Generator) -> Layout:
     bx0, by0, bx1, by1 = cw, cw, W - cw, D - cw
     xs = np.linspace(bx0, bx1, 4)
     ym = (by0 + by1) / 2
+    for k in range(3):
+        boxes += [_floor(xs[k], by0, xs[k + 1], ym, f"floor-room-s{k}"),
+                  _floor(xs[k], ym, xs[k + 1], by1, f"floor-room-n{k}")]
     for k in range(3):
         a, b = xs[k], xs[k + 1]
         door_s = float(rng.uniform(a + 1.0, b - 1.0))
