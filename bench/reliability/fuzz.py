@@ -45,6 +45,7 @@ def run_fuzz(app, headers: dict, cases_per_operation: int, seed: int = 0) -> Fuz
     from hypothesis import HealthCheck, Phase, given
     from hypothesis.errors import Unsatisfiable
     from schemathesis import GenerationMode
+    from schemathesis.core.failures import FailureGroup  # a BaseException
     from schemathesis.openapi import from_asgi
 
     schema = from_asgi("/openapi.json", app)
@@ -75,7 +76,7 @@ def run_fuzz(app, headers: dict, cases_per_operation: int, seed: int = 0) -> Fuz
                                                 response.text[:300]))
                 try:
                     case.validate_response(response, checks=checks)
-                except Exception as exc:  # noqa: BLE001 - collect, never shrink
+                except (Exception, FailureGroup) as exc:  # noqa: BLE001 - collect, never shrink
                     stats.violations.append((label, str(exc)[:500]))
 
             try:
