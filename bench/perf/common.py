@@ -40,7 +40,24 @@ def machine() -> dict:
     return {"host": platform.node(), "cpus": os.cpu_count(), "affinity_cpus": affinity,
             "python": platform.python_version(), "loadavg": list(os.getloadavg()),
             "omp_num_threads": os.environ.get("OMP_NUM_THREADS"),
-            "time": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+            "time": time.strftime("%Y-%m-%dT%H:%M:%S%z"), **code_version()}
+
+
+def code_version() -> dict:
+    """The commit measured and the engine/server files modified in the working tree."""
+    import subprocess
+
+    repo = Path(__file__).resolve().parents[2]
+
+    def git(*a):
+        try:
+            return subprocess.run(["git", *a], cwd=repo, capture_output=True, text=True,
+                                  timeout=10).stdout.strip()
+        except (OSError, subprocess.SubprocessError):
+            return ""
+
+    dirty = [line[3:] for line in git("status", "--porcelain", "--", "server").splitlines()]
+    return {"commit": git("rev-parse", "HEAD"), "modified_server_files": dirty}
 
 
 def loadavg() -> float:

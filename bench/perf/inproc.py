@@ -1,0 +1,111 @@
+"""In-process runs (no HTTP): the engine and the SIFT + PnP-RANSAC baseline on the same
+decoded queries, one after the other, so both see the same machine load.
+
+Sections 5 (side by side) and 6 (settings measured, profile) build on these.
+"""
+from __future__ import annotations
+
+import logging
+import time
+
+import numpy as np
+
+from common import Stopwatch, accuracy, grouped_stages, percentiles, stage_percentiles
+
+log = logging.getLogger(__name__)
+
+
+def decoded(queries) -> list[tuple]:
+    """(query, (H, W, 3) uint8 RGB) pairs, decoded before any clock starts."""
+    return [(q, q.load_rgb()) for q in queries]
+
+
+def _summary(records: list[dict]) -> dict:
+    return {
+        "latency_ms": percentiles([r["latency_ms"] for r in records]),
+        "cpu_ms": percentiles([r["cpu_ms"] for r in records]),
+        "accuracy": accuracy([r["error_t_m"] for r in records], [r["error_r_deg"] for r in records]),
+    }
+
+
+def run_engine(localizer, prepared, items, options: dict | None = None, warmup: int = 1,
+               profiler=None) -> dict:
+    """``localizer.localize`` on each decoded query -> summary + per-query records.
+    ``profiler`` (a ``cProfile.Profile``) is enabled around the timed calls only."""
+    from cloudvision.geometry import pose_errors
+
+    for q, img in items[:warmup]:
+        localizer.localize(prepared, img, q.camera, options=options)
+    sw = Stopwatch()
+    records = []
+    for q, img in items:
+        c0, t0 = time.process_time(), time.perf_counter()
+        if profiler is not None:
+            profiler.enable()
+        res = localizer.localize(prepared, img, q.camera, options=options)
+        if profiler is not None:
+            profiler.disable()
+        wall, cpu = 1e3 * (time.perf_counter() - t0), 1e3 * (time.process_time() - c0)
+        et, er = pose_errors(res.T_map_cam if res.localized else None, q.T_map_cam)
+        records.append({"name": q.name, "latency_ms": wall, "cpu_ms": cpu, "status": res.status,
+                        "error_t_m": et, "error_r_deg": er, "timings_ms": dict(res.timings_ms),
+                        "hypotheses": res.details.get("hypotheses"),
+                        "lm_iterations": [it for _, it, _ in res.details.get("lm", [])]})
+    out = _summary(records)
+    out["stages_ms"] = stage_percentiles(grouped_stages(r["timings_ms"]) for r in records)
+    out["engine_stages_ms"] = stage_percentiles(r["timings_ms"] for r in records)
+    out["hypotheses_tried"] = percentiles([len(r["hypotheses"] or []) for r in records], (50, 95))
+    return {**out, "queries": records, **sw.done()}
+
+
+def prepare(localizer, map_data) -> tuple[object, dict]:
+    """Engine ingest in process -> (PreparedMap, {seconds, s_per_image})."""
+    t0 = time.perf_counter()
+    pm = localizer.prepare_map(map_data)
+    s = time.perf_counter() - t0
+    return pm, {"seconds": s, "s_per_image": s / max(map_data.num_images, 1)}
+
+
+def run_sift(map_data, items, engine_options: dict | None = None, warmup: int = 1) -> dict:
+    """The evaluation's SIFT + PnP-RANSAC row (``cloudvision.evaluation``) with the engine's
+    retrieval network, ingested here, then run on the same decoded queries."""
+    from cloudvision.evaluation.baselines.base import decode_image
+    from cloudvision.evaluation.baselines.retrieval import make_retriever
+    from cloudvision.evaluation.baselines.sift_pnp import SiftPnP
+    from cloudvision.geometry import pose_errors
+
+    t0 = time.perf_counter()
+    imgs = [decode_image(im.data, im.name) for im in map_data.images]
+    retriever = make_retriever("engine", dict(engine_options or {})).fit(imgs)
+    row = SiftPnP.from_map(map_data, retriever, images_rgb=imgs)
+    ingest_s = time.perf_counter() - t0
+    for q, img in items[:warmup]:
+        row.localize(img, q.camera)
+    sw = Stopwatch()
+    records = []
+    for q, img in items:
+        c0, t1 = time.process_time(), time.perf_counter()
+        T, info = row.localize(img, q.camera)
+        wall, cpu = 1e3 * (time.perf_counter() - t1), 1e3 * (time.process_time() - c0)
+        et, er = pose_errors(T, q.T_map_cam)
+        records.append({"name": q.name, "latency_ms": wall, "cpu_ms": cpu, "error_t_m": et,
+                        "error_r_deg": er, "timings_ms": info.get("timings_ms", {})})
+    out = _summary(records)
+    out["stages_ms"] = stage_percentiles(r["timings_ms"] for r in records)
+    return {**out, "ingest_s": ingest_s, "ingest_s_per_image": ingest_s / max(len(imgs), 1),
+            "queries": records, **sw.done()}
+
+
+def ratios(ours: dict, theirs: dict) -> dict:
+    """ours / theirs: p50 latency (wall and CPU), recall at (5 cm, 2 deg), median errors."""
+    def div(a, b):
+        return float(a) / float(b) if b and np.isfinite(a) and np.isfinite(b) else float("nan")
+
+    a, b = ours["accuracy"], theirs["accuracy"]
+    return {
+        "latency_p50": div(ours["latency_ms"]["p50"], theirs["latency_ms"]["p50"]),
+        "cpu_p50": div(ours["cpu_ms"]["p50"], theirs["cpu_ms"]["p50"]),
+        "recall_5cm_2deg": div(a["recall"]["5cm_2deg"], b["recall"]["5cm_2deg"]),
+        "median_t": div(a["median_t_cm"], b["median_t_cm"]),
+        "median_r": div(a["median_r_deg"], b["median_r_deg"]),
+    }

@@ -1,0 +1,142 @@
+"""The Markdown report of a harness run (``table.md``, also printed): one table per section,
+each with the load average it ran under, and a targets summary."""
+from __future__ import annotations
+
+from common import TARGETS, md_table, verdict
+
+
+def _load(sec: dict) -> str:
+    return f"load average {sec.get('loadavg_start', float('nan')):.1f} -> {sec.get('loadavg_end', float('nan')):.1f}"
+
+
+def _acc(a: dict) -> tuple:
+    return (a["median_t_cm"], a["median_r_deg"], 100 * a["recall"]["5cm_2deg"], a["failed"])
+
+
+def latency_table(doc: dict) -> str:
+    rows = []
+    for name, sec in doc.get("latency", {}).items():
+        rt, st = sec["round_trip_ms"], sec["stages_ms"]
+        rows.append((name, rt["n"], rt["p50"], rt["p95"], rt["p99"],
+                     *(st[k]["p50"] for k in ("decode", "retrieval", "features", "alignment", "verdict")),
+                     *_acc(sec["accuracy"]), f"{sec['loadavg_start']:.1f}"))
+    return md_table(["dataset", "n", "p50 ms", "p95 ms", "p99 ms", "decode", "retrieval",
+                     "features", "alignment", "verdict", "med. t cm", "med. r deg",
+                     "(5cm,2°) %", "failed", "load"], rows)
+
+
+def throughput_table(doc: dict) -> str:
+    sec = doc.get("throughput", {})
+    rows = [(r["clients"], r["requests"], r["requests_per_s"], r["latency_ms"]["p50"],
+             r["latency_ms"]["p95"], sum(r["errors"].values()), f"{r['loadavg_start']:.1f}")
+            for r in sec.get("runs", [])]
+    return md_table(["clients", "requests", "req/s", "p50 ms", "p95 ms", "errors", "load"], rows)
+
+
+def scale_table(doc: dict) -> str:
+    sec = doc.get("scale", {})
+    rows = [(r["num_images"], r["retrieval_ms"]["p50"], r["total_ms"]["p50"], r["total_ms"]["p95"],
+             r["load_s"], r["map_rss_mb"], r["map_rss_mb"] / r["num_images"], r["disk_mb_per_image"],
+             100 * r["accuracy"]["recall"]["5cm_2deg"], f"{r['loadavg']:.1f}")
+            for r in sec.get("rows", [])]
+    return md_table(["images", "retrieval p50 ms", "total p50 ms", "total p95 ms", "load s",
+                     "map RSS MB", "RSS MB/image", "disk MB/image", "(5cm,2°) %", "load"], rows)
+
+
+def ingest_table(doc: dict) -> str:
+    rows = []
+    for name, sec in doc.get("ingest", {}).items():
+        inproc = doc.get("side_by_side", {}).get(name, {}).get("ours_ingest", {})
+        rows.append((name, sec["num_images"], sec["seconds"], sec["s_per_image"],
+                     inproc.get("s_per_image"), f"{sec['loadavg_start']:.1f}"))
+    return md_table(["dataset", "images", "HTTP upload+ingest s", "s / image (HTTP)",
+                     "s / image (engine only)", "load"], rows)
+
+
+def side_table(doc: dict) -> str:
+    rows = []
+    for name, sec in doc.get("side_by_side", {}).items():
+        for who in ("ours", "sift"):
+            r = sec[who]
+            rows.append((name, who, r["latency_ms"]["p50"], r["latency_ms"]["p95"], r["cpu_ms"]["p50"],
+                         *_acc(r["accuracy"])))
+        rt = sec["ratios"]
+        rows.append((name, "ratio ours/sift", rt["latency_p50"], None, rt["cpu_p50"], rt["median_t"],
+                     rt["median_r"], rt["recall_5cm_2deg"], None))
+    return md_table(["dataset", "pipeline", "p50 ms", "p95 ms", "CPU p50 ms", "med. t cm",
+                     "med. r deg", "(5cm,2°) %", "failed"], rows)
+
+
+def variants_table(doc: dict) -> str:
+    rows = []
+    for name, sec in doc.get("variants", {}).items():
+        for v, r in sec.items():
+            st = r["stages_ms"]
+            rows.append((name, v, r["latency_ms"]["p50"], r["latency_ms"]["p95"], r["cpu_ms"]["p50"],
+                         st["retrieval"]["p50"], st["features"]["p50"], st["alignment"]["p50"],
+                         *_acc(r["accuracy"])))
+    return md_table(["dataset", "setting", "p50 ms", "p95 ms", "CPU p50 ms", "retrieval",
+                     "features", "alignment", "med. t cm", "med. r deg", "(5cm,2°) %", "failed"], rows)
+
+
+def targets(doc: dict) -> list[tuple]:
+    out = []
+    for name, sec in doc.get("latency", {}).items():
+        out.append((f"HTTP p50 ({name})", sec["round_trip_ms"]["p50"], "<= 100 ms",
+                    verdict(sec["round_trip_ms"]["p50"], TARGETS["latency_p50_ms"])))
+        out.append((f"HTTP p95 ({name})", sec["round_trip_ms"]["p95"], "<= 200 ms",
+                    verdict(sec["round_trip_ms"]["p95"], TARGETS["latency_p95_ms"])))
+    runs = doc.get("throughput", {}).get("runs", [])
+    if runs:
+        best = max(r["requests_per_s"] for r in runs)
+        out.append(("throughput (best of clients)", best, ">= 15 req/s",
+                    verdict(best, TARGETS["throughput_rps"], higher_is_better=True)))
+    rows = doc.get("scale", {}).get("rows", [])
+    if len(rows) >= 2:
+        g = rows[-1]["total_ms"]["p50"] / rows[0]["total_ms"]["p50"] - 1
+        out.append((f"latency growth {rows[0]['num_images']} -> {rows[-1]['num_images']} images",
+                    100 * g, "<= +10 %", verdict(g, TARGETS["scale_latency_growth"])))
+        mb = rows[-1]["map_rss_mb"] / rows[-1]["num_images"]
+        out.append((f"resident MB per image ({rows[-1]['num_images']}-image padded map)", mb, "<= 1 MB", verdict(mb, TARGETS["memory_per_image_mb"])))
+    full = doc.get("scale", {}).get("full_density_mb_per_image")
+    if full is not None:
+        out.append(("MB per image at full density (disk payload + resident overhead)", full,
+                    "<= 1 MB", verdict(full, TARGETS["memory_per_image_mb"])))
+    for name, sec in doc.get("ingest", {}).items():
+        out.append((f"ingest s/image ({name}, HTTP)", sec["s_per_image"], "<= 0.2 s",
+                    verdict(sec["s_per_image"], TARGETS["ingest_s_per_image"])))
+    for name, sec in doc.get("side_by_side", {}).items():
+        r = sec["ratios"]["latency_p50"]
+        out.append((f"latency ours/SIFT ({name})", r, "<= 0.5", verdict(r, TARGETS["latency_ratio_vs_sift"])))
+    return out
+
+
+def render(doc: dict) -> str:
+    m = doc["machine"]
+    parts = [f"# CloudVision performance ({doc['mode']})", "",
+             f"host {m['host']}, {m['cpus']} CPUs (affinity {m['affinity_cpus']}), Python {m['python']}, "
+             f"load average at start {m['loadavg'][0]:.1f} / {m['loadavg'][1]:.1f} / {m['loadavg'][2]:.1f}, "
+             f"engine options {doc['engine_options'] or 'default'}, server settings {doc['server_settings']}", ""]
+    sections = [
+        ("1. HTTP localize latency (one client, ms; stages p50)", "latency", latency_table),
+        ("2. Throughput (concurrent SDK clients, one server)", "throughput", throughput_table),
+        ("3. Scale (padded maps, in process, memory-mapped load)", "scale", scale_table),
+        ("4. Ingest", "ingest", ingest_table),
+        ("5. Side by side: ours vs SIFT + PnP-RANSAC (in process, same decoded queries)", "side_by_side", side_table),
+        ("6. Settings measured (in process)", "variants", variants_table),
+    ]
+    for title, key, fn in sections:
+        if doc.get(key):
+            extra = ""
+            sec = doc[key]
+            if isinstance(sec, dict) and "loadavg_start" in sec:
+                extra = f" ({_load(sec)})"
+            parts += [f"## {title}{extra}", "", fn(doc), ""]
+    prof = doc.get("profile")
+    if prof:
+        parts += [f"## Profile hot spots ({prof['dataset']}, {prof['queries']} queries, own time per query)", "",
+                  md_table(["call", "ms / query", "share of profiled time"],
+                           [(k, 1e3 * v["s_per_query"], f"{100 * v['share']:.0f} %")
+                            for k, v in prof["hotspots"].items()]), ""]
+    parts += ["## Targets", "", md_table(["what", "measured", "target", "verdict"], targets(doc)), ""]
+    return "\n".join(parts)

@@ -1,0 +1,216 @@
+"""CloudVision performance benchmarks (issue 8): latency, throughput, scale, ingest, the
+SIFT + PnP-RANSAC side by side, a profile and measured settings.
+
+    python bench/perf/run.py [--quick] [--out DIR]
+
+Prints a Markdown table and writes ``DIR/results.json``, ``DIR/table.md`` and
+``DIR/profile.txt`` (default DIR: ``bench/perf/results``). Synthetic worlds and built maps are
+cached in ``--cache`` (``/tmp/cv-bench-worlds``; the first run generates the world, ~1 min).
+Everything runs on 127.0.0.1 and on the CPU; the load average is recorded with every section.
+``--quick`` uses fewer queries, shorter throughput runs, maps up to 10k images and fewer
+settings; ``--tiny`` is the smoke test's mode (seconds, numbers meaningless).
+"""
+from __future__ import annotations
+
+import argparse
+import ast
+import logging
+import os
+import sys
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+
+import common  # noqa: E402
+from data import DEFAULT_7SCENES, DEFAULT_CACHE, load_datasets  # noqa: E402
+
+log = logging.getLogger("bench.perf")
+
+SECTIONS = ("latency", "throughput", "ingest", "side_by_side", "profile", "variants", "scale")
+MODES = {  # queries per dataset, throughput seconds per client count, scale sizes, variants
+    "full": {"queries": None, "tp_seconds": 20.0, "scale": [1000, 10000, 100000], "variants": "all",
+             "profile_queries": 10, "scale_queries": 10},
+    "quick": {"queries": 8, "tp_seconds": 8.0, "scale": [1000, 10000], "variants": "quick",
+              "profile_queries": 4, "scale_queries": 4},
+    "tiny": {"queries": 2, "tp_seconds": 0.5, "scale": [20, 40], "variants": ["default"],
+             "profile_queries": 1, "scale_queries": 1},
+}
+
+
+def _kv(items: list[str], what: str) -> dict:
+    out = {}
+    for item in items:
+        if "=" not in item:
+            raise SystemExit(f"{what} {item!r}: expected KEY=VALUE")
+        k, v = item.split("=", 1)
+        try:
+            out[k] = ast.literal_eval(v)
+        except (ValueError, SyntaxError):
+            out[k] = v
+    return out
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    mode = ap.add_mutually_exclusive_group()
+    mode.add_argument("--quick", action="store_true", help="fewer queries / sizes / settings")
+    mode.add_argument("--tiny", action="store_true", help="smoke-test mode (seconds)")
+    ap.add_argument("--out", type=Path, default=HERE / "results", help="output folder")
+    ap.add_argument("--datasets", default="world,7scenes", help="comma list of world, 7scenes")
+    ap.add_argument("--sections", default=",".join(SECTIONS), help=f"comma list of {', '.join(SECTIONS)}")
+    ap.add_argument("--cache", type=Path, default=DEFAULT_CACHE, help="worlds / maps cache folder")
+    ap.add_argument("--7scenes", dest="seven_scenes", type=Path, default=DEFAULT_7SCENES)
+    ap.add_argument("--max-queries", type=int, default=None, help="override the mode's query count")
+    ap.add_argument("--clients", default="1,2,4,8", help="throughput client counts")
+    ap.add_argument("--scale-sizes", default=None, help="comma list of map sizes (images)")
+    ap.add_argument("--scale-ref-per-image", type=int, default=32)
+    ap.add_argument("--scale-kp-per-image", type=int, default=8)
+    ap.add_argument("--variants", default=None, help="comma list of tuning.VARIANTS names")
+    ap.add_argument("--engine-option", action="append", default=[], metavar="KEY=VALUE",
+                    help="EngineConfig override for every section (server and in process)")
+    ap.add_argument("--server-setting", action="append", default=[], metavar="KEY=VALUE",
+                    help="server setting, e.g. localize_workers=1 (CLOUDVISION_<KEY>)")
+    ap.add_argument("-v", "--verbose", action="store_true")
+    return ap.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
+                        format="%(asctime)s %(name)s: %(message)s")
+    for name in ("httpx", "httpcore"):
+        logging.getLogger(name).setLevel(logging.WARNING)
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    mode_name = "tiny" if args.tiny else "quick" if args.quick else "full"
+    mode = dict(MODES[mode_name])
+    if args.max_queries:
+        mode["queries"] = args.max_queries
+    sections = [s.strip() for s in args.sections.split(",") if s.strip()]
+    bad = sorted(set(sections) - set(SECTIONS))
+    if bad:
+        raise SystemExit(f"unknown section(s) {bad}; valid: {', '.join(SECTIONS)}")
+    engine_options = _kv(args.engine_option, "--engine-option")
+    server_settings = {"max_inflight": 64, **_kv(args.server_setting, "--server-setting")}
+    args.out.mkdir(parents=True, exist_ok=True)
+    t_start = time.perf_counter()
+    doc = {"mode": mode_name, "machine": common.machine(), "command": " ".join(sys.argv),
+           "engine_options": engine_options, "server_settings": server_settings,
+           "stage_groups": common.STAGE_GROUPS, "targets": common.TARGETS}
+
+    say = lambda s: print(s, file=sys.stderr, flush=True)  # noqa: E731 - progress lines
+    say(f"[perf] mode {mode_name}, load average {common.loadavg():.1f}; preparing datasets")
+    datasets = [d.subset(mode["queries"]) for d in
+                load_datasets([s.strip() for s in args.datasets.split(",") if s.strip()],
+                              args.cache, args.seven_scenes)]
+
+    if {"latency", "throughput", "ingest"} & set(sections):
+        http_sections(doc, datasets, sections, engine_options, server_settings, mode, args, say)
+    if {"side_by_side", "profile", "variants", "scale"} & set(sections):
+        inproc_sections(doc, datasets, sections, engine_options, mode, args, say)
+
+    doc["wall_s"] = time.perf_counter() - t_start
+    doc["loadavg_end"] = list(os.getloadavg())
+    from report import render
+
+    table = render(doc)
+    common.write_json(args.out / "results.json", doc)
+    (args.out / "table.md").write_text(table + "\n")
+    if "profile" in doc:
+        (args.out / "profile.txt").write_text(doc["profile"]["tottime"] + "\n\n" + doc["profile"]["cumulative"])
+    print(table)
+    say(f"[perf] done in {doc['wall_s']:.0f} s -> {args.out}")
+    return 0
+
+
+def http_sections(doc, datasets, sections, engine_options, server_settings, mode, args, say) -> None:
+    import http_bench
+    from server import BenchServer
+
+    say("[perf] starting the server on 127.0.0.1")
+    with BenchServer(engine_options, server_settings) as srv:
+        maps = {}
+        for ds in datasets:
+            say(f"[perf] ingest {ds.name} ({ds.num_db_images} images) over HTTP")
+            ing = http_bench.ingest(srv, ds)
+            maps[ds.name] = ing["map_id"]
+            doc.setdefault("ingest", {})[ds.name] = ing
+        if "latency" in sections:
+            for ds in datasets:
+                say(f"[perf] latency {ds.name}: {len(ds.queries)} queries")
+                doc.setdefault("latency", {})[ds.name] = http_bench.latency(srv, maps[ds.name], ds.queries)
+        if "throughput" in sections:
+            ds = datasets[0]
+            runs = []
+            for n in [int(c) for c in args.clients.split(",") if c.strip()]:
+                say(f"[perf] throughput {ds.name}: {n} clients, {mode['tp_seconds']:g} s")
+                runs.append(http_bench.throughput(srv, maps[ds.name], ds.queries, n, mode["tp_seconds"]))
+            doc["throughput"] = {"dataset": ds.name, "runs": runs}
+
+
+def inproc_sections(doc, datasets, sections, engine_options, mode, args, say) -> None:
+    import inproc
+    import tuning
+    from cloudvision.mapstore.format import read_map
+    from cloudvision.server.engine import Localizer
+
+    loc = Localizer.from_config(engine_options)
+    for k, ds in enumerate(datasets):
+        map_data = read_map(ds.map_dir)
+        say(f"[perf] {ds.name}: engine ingest in process")
+        pm, ingest = inproc.prepare(loc, map_data)
+        items = inproc.decoded(ds.queries)
+        if "side_by_side" in sections:
+            say(f"[perf] {ds.name}: ours vs SIFT + PnP-RANSAC, {len(items)} queries")
+            ours = inproc.run_engine(loc, pm, items)
+            sift = inproc.run_sift(map_data, items, engine_options)
+            doc.setdefault("side_by_side", {})[ds.name] = {
+                "ours": ours, "sift": sift, "ours_ingest": ingest,
+                "ratios": inproc.ratios(ours, sift)}
+        if "profile" in sections and k == 0:
+            say(f"[perf] {ds.name}: profile")
+            doc["profile"] = {"dataset": ds.name,
+                              **tuning.profile_engine(loc, pm, items[: mode["profile_queries"]])}
+        if "variants" in sections and (k == 0 or mode["variants"] == "all"):
+            names = (args.variants.split(",") if args.variants else
+                     list(tuning.VARIANTS) if mode["variants"] == "all" else
+                     list(tuning.QUICK_VARIANTS) if mode["variants"] == "quick" else mode["variants"])
+            say(f"[perf] {ds.name}: {len(names)} settings")
+            doc.setdefault("variants", {})[ds.name] = tuning.measure_variants(map_data, items, names, loc, pm)
+        if "scale" in sections and k == 0:
+            scale_section(doc, ds, pm, map_data, engine_options, mode, args, say)
+        del pm
+
+
+def scale_section(doc, ds, pm, map_data, engine_options, mode, args, say) -> None:
+    import shutil
+
+    import scale
+
+    sizes = ([int(s) for s in args.scale_sizes.split(",")] if args.scale_sizes else mode["scale"])
+    if any(n < pm.num_images for n in sizes):
+        say(f"[perf] scale: sizes below the real map's {pm.num_images} images skipped")
+        sizes = [n for n in sizes if n >= pm.num_images]
+    work = args.cache / "scale-work"
+    real = work / "real"
+    shutil.rmtree(real, ignore_errors=True)
+    pm.save(real)
+    payload = scale.real_payload_mb_per_image(real, pm.num_images)
+    shutil.rmtree(real, ignore_errors=True)
+    say(f"[perf] scale on {ds.name}: sizes {sizes}")
+    rows = scale.measure(pm, sizes, work, ds.subset(mode["scale_queries"]).queries, engine_options,
+                         args.scale_ref_per_image, args.scale_kp_per_image)
+    shutil.rmtree(work, ignore_errors=True)
+    sec = {"dataset": ds.name, "real_images": pm.num_images, "rows": rows,
+           "real_payload_mb_per_image": payload}
+    if len(rows) >= 2:  # resident overhead per added image, between the smallest and largest
+        a, b = rows[0], rows[-1]
+        over = (b["map_rss_mb"] - a["map_rss_mb"]) / max(b["num_images"] - a["num_images"], 1)
+        sec["rss_overhead_mb_per_image"] = over
+        sec["full_density_mb_per_image"] = payload + over
+    doc["scale"] = sec
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
