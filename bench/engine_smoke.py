@@ -1,7 +1,10 @@
 """Engine smoke benchmark: prepare a map, localize a robot run, print errors and latency.
 
-    python bench/engine_smoke.py MAP_FOLDER ROBOT_FOLDER [--prepared DIR] [--max N]
-        [--option key=value ...]
+    python bench/engine_smoke.py MAP_FOLDER QUERIES [--prepared DIR] [--max N]
+        [--option key=value ...] [--query-option key=value ...]
+
+QUERIES is a robot run (``DIR/robot`` of a synthetic world: poses.txt + camera.json) or a
+7-Scenes folder (queries = frames not in the map's database, colour camera 525/525/320/240).
 
 Prints median translation / rotation errors, recall at the standard thresholds, the
 localized fraction and per-stage latency percentiles (p50 / p90, milliseconds), plus
@@ -29,7 +32,7 @@ def _value(text: str):
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("map")
-    ap.add_argument("robot")
+    ap.add_argument("robot", metavar="queries")
     ap.add_argument("--prepared", help="cache folder for the PreparedMap (reused if present)")
     ap.add_argument("--max", type=int, default=None, help="at most this many queries (spread)")
     ap.add_argument("--option", action="append", default=[], help="EngineConfig key=value")
@@ -39,7 +42,7 @@ def main() -> int:
     args = ap.parse_args()
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING)
 
-    from cloudvision.evaluation.queries import read_robot_run
+    from cloudvision.evaluation.queries import read_7scenes_queries, read_robot_run
     from cloudvision.geometry import pose_errors, recall_table
     from cloudvision.mapstore.format import read_map
     from cloudvision.server.engine import EngineConfig, Localizer, PreparedMap
@@ -59,7 +62,10 @@ def main() -> int:
             prepared.save(args.prepared)
     print(f"map {how} in {time.perf_counter() - t0:.1f} s: {prepared.num_images} images, "
           f"{len(prepared.points)} points")
-    queries = read_robot_run(args.robot).head(args.max)
+    if (Path(args.robot) / "poses.txt").is_file() or (Path(args.robot) / "robot").is_dir():
+        queries = read_robot_run(args.robot).head(args.max)
+    else:
+        queries = read_7scenes_queries(args.robot, exclude_names=set(prepared.names)).head(args.max)
     et, er, timings, n_loc = [], [], [], 0
     for q in queries.queries:
         img = q.load_rgb()

@@ -49,17 +49,18 @@ class EngineConfig:
     use_sparse_init: bool = True          # PnP-RANSAC on keypoint matches before LM
     keypoints: str = "sift"               # "sift" (robust on smooth texture) or "orb" (fast)
     num_keypoints: int = 1000             # per image
-    keypoint_max_side: int | None = None  # detect on the image resized to this max side
+    keypoint_max_side: int | None = 320   # detect on the image resized to this max side
     match_ratio: float = 0.85             # Lowe ratio test
     pnp_method: str = "magsac"            # "magsac", "usac_default" or "ransac"
     pnp_threshold_px: float = 4.0         # RANSAC reprojection threshold
     pnp_min_inliers: int = 12
+    levels_from_pnp: int = 2              # finest levels aligned from a PnP start (all: coarse too)
     # --- hypotheses and verdict
     use_reference_hypotheses: bool = True # also start LM from the retrieved references' poses
     max_hypotheses: int = 4
     early_accept_support: float = 0.5     # stop trying hypotheses once one has this support
     inlier_threshold: float = 0.5         # squared feature residual norm counted as support
-    min_support: float = 0.25             # fraction of points with low residual to accept
+    min_support: float = 0.2              # fraction of points with low residual to accept
     min_confidence: float = 0.2           # below: not_localized
     seed: int = 0                         # for point subsampling
 
@@ -75,7 +76,7 @@ class EngineConfig:
                 raise ValueError(f"EngineConfig.{key}: {value!r} is not one of {list(valid)}")
         positive = (
             "num_threads", "num_references", "max_points_per_image", "max_points",
-            "lm_max_iterations", "min_points", "num_keypoints", "max_hypotheses",
+            "lm_max_iterations", "min_points", "num_keypoints", "max_hypotheses", "levels_from_pnp",
             "ivf_nlist", "pq_m",
         )
         for key in positive:

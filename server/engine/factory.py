@@ -21,6 +21,7 @@ class Stages:
     use_reference_hypotheses: bool
     max_hypotheses: int
     early_accept_support: float
+    levels_from_pnp: int
     verifier: Verifier
     seed: int
 
@@ -45,7 +46,7 @@ def build_stages(config: EngineConfig) -> Stages:
         prior_max_angle_deg=c.prior_max_angle_deg, max_points=c.max_points, levels=c.levels,
         lm_options=lm_options, initializer=initializer,
         use_reference_hypotheses=c.use_reference_hypotheses, max_hypotheses=c.max_hypotheses,
-        early_accept_support=c.early_accept_support,
+        early_accept_support=c.early_accept_support, levels_from_pnp=c.levels_from_pnp,
         verifier=verifier, seed=c.seed,
     )
 

@@ -133,22 +133,15 @@ class SparseInitializer:
                  if len(m) == 2 and m[0].distance < self.ratio * m[1].distance]
         return np.array(pairs, dtype=np.int64).reshape(-1, 2)
 
-    def estimate(self, image: np.ndarray, camera: Camera, refs: list[Keypoints3D],
-                 per_reference: bool = True) -> list[PnPResult]:
-        """PnP-RANSAC of the query against the references' lifted keypoints.
-
-        With ``per_reference`` one pose per reference (repeated structures can make the pooled
-        matches agree on a wrong pose; the dense verification then picks among them), else one
-        from the pooled matches. -> results sorted by inlier count (may be empty; logged)."""
-        uv, desc = self.detect(image)
-        groups = []
-        for ref in refs:
-            m = self.match(desc, np.asarray(ref.descriptors))
-            groups.append((np.asarray(ref.xyz)[m[:, 1]], uv[m[:, 0]]))
-        if not per_reference:
-            groups = [(np.concatenate([g[0] for g in groups]), np.concatenate([g[1] for g in groups]))]
-        out = [r for r in (self._pnp(obj, img, camera) for obj, img in groups) if r is not None]
-        return sorted(out, key=lambda r: -r.num_inliers)
+    def estimate(self, query: tuple[np.ndarray, np.ndarray], camera: Camera,
+                 ref: Keypoints3D) -> PnPResult | None:
+        """PnP-RANSAC of the query's keypoints ``query`` = ``detect(image)`` against one
+        reference's lifted keypoints; None when too few matches or inliers (logged). One
+        reference at a time: pooled matches of several can agree on a wrong pose where the
+        scene repeats itself, and the dense verification should choose among poses."""
+        uv, desc = query
+        m = self.match(desc, np.asarray(ref.descriptors))
+        return self._pnp(np.asarray(ref.xyz)[m[:, 1]], uv[m[:, 0]], camera)
 
     def _pnp(self, obj: np.ndarray, img: np.ndarray, camera: Camera) -> PnPResult | None:
         cv2 = _cv2()

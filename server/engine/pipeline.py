@@ -1,5 +1,6 @@
 """``Localizer``: the recipe. retrieve -> extract -> init -> (select points -> align) per
-hypothesis -> verify.
+hypothesis -> verify. Hypotheses are made lazily and tried in turn until one is well
+supported, so the common case pays for one PnP and one alignment.
 
 Images are arrays (decode-free): ``(H, W, 3) uint8`` RGB with a ``Camera``. ``options`` is a
 mapping of EngineConfig keys overriding the engine's config for one query (model keys and
@@ -81,27 +82,28 @@ class Localizer:
             raise ValueError(f"image_rgb is {image_rgb.shape[1]}x{image_rgb.shape[0]}, "
                              f"camera is {camera.width}x{camera.height}")
         st = self._stages(options)
-        timer = _Timer()
+        timer = _Timer.fromkeys(("retrieve", "extract", "init", "select", "align", "verify"), 0.0)
         with timer("retrieve"):
             refs = self._references(prepared, image_rgb, prior, st)
         names = [prepared.names[i] for i in refs]
         with timer("extract"):
             dense = self.dense(image_rgb, camera)
-        with timer("init"):
-            hyps = self._hypotheses(prepared, image_rgb, camera, refs, prior, st)
-        results, supports, n_points, used = [], [], [], []
-        for h in hyps:  # LM from each hypothesis, stopping early at a well-supported one
+        hyps, results, supports, n_points, used = [], [], [], [], []
+        for h in self._hypotheses(prepared, image_rgb, camera, refs, prior, st, timer):
+            hyps.append(h)  # LM from each hypothesis, stopping early at a well-supported one
             with timer("select"):
                 sel, levels, h_refs = self._select(prepared, dense, camera, h, refs, st)
             with timer("align"):
-                res = lm.align(sel.xyz, levels, h.T_cam_map, st.lm_options)
+                lv = levels if h.all_levels else levels[-st.levels_from_pnp:]
+                res = lm.align(sel.xyz, lv, h.T_cam_map, st.lm_options)
             with timer("verify"):
                 sup = st.verifier.support(sel.xyz, levels[-1], st.lm_options, res)
             results.append(res), supports.append(sup), n_points.append(len(sel))
             used.append([prepared.names[i] for i in h_refs])
             if sup >= st.early_accept_support:
                 break
-        hyps = hyps[: len(results)]
+        if not hyps:
+            raise ValueError("map has no database images")
         with timer("verify"):
             verdict = st.verifier(hyps, results, supports)
         timer["total"] = 1e3 * (time.perf_counter() - t_start)
@@ -137,23 +139,33 @@ class Localizer:
         return [int(i) for i in ids]
 
     def _hypotheses(self, prepared: PreparedMap, image, camera: Camera, refs: list[int],
-                    prior: Prior | None, st: Stages) -> list[Hypothesis]:
-        hyps = []
+                    prior: Prior | None, st: Stages, timer: "_Timer"):
+        """Initial poses, lazily (the caller stops at the first well-supported one): the
+        prior, then PnP against each retrieved reference (keypoints detected once), then
+        the best reference's own pose (or all of them when nothing else exists)."""
+        n = 0
         if prior is not None:
-            hyps.append(Hypothesis("prior", prior.T_map_cam.inverse()))
-        if st.initializer is not None and refs:
-            if prepared.info.get("keypoints", st.initializer.kind) != st.initializer.kind:
+            n += 1
+            yield Hypothesis("prior", prior.T_map_cam.inverse(), all_levels=True)
+        init = st.initializer
+        if init is not None and refs:
+            if prepared.info.get("keypoints", init.kind) != init.kind:
                 raise ValueError(f"map keypoints are {prepared.info['keypoints']!r}, "
-                                 f"the engine's {st.initializer.kind!r}")
-            for pnp in st.initializer.estimate(image, camera, [prepared.keypoints(i) for i in refs]):
-                hyps.append(Hypothesis(f"pnp:{pnp.num_inliers}", pnp.T_cam_map))
-        if st.use_reference_hypotheses or not hyps:
-            n_ref = 1 if hyps else st.max_hypotheses
-            hyps += [Hypothesis(f"reference:{prepared.names[i]}", prepared.T_map_cam[i].inverse())
-                     for i in refs[:n_ref]]
-        if not hyps:  # no references at all: nothing to start from
-            raise ValueError("map has no database images")
-        return hyps[: st.max_hypotheses]
+                                 f"the engine's {init.kind!r}")
+            with timer("init"):
+                kps = init.detect(image)
+            for i in refs:
+                with timer("init"):
+                    pnp = init.estimate(kps, camera, prepared.keypoints(i))
+                if pnp is not None and n < st.max_hypotheses:
+                    n += 1
+                    yield Hypothesis(f"pnp:{prepared.names[i]}:{pnp.num_inliers}", pnp.T_cam_map)
+        if st.use_reference_hypotheses or n == 0:
+            for i in refs[: 1 if n else st.max_hypotheses]:
+                if n < st.max_hypotheses:
+                    n += 1
+                    yield Hypothesis(f"reference:{prepared.names[i]}",
+                                     prepared.T_map_cam[i].inverse(), all_levels=True)
 
     def _select(self, prepared: PreparedMap, dense, camera: Camera, h: Hypothesis,
                 retrieved: list[int], st: Stages):

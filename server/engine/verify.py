@@ -24,10 +24,13 @@ from . import lm
 
 @dataclass(frozen=True)
 class Hypothesis:
-    """An initial ``T_cam_map`` and where it came from ("prior", "pnp", "reference:<name>")."""
+    """An initial ``T_cam_map`` and where it came from ("prior", "pnp:<ref>:<inliers>",
+    "reference:<name>"); ``all_levels``: align over every level (a rough start) rather than
+    only the finest ones (a PnP start is already inside their basin)."""
 
     source: str
     T_cam_map: Pose
+    all_levels: bool = False
 
 
 @dataclass(frozen=True)
