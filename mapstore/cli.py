@@ -94,8 +94,12 @@ def cmd_build(args: argparse.Namespace) -> int:
             from cloudvision.mapstore.build.calibration import refine_calibration
 
             report = refine_calibration(m, progress=opt.progress)
-            print(f"calibration refinement: reprojection error {report['rmse_before_px']:.3f} px "
-                  f"-> {report['rmse_after_px']:.3f} px", file=sys.stderr)
+            print(f"calibration refinement ({report['num_residuals']} observations, "
+                  f"{'applied' if report['applied'] else 'NOT applied: too few'}): reprojection "
+                  f"error RMS {report['rmse_before_px']:.2f} -> {report['rmse_after_px']:.2f} px, "
+                  f"median {report['median_before_px']:.2f} -> {report['median_after_px']:.2f} px; "
+                  f"correction {report['delta_t_m'] * 100:.1f} cm, {report['delta_r_deg']:.2f} deg, "
+                  f"camera {report['camera_after']['params']}", file=sys.stderr)
         out = write_map(m, args.out, overwrite=args.overwrite)
     except (RecordingError, MapFormatError, OSError, ValueError) as exc:
         raise CommandError(str(exc)) from None

@@ -69,6 +69,8 @@ def match_pairs(images, pairs, max_features: int = 4000, ratio: float = 0.8):
 
 
 def _intrinsics(cam0: Camera, x: np.ndarray, pp: bool) -> np.ndarray:
+    """x = (xi (6), focal scale x, focal scale y, cx shift, cy shift); a shared focal keeps
+    x[7] == x[6] (the caller ties them)."""
     fx, fy = cam0.fx * (1 + x[6]), cam0.fy * (1 + x[7])
     cx, cy = cam0.c + (x[8:10] if pp else 0.0)
     return np.array([fx, fy, cx, cy])
@@ -125,12 +127,16 @@ def _residuals(x, data, cam0, T_map_cams, pp):
 def refine_calibration(
     map_data, gaps=(1, 2), principal_point: bool = False, gates_px=(40.0, 15.0, 6.0, 4.0),
     scale_px: float = 1.5, max_features: int = 4000, progress: bool = False, apply: bool = True,
+    min_observations: int = 300, separate_focals: bool = False,
 ) -> dict:
     """Estimate and (``apply``) write into ``map_data`` the corrected database poses and camera.
 
     All database images must share one pinhole camera. Pairs are images ``gaps`` apart in
     the map's order. -> report: rmse_before_px, rmse_after_px, num_residuals, delta_t_m,
-    delta_r_deg, Delta (4x4 list), camera_before, camera_after.
+    delta_r_deg, Delta (4x4 list), camera_before, camera_after, applied. With fewer than
+    ``min_observations`` lifted matches the estimate is not trusted and not applied (logged).
+    The errors before/after are over the same final observations (RMS of the 2-D error of
+    those within the first gate before refinement, and medians).
     """
     from scipy.optimize import least_squares
 
@@ -147,7 +153,19 @@ def refine_calibration(
         raise ValueError("no image pair has enough SIFT matches for calibration refinement")
     T0 = [im.T_map_cam for im in ims]
     x = np.zeros(10)
-    free = np.r_[np.arange(8), [8, 9]] if principal_point else np.arange(8)
+    # one focal scale for fx and fy unless asked (real lenses have square pixels; a free
+    # aspect ratio is poorly constrained by short trajectories), principal point on request
+    free = np.arange(8) if separate_focals else np.arange(7)
+    if principal_point:
+        free = np.r_[free, [8, 9]]
+    tie = not separate_focals
+
+    def expand(xf):
+        xx = x.copy()
+        xx[free] = xf
+        if tie:
+            xx[7] = xx[6]
+        return xx
     rows = [map_data.covisible(i) for i in range(n)]
     after = None
     it = enumerate(gates_px)
@@ -174,30 +192,36 @@ def refine_calibration(
             raise ValueError("no SIFT match lifts onto the map within the gate: cannot refine")
 
         def fun(xf):
-            xx = x.copy()
-            xx[free] = xf
-            return _residuals(xx, data, cam0, T0, principal_point)
+            return _residuals(expand(xf), data, cam0, T0, principal_point)
 
         r0 = fun(x[free])
         sol = least_squares(fun, x[free], loss="cauchy", f_scale=scale_px, x_scale="jac")
-        x[free] = sol.x
+        x[:] = expand(sol.x)
         r = fun(x[free])
         after = float(np.sqrt(np.mean(r ** 2)))
         log.info("calibration round %d (gate %.0f px): %d observations, rms %.2f -> %.2f px",
                  rnd, gate, r.size // 2, float(np.sqrt(np.mean(r0 ** 2))), after)
     # before / after on the same (final) observations: the recorded calibration vs the refined
-    before = float(np.sqrt(np.mean(fun(np.zeros(len(free))) ** 2)))
+    e0 = np.linalg.norm(fun(np.zeros(len(free))).reshape(-1, 2), axis=1)
+    e1 = np.linalg.norm(r.reshape(-1, 2), axis=1)
+    before = float(np.sqrt(np.mean(e0[e0 < gates_px[0]] ** 2)))
+    after = float(np.sqrt(np.mean(e1 ** 2)))
     D = Pose.exp(x[:6])
     cam1 = Camera.pinhole(cam0.width, cam0.height, *_intrinsics(cam0, x, principal_point))
     report = {
         "rmse_before_px": before, "rmse_after_px": after, "num_residuals": int(r.size // 2),
+        "median_before_px": float(np.median(e0)), "median_after_px": float(np.median(e1)),
         "gate_px": float(gates_px[-1]),
         "num_pairs": len(matches), "delta_t_m": float(np.linalg.norm(D.t)),
         "delta_r_deg": float(np.degrees(np.linalg.norm(x[3:6]))), "Delta": D.matrix().tolist(),
         "camera_before": cam0.to_dict(), "camera_after": cam1.to_dict(),
-        "principal_point": principal_point,
+        "principal_point": principal_point, "separate_focals": separate_focals,
     }
-    if apply:
+    report["applied"] = bool(apply and len(e1) >= min_observations)
+    if apply and not report["applied"]:
+        log.warning("calibration refinement: only %d observations (< %d): not applied",
+                    len(e1), min_observations)
+    if report["applied"]:
         map_data.images = [replace(im, camera=cam1, T_map_cam=im.T_map_cam @ D) for im in ims]
         map_data.metadata = {**map_data.metadata, "calibration_refinement": report}
     return report
