@@ -7,9 +7,9 @@ QUERIES is a robot run (``DIR/robot`` of a synthetic world: poses.txt + camera.j
 7-Scenes folder (queries = frames not in the map's database, colour camera 525/525/320/240).
 
 Prints median translation / rotation errors, recall at the standard thresholds, the
-localized fraction and per-stage latency percentiles (p50 / p90, milliseconds), plus
-``cpu_total``: the process CPU time per query (all threads), a proxy for latency that does
-not grow when other processes compete for the cores.
+localized fraction and per-stage latency percentiles (p50 / p90, milliseconds): wall clock
+and process CPU time (all threads); on a shared machine the CPU time is the better estimate
+of the latency with the cores to oneself (with num_threads=1 the two coincide when idle).
 """
 from __future__ import annotations
 
@@ -69,14 +69,12 @@ def main() -> int:
     et, er, timings, n_loc = [], [], [], 0
     for q in queries.queries:
         img = q.load_rgb()
-        c0 = time.process_time()
         res = loc.localize(prepared, img, q.camera, options=qopts or None)
-        res.timings_ms["cpu_total"] = 1e3 * (time.process_time() - c0)
         dt, dr = pose_errors(res.T_map_cam, q.T_map_cam)
         et.append(dt)
         er.append(dr)
         n_loc += res.localized
-        timings.append(res.timings_ms)
+        timings.append((res.timings_ms, res.details.get("cpu_ms", {})))
         if args.verbose or (res.localized and (dt > 0.05 or dr > 2)):
             print(f"  {q.name}: {res.status} {dt * 100:.2f} cm {dr:.3f} deg conf {res.confidence:.2f}"
                   f" {res.details.get('hypotheses')} {res.message}")
@@ -84,10 +82,13 @@ def main() -> int:
     print(f"queries {table['n']}, localized {n_loc / max(table['n'], 1):.1%}")
     print(f"median {table['median_t_m'] * 100:.2f} cm, {table['median_r_deg']:.3f} deg")
     print("recall " + "  ".join(f"{k} {v:.1%}" for k, v in table["recall"].items()))
-    stages = list(timings[0]) if timings else []
+    stages = list(timings[0][0]) if timings else []
+    print("  stage      wall p50 / p90 ms     cpu p50 / p90 ms")
     for s in stages:
-        v = np.array([t.get(s, 0.0) for t in timings])
-        print(f"  {s:9s} p50 {np.percentile(v, 50):7.1f} ms   p90 {np.percentile(v, 90):7.1f} ms")
+        w = np.array([t[0].get(s, 0.0) for t in timings])
+        c = np.array([t[1].get(s, 0.0) for t in timings])
+        print(f"  {s:9s} {np.percentile(w, 50):8.1f} {np.percentile(w, 90):8.1f}"
+              f"      {np.percentile(c, 50):8.1f} {np.percentile(c, 90):8.1f}")
     return 0
 
 

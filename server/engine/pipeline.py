@@ -35,13 +35,19 @@ FIXED_KEYS = ("dense_features", "global_descriptor", "num_threads", "dense_max_s
 
 
 class _Timer(dict):
+    """Wall-clock milliseconds per stage (the dict) and process CPU milliseconds (``cpu``):
+    on a busy machine the CPU time is what the stage would take with the cores to itself."""
+
+    cpu: dict
+
     @contextmanager
     def __call__(self, name: str):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         try:
             yield
         finally:
             self[name] = self.get(name, 0.0) + 1e3 * (time.perf_counter() - t0)
+            self.cpu[name] = self.cpu.get(name, 0.0) + 1e3 * (time.process_time() - c0)
 
 
 class Localizer:
@@ -83,6 +89,8 @@ class Localizer:
                              f"camera is {camera.width}x{camera.height}")
         st = self._stages(options)
         timer = _Timer.fromkeys(("retrieve", "extract", "init", "select", "align", "verify"), 0.0)
+        timer.cpu = dict.fromkeys(timer, 0.0)
+        c_start = time.process_time()
         with timer("retrieve"):
             refs = self._references(prepared, image_rgb, prior, st)
         names = [prepared.names[i] for i in refs]
@@ -107,7 +115,8 @@ class Localizer:
         with timer("verify"):
             verdict = st.verifier(hyps, results, supports)
         timer["total"] = 1e3 * (time.perf_counter() - t_start)
-        details = {"hypotheses": [h.source for h in hyps], "supports": supports,
+        timer.cpu["total"] = 1e3 * (time.process_time() - c_start)
+        details = {"cpu_ms": dict(timer.cpu), "hypotheses": [h.source for h in hyps], "supports": supports,
                    "support": verdict.support, "best": verdict.best,
                    "lm": [(r.status, r.iterations, r.cost) for r in results]}
         if not verdict.localized:
