@@ -1,12 +1,15 @@
 """``cloudvision models build``: regenerate the shipped default models deterministically.
 
 * dense_features/default: the fixed filter bank of :mod:`.filterbank` (no data, no training);
+* dense_features/cnn (``--train``): the UNet-lite CNN of :mod:`.unet_lite` trained from scratch
+  by :mod:`.train` on rendered view pairs of synthetic worlds (seeded, one thread);
 * global_descriptor/default: NetVLAD over filter-bank features at stride 8; centroids by k-means
   and PCA-whitening fitted on augmented crops of scikit-image's bundled pictures (offline,
   determined by the seed).
 """
 from __future__ import annotations
 
+import json
 import logging
 import time
 from dataclasses import asdict, dataclass
@@ -53,6 +56,34 @@ def build_dense(out_dir: Path) -> Path:
     }
     return export_onnx(model, out_dir / MODELS["dense_features"]["default"],
                        dense_output_names(len(conf.strides)), metadata)
+
+
+def build_cnn(out_dir: Path, seed: int, conf=None, work_dir: Path | None = None) -> Path:
+    """Train the UNet-lite dense CNN (:mod:`.train`) and export it as the registry's ``cnn``."""
+    from .export import dense_output_names, export_onnx
+    from .train import TrainConfig, train_cnn
+
+    conf = conf or TrainConfig()
+    model, info = train_cnn(seed, conf, work_dir)
+    last = info["history"][-1] if info["history"] else {}
+    metadata = {
+        "kind": "dense_features",
+        "name": "cnn",
+        "architecture": "unet_lite_v1",
+        "strides": list(model.conf.strides),
+        "channels": list(model.conf.out_channels),
+        "pixel_convention": PIXEL_CONVENTION,
+        "recommended_input": "640x480 (any size >= 64x64)",
+        "seed": seed,
+        "source": f"cloudvision models build --train --seed {seed} (InfoNCE on rendered view "
+                  "pairs of synthetic worlds, CPU, one thread)",
+        "training": json.dumps({k: info[k] for k in ("worlds_s", "pairs_s", "train_s")}
+                               | {"final_loss": last.get("loss"), "final_acc": last.get("acc")}),
+        "config": repr(asdict(conf)),
+        "model_config": repr(asdict(model.conf)),
+    }
+    return export_onnx(model, out_dir / MODELS["dense_features"]["cnn"],
+                       dense_output_names(len(model.conf.strides)), metadata)
 
 
 def _local_features(backbone, images: np.ndarray, batch: int = 64) -> np.ndarray:
@@ -116,8 +147,12 @@ def build_global(out_dir: Path, seed: int, conf: GlobalBuildConfig = GlobalBuild
                        metadata)
 
 
-def build_all(out_dir: str | Path | None = None, seed: int = 0) -> list[Path]:
-    """Build every shipped model into ``out_dir`` (default: the package's weights folder)."""
+def build_all(out_dir: str | Path | None = None, seed: int = 0, train: bool = False,
+              only_trained: bool = False) -> list[Path]:
+    """Build every shipped model into ``out_dir`` (default: the package's weights folder).
+
+    ``train``: also train the dense CNN (about 10-15 min on one core); ``only_trained``: only it.
+    """
     import torch
 
     out = Path(out_dir) if out_dir is not None else WEIGHTS_DIR
@@ -125,7 +160,9 @@ def build_all(out_dir: str | Path | None = None, seed: int = 0) -> list[Path]:
     torch.set_num_threads(1)  # bit-stable results regardless of the machine's core count
     try:
         start = time.perf_counter()
-        paths = [build_dense(out), build_global(out, seed)]
+        paths = [] if only_trained else [build_dense(out), build_global(out, seed)]
+        if train or only_trained:
+            paths.append(build_cnn(out, seed))
         logger.info("built %d models in %.1f s", len(paths), time.perf_counter() - start)
     finally:
         torch.set_num_threads(threads)

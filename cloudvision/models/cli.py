@@ -14,7 +14,22 @@ def register(cli) -> None:
                     group_help=GROUP_HELP)
     p.add_argument("--out", type=Path, default=None,
                    help="output folder (default: the package's weights folder)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the image sampling and k-means")
+    p.add_argument("--seed", type=int, default=0, help="seed of the image sampling and k-means "
+                   "(and of the CNN training)")
+    p.add_argument("--train", action="store_true", help="also train the dense CNN "
+                   "(registry name 'cnn'; about 10-15 min on one CPU core)")
+    p.add_argument("--only-trained", action="store_true",
+                   help="build only the trained dense CNN (implies --train)")
+
+    p = cli.command("feature-metrics", cmd_feature_metrics, group="models", group_help=GROUP_HELP,
+                    help="feature-level metrics of dense models on held-out rendered pairs of a "
+                         "world: 9x9 nearest-neighbour accuracy, alignment-cost basin, runtime")
+    p.add_argument("--world", type=Path, required=True, help="a generated world folder")
+    p.add_argument("--model", action="append", default=None,
+                   help="registry name or .onnx path (repeatable; default: every dense model)")
+    p.add_argument("--pairs", type=int, default=12, help="number of held-out view pairs")
+    p.add_argument("--seed", type=int, default=7, help="seed of the pairs and points")
+    p.add_argument("--json", type=Path, default=None, help="also write the results here")
 
     cli.command("list", cmd_list, help="list the registered models and their metadata",
                 group="models", group_help=GROUP_HELP)
@@ -47,11 +62,43 @@ def cmd_build(args: argparse.Namespace) -> int:
     from .registry import read_model_info
 
     start = time.perf_counter()
-    paths = build_all(args.out, seed=args.seed)
+    paths = build_all(args.out, seed=args.seed, train=args.train,
+                      only_trained=args.only_trained)
     for path in paths:
         info = read_model_info(path)
         print(f"{path}  {path.stat().st_size / 1e6:.2f} MB  kind={info.get('kind')}")
     print(f"built {len(paths)} models in {time.perf_counter() - start:.1f} s")
+    return 0
+
+
+def cmd_feature_metrics(args: argparse.Namespace) -> int:
+    from .featmetrics import MetricsConfig, feature_metrics, held_out_pairs
+    from .registry import MODELS, get_model_path
+
+    specs = args.model or list(MODELS["dense_features"])
+    try:
+        paths = [Path(s) if s.endswith(".onnx") else get_model_path("dense_features", s)
+                 for s in specs]
+        conf = MetricsConfig(num_pairs=args.pairs, seed=args.seed)
+        pairs = held_out_pairs(args.world, conf)
+    except (OSError, ValueError, LookupError) as exc:
+        raise _user_error(exc) from exc
+    results = []
+    print("| model | stride | NN acc 9x9 | basin px | NN acc photometric | basin px photometric |")
+    print("|---|---:|---:|---:|---:|---:|")
+    for spec, path in zip(specs, paths):
+        res = feature_metrics(path, pairs, conf)
+        res["name"] = spec
+        results.append(res)
+        for lv in res["levels"]:
+            c, p = lv["clean"], lv["photometric"]
+            print(f"| {spec} | {lv['stride']} | {c['nn_acc']:.3f} | {c['basin_px']:.1f} | "
+                  f"{p['nn_acc']:.3f} | {p['basin_px']:.1f} |")
+    for res in results:
+        rt = res["runtime_ms"]
+        print(f"{res['name']}: {rt[1]:.0f} ms (1 thread), {rt[2]:.0f} ms (2 threads) at 640x480")
+    if args.json:
+        args.json.write_text(json.dumps(results, indent=1))
     return 0
 
 

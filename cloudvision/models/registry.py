@@ -15,6 +15,7 @@ WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 MODELS: dict[str, dict[str, str]] = {
     "dense_features": {
         "default": "dense_filterbank_v1.onnx",
+        "cnn": "dense_unet_lite_v1.onnx",
     },
     "global_descriptor": {
         "default": "netvlad_filterbank_v1.onnx",
@@ -39,7 +40,7 @@ def get_model_path(kind: str, name: str = "default") -> Path:
     names = MODELS[kind]
     if name not in names:
         raise ModelNotFoundError(
-            f"unknown {kind} model {name!r}; valid names: {', '.join(sorted(names))}")
+            f"unknown {kind} model {name!r}; valid names: {', '.join(names)}")  # default first
     path = WEIGHTS_DIR / names[name]
     if not path.is_file():
         raise ModelNotFoundError(
