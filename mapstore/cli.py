@@ -180,7 +180,7 @@ def register(cli) -> None:
     p.add_argument("--overwrite", action="store_true", help="replace an existing map folder")
     g = p.add_argument_group("frames and database images")
     g.add_argument("--frames", help="A:B[:S] slice of the recording's frames")
-    g.add_argument("--every", type=int, help="database = every N-th frame (default 1)")
+    g.add_argument("--every", type=int, help="database = every N-th frame (all frames when no selection is given)")
     g.add_argument("--min-dist", type=float, default=0.0, help="database by motion: metres")
     g.add_argument("--min-angle", type=float, default=0.0, help="database by motion: degrees")
     g.add_argument("--db-list", help="file of database image names or frame indices")

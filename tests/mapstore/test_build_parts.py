@@ -127,3 +127,13 @@ def test_database_selection(tmp_path):
     (tmp_path / "db.txt").write_text("zz.png\n")
     with pytest.raises(ValueError, match=r"db.txt:1: 'zz.png' is not a frame"):
         select_from_list(tmp_path / "db.txt", ["a.png"])
+
+
+def test_statistical_outlier_removal():
+    from cloudvision.mapstore.build.voxel import remove_statistical_outliers
+
+    rng = np.random.default_rng(1)
+    plane = np.c_[rng.uniform(0, 1, (2000, 2)), np.zeros(2000)]
+    stray = rng.uniform(-3, 3, (20, 3)) + [0, 0, 5]
+    keep = remove_statistical_outliers(np.vstack([plane, stray]))
+    assert np.sum(keep >= 2000) == 0 and np.sum(keep < 2000) > 1900
