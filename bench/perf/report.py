@@ -17,10 +17,10 @@ def latency_table(doc: dict) -> str:
     rows = []
     for name, sec in doc.get("latency", {}).items():
         rt, st = sec["round_trip_ms"], sec["stages_ms"]
-        rows.append((name, rt["n"], rt["p50"], rt["p95"], rt["p99"],
+        rows.append((name, rt["n"], rt["p50"], rt["p95"], rt["p99"], sec["server_total_ms"]["p50"],
                      *(st[k]["p50"] for k in ("decode", "retrieval", "features", "alignment", "verdict")),
                      *_acc(sec["accuracy"]), f"{sec['loadavg_start']:.1f}"))
-    return md_table(["dataset", "n", "p50 ms", "p95 ms", "p99 ms", "decode", "retrieval",
+    return md_table(["dataset", "n", "p50 ms", "p95 ms", "p99 ms", "server p50", "decode", "retrieval",
                      "features", "alignment", "verdict", "med. t cm", "med. r deg",
                      "(5cm,2°) %", "failed", "load"], rows)
 
@@ -35,11 +35,12 @@ def throughput_table(doc: dict) -> str:
 
 def scale_table(doc: dict) -> str:
     sec = doc.get("scale", {})
-    rows = [(r["num_images"], r["retrieval_ms"]["p50"], r["total_ms"]["p50"], r["total_ms"]["p95"],
+    rows = [(r["num_images"], r["retrieval_ms"]["p50"], r["faiss_search_ms"]["p50"],
+             r["references_near_pose_ms"]["p50"], r["total_ms"]["p50"], r["total_ms"]["p95"],
              r["load_s"], r["map_rss_mb"], r["map_rss_mb"] / r["num_images"], r["disk_mb_per_image"],
              100 * r["accuracy"]["recall"]["5cm_2deg"], f"{r['loadavg']:.1f}")
             for r in sec.get("rows", [])]
-    return md_table(["images", "retrieval p50 ms", "total p50 ms", "total p95 ms", "load s",
+    return md_table(["images", "retrieval p50 ms", "FAISS search ms", "refs near pose ms", "total p50 ms", "total p95 ms", "load s",
                      "map RSS MB", "RSS MB/image", "disk MB/image", "(5cm,2°) %", "load"], rows)
 
 

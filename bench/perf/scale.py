@@ -127,6 +127,12 @@ def measure(pm, sizes: list[int], work: Path, queries, engine_options: dict,
     return rows
 
 
+def _ms(fn) -> float:
+    t0 = time.perf_counter()
+    fn()
+    return 1e3 * (time.perf_counter() - t0)
+
+
 def _child(folder: str, qfile: str, options: str) -> int:
     """Load one padded map (mmap, as the server does) and localize the queries on it."""
     import resource
@@ -154,6 +160,14 @@ def _child(folder: str, qfile: str, options: str) -> int:
         et.append(e[0])
         er.append(e[1])
     rss2 = rss_mb()
+    # the two calls whose work grows with the number of images, timed alone (less noisy
+    # than whole queries on a loaded machine)
+    from cloudvision.server.engine import retrieve
+
+    qdesc = loc.global_net(images[0])
+    search_ms = [_ms(lambda: retrieve.search(pm.index, qdesc, 4)) for _ in range(20)]
+    near_ms = [_ms(lambda: retrieve.references_near_prior(pm.T_map_cam, pm.T_map_cam[0], 4, 5.0, 60.0))
+               for _ in range(5)]
     from common import accuracy
 
     print(json.dumps({
@@ -162,6 +176,7 @@ def _child(folder: str, qfile: str, options: str) -> int:
         "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
         "retrieval_ms": percentiles(ret), "total_ms": percentiles(tot),
         "accuracy": accuracy(et, er), "loadavg": os.getloadavg()[0],
+        "faiss_search_ms": percentiles(search_ms), "references_near_pose_ms": percentiles(near_ms),
     }, default=lambda x: None if isinstance(x, float) else str(x)))
     return 0
 
