@@ -227,3 +227,29 @@ def test_handheld_and_heading_offset(tmp_path):
     # the optical axis swings up and down (pitch), not just along the floor
     pitch = np.rad2deg(np.arcsin(-np.array([p.R[2, 2] for p in T])))
     assert pitch.max() - pitch.min() > 8
+
+
+def _axis_yaw_deg(R: np.ndarray) -> float:
+    z = R[:, 2]                                       # optical axis in the world
+    return float(np.rad2deg(np.arctan2(z[1], z[0])))
+
+
+def test_heading_offset_turns_the_robot_against_the_scout(tmp_path):
+    def run(deg):
+        w = generate_world("small", tmp_path / f"h{deg}", seed=4, scout_frames=60, robot_frames=40,
+                           image_scale=0.1, heading_offset_deg=deg)
+        scout = _kitti_poses(w / "scout" / "poses.txt")
+        rows = [r.split() for r in (w / "robot" / "poses.txt").read_text().splitlines()]
+        robot = [Pose.from_quat_xyzw(np.array(r[4:8], float), np.array(r[1:4], float)) for r in rows]
+        C = np.array([p.t for p in scout])
+        diffs = []
+        for p in robot:
+            near = scout[int(np.argmin(np.linalg.norm(C - p.t, axis=1)))]
+            d = _axis_yaw_deg(p.R) - _axis_yaw_deg(near.R)
+            diffs.append((d + 180) % 360 - 180)
+        return np.abs(np.array(diffs))
+
+    base, turned = run(0), run(30)
+    # heading noise and the tight ellipse give a few degrees; the offset adds up to 30
+    assert np.median(base) < 10
+    assert np.median(turned) > np.median(base) + 8 and turned.max() < 75
