@@ -1,4 +1,5 @@
-"""Pose sources: the recording's own (given) poses, or LiDAR odometry with kiss-icp.
+"""Pose sources: the recording's own (given) poses, or LiDAR odometry with kiss-icp; trajectory
+errors against a reference.
 
 kiss-icp estimates ``T_lidar0_lidar`` per scan. The map frame is anchored at the first scan:
 if the recording gives a pose for frame 0 the estimate is expressed in that world frame
@@ -9,6 +10,7 @@ extrinsic: ``T_world_cam(t_img) = T_world_lidar(t_img) @ inv(T_cam_lidar)``.
 from __future__ import annotations
 
 import logging
+from typing import Sequence
 
 import numpy as np
 
@@ -87,3 +89,16 @@ def camera_poses_from_lidar(recording: Recording, T_world_lidar: list[Pose]) -> 
     for T, f in zip(interpolate_poses(ts_s, T_s, tq), frames):
         out.append(T @ f.lidar.T_cam_lidar.inverse())
     return out
+
+
+def trajectory_errors(T_est: Sequence[Pose], T_true: Sequence[Pose]) -> dict:
+    """Absolute trajectory error (camera centres, rotation angles) of two pose lists in the same
+    frame -> {'ate_rmse_m', 'ate_median_m', 'ate_max_m', 'rot_median_deg', 'rot_max_deg'}."""
+    from cloudvision.geometry import pose_errors
+
+    e = np.array([pose_errors(a, b) for a, b in zip(T_est, T_true)])
+    return {
+        "ate_rmse_m": float(np.sqrt(np.mean(e[:, 0] ** 2))), "ate_median_m": float(np.median(e[:, 0])),
+        "ate_max_m": float(e[:, 0].max()), "rot_median_deg": float(np.median(e[:, 1])),
+        "rot_max_deg": float(e[:, 1].max()),
+    }

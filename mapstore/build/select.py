@@ -5,7 +5,6 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Sequence
 
-import numpy as np
 
 from cloudvision.geometry import Pose
 
@@ -69,16 +68,3 @@ def select_from_list(path: Path, names: Sequence[str]) -> list[int]:
     if not out:
         raise ValueError(f"{path}: lists no images")
     return sorted(set(out))
-
-
-def trajectory_errors(T_est: Sequence[Pose], T_true: Sequence[Pose]) -> dict:
-    """Absolute trajectory error (camera centres, rotation angles) of two pose lists in the same
-    frame -> {'ate_rmse_m', 'ate_median_m', 'ate_max_m', 'rot_median_deg', 'rot_max_deg'}."""
-    from cloudvision.geometry import pose_errors
-
-    e = np.array([pose_errors(a, b) for a, b in zip(T_est, T_true)])
-    return {
-        "ate_rmse_m": float(np.sqrt(np.mean(e[:, 0] ** 2))), "ate_median_m": float(np.median(e[:, 0])),
-        "ate_max_m": float(e[:, 0].max()), "rot_median_deg": float(np.median(e[:, 1])),
-        "rot_max_deg": float(e[:, 1].max()),
-    }

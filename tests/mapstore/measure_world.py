@@ -121,7 +121,7 @@ def main() -> int:
         print(f"[covis] truth={k}: precision {p:.3f} recall {r:.3f}")
 
     if a.kiss:
-        from cloudvision.mapstore.build.select import trajectory_errors
+        from cloudvision.mapstore.build.poses import trajectory_errors
 
         t = time.perf_counter()
         mk = build_map(rec, BuildOptions(poses="kiss-icp", every=1))

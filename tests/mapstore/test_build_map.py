@@ -6,7 +6,7 @@ import pytest
 
 from cloudvision.cli.main import main
 from cloudvision.mapstore.build import BuildOptions, build_map
-from cloudvision.mapstore.build.select import trajectory_errors
+from cloudvision.mapstore.build.poses import trajectory_errors
 from cloudvision.mapstore.format import read_map
 from cloudvision.mapstore.readers import RecordingError, read_recording
 

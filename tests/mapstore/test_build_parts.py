@@ -13,7 +13,7 @@ from cloudvision.mapstore.build.depth import depth_to_points, flying_pixel_mask
 from cloudvision.mapstore.build.select import parse_frame_range, select_by_motion, select_from_list
 from cloudvision.mapstore.build.voxel import voxel_downsample
 
-from synth import CAM, Room, trajectory
+from synth import Room, trajectory
 
 
 def test_voxel_downsample_means_and_associativity():
