@@ -21,6 +21,7 @@ def _generate(args: argparse.Namespace) -> int:
         noise=not args.no_noise, blur_px=args.blur, robot_exposure=args.robot_exposure,
         lidar_range_noise=args.lidar_range_noise, lidar_dropout=args.lidar_dropout,
         lidar_max_range=args.lidar_max_range, shadows=not args.no_shadows, overwrite=args.overwrite,
+        robot_distortion=args.robot_distortion, motion_blur=args.motion_blur,
     )
     t0 = time.perf_counter()
     try:
@@ -79,7 +80,11 @@ def register(cli) -> None:
     p.add_argument("--lidar-range-noise", type=float, default=0.01, help="LiDAR range noise std, m")
     p.add_argument("--lidar-dropout", type=float, default=0.01, help="fraction of LiDAR returns lost")
     p.add_argument("--lidar-max-range", type=float, default=100.0, help="LiDAR max range, m")
-    p.add_argument("--no-shadows", action="store_true", help="render without shadows (faster)")
+    p.add_argument("--no-shadows", action="store_true", help="bake the lighting without shadows")
+    p.add_argument("--robot-distortion", action="store_true",
+                   help="robot camera with lens distortion (OPENCV model k1, k2, p1, p2)")
+    p.add_argument("--motion-blur", action="store_true",
+                   help="smear robot images by the camera's yaw rate over a 10 ms exposure")
     p.add_argument("--overwrite", action="store_true", help="replace an existing world folder")
 
     p = cli.command("preview", _preview,

@@ -11,7 +11,7 @@ import json
 import logging
 import shutil
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any, Callable
 
@@ -65,11 +65,15 @@ DEFAULT_OPTIONS: dict[str, Any] = {
     "lidar_dropout": 0.01,         # fraction of returns lost (when noise is on)
     "lidar_max_range": 100.0,      # m
     "shadows": True,
+    "robot_distortion": False,     # robot camera OPENCV with radial/tangential distortion
+    "motion_blur": False,          # robot images smeared by the yaw rate over a 10 ms exposure
     "overwrite": False,
 }
 
 SCOUT_K = (525.0, 525.0, 319.5, 239.5)          # at 640 x 480
 ROBOT_K = (470.0, 468.0, 322.8, 236.1)
+ROBOT_DISTORTION = (-0.12, 0.035, 4e-4, -3e-4)  # OPENCV k1, k2, p1, p2 (robot_distortion=True)
+MOTION_BLUR_EXPOSURE_S = 0.01                   # exposure time that smears a turning camera
 T_BASE_LIDAR = lidar_mount((0.05, 0.0, 0.92), yaw_deg=1.2, pitch_deg=0.6, roll_deg=-0.4)
 T_BASE_SCOUT_CAM = camera_mount((0.22, -0.03, 0.78), yaw_deg=-0.8, pitch_down_deg=4.0, roll_deg=0.3)
 T_BASE_ROBOT_CAM = camera_mount((0.15, 0.0, 0.55), yaw_deg=0.5, pitch_down_deg=2.0, roll_deg=-0.5)
@@ -167,7 +171,9 @@ def generate_world(scenario: str, out: Path, seed: int = 0, **options) -> Path:
 
     path = LoopPath(lay.loop, lay.loop_smoothing)
     scout_cam = Camera.pinhole(640, 480, *SCOUT_K).scaled(sc) if sc != 1 else Camera.pinhole(640, 480, *SCOUT_K)
-    robot_cam = Camera.pinhole(640, 480, *ROBOT_K).scaled(sc) if sc != 1 else Camera.pinhole(640, 480, *ROBOT_K)
+    robot_cam = (Camera("OPENCV", 640, 480, [*ROBOT_K, *ROBOT_DISTORTION]) if o["robot_distortion"]
+                 else Camera.pinhole(640, 480, *ROBOT_K))
+    robot_cam = robot_cam.scaled(sc) if sc != 1 else robot_cam
     lidar = LidarSpec(max_range=float(o["lidar_max_range"]),
                       range_noise=float(o["lidar_range_noise"]) if o["noise"] else 0.0,
                       dropout=float(o["lidar_dropout"]) if o["noise"] else 0.0)
@@ -282,9 +288,14 @@ def _robot_run(out: Path, scene: Scene, map_scene: Scene, path: LoopPath, cam: C
                        vignetting=0.25)
     writer = RobotWriter(out / "robot")
     t_start = 1000.0
+    blur = np.zeros(n)
+    if o["motion_blur"]:                      # horizontal smear from the camera's yaw rate
+        yaw = np.unwrap([_axis_yaw(T.R) for T in poses])
+        blur = np.abs(np.gradient(yaw)) * ROBOT_RATE_HZ * MOTION_BLUR_EXPOSURE_S * cam.fx
     for i, T_map_cam in enumerate(poses):
         rad, _ = scene.render_linear(cam, T_map_cam)
-        writer.add(develop_image(rad, fx, noise_rng), T_map_cam, t_start + float(t[i]))
+        fx_i = replace(fx, motion_blur_px=float(blur[i])) if blur[i] >= 1.0 else fx
+        writer.add(develop_image(rad, fx_i, noise_rng), T_map_cam, t_start + float(t[i]))
     writer.finish(cam)
     lat = np.abs(lateral)
     return {"camera": cam.to_dict(), "rate_hz": ROBOT_RATE_HZ, "mean_speed_mps": round(speed, 4),
@@ -292,7 +303,13 @@ def _robot_run(out: Path, scene: Scene, map_scene: Scene, path: LoopPath, cam: C
             "lateral_offset_m": {"min": round(float(lat.min()), 4), "mean": round(float(lat.mean()), 4),
                                  "max": round(float(lat.max()), 4), "side": "left" if side > 0 else "right"},
             "T_base_cam": None if o["handheld"] else np.round(T_BASE_ROBOT_CAM.matrix(), 12).tolist(),
-            "camera_effects": asdict(fx)}
+            "camera_effects": asdict(fx),
+            "motion_blur_px": {"mean": round(float(blur.mean()), 4), "max": round(float(blur.max()), 4)}}
+
+
+def _axis_yaw(R: np.ndarray) -> float:
+    """Heading (rad) of the optical axis in the floor plane."""
+    return float(np.arctan2(R[1, 2], R[0, 2]))
 
 
 def _min_distance(a: Scene, b: Scene):

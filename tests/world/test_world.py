@@ -253,3 +253,24 @@ def test_heading_offset_turns_the_robot_against_the_scout(tmp_path):
     # heading noise and the tight ellipse give a few degrees; the offset adds up to 30
     assert np.median(base) < 10
     assert np.median(turned) > np.median(base) + 8 and turned.max() < 75
+
+
+def test_distorted_robot_camera_and_motion_blur(tmp_path):
+    w = generate_world("small", tmp_path / "d", seed=1, scout_frames=3, robot_frames=20,
+                       image_scale=0.2, robot_distortion=True, motion_blur=True, handheld=True)
+    cam = Camera.from_dict(json.loads((w / "robot" / "camera.json").read_text()))
+    assert cam.model == "OPENCV" and not cam.is_pinhole
+    meta = json.loads((w / "world.json").read_text())
+    assert meta["robot"]["motion_blur_px"]["max"] > 1.0
+    name, *vals = (w / "robot" / "poses.txt").read_text().splitlines()[5].split()
+    T = Pose.from_quat_xyzw(np.array(vals[3:7], float), np.array(vals[:3], float))
+    scene = load_scene(w, "robot")
+    depth = scene.render_depth(cam, T)
+    v, u = np.nonzero(depth > 0)
+    pick = np.linspace(0, len(u) - 1, 300).astype(int)
+    uv = np.stack([u[pick], v[pick]], -1).astype(float)
+    p_cam = cam.unproject(uv) * depth[v[pick], u[pick], None]
+    # back-projected through the distortion model, every pixel lands on the surfaces
+    assert np.max(scene.distance(T.transform(p_cam))) < 2e-3
+    uv2, ok = cam.project(p_cam)
+    assert ok.all() and np.abs(uv2 - uv).max() < 1e-6
