@@ -24,7 +24,7 @@ class EngineConfig:
     dense_max_side: int | None = None     # resize images so max(W, H) <= this before the dense net
     retrieval_max_side: int | None = 320  # same for the global descriptor net
     # --- retrieval
-    num_references: int = 4               # top-k database images per query
+    num_references: int = 6               # top-k database images per query
     index_type: str = "flat"              # "flat" (exact inner product) or "ivfpq" (large maps)
     ivf_nlist: int = 64                   # IVF cells (ivfpq only)
     pq_m: int = 16                        # PQ sub-quantisers (ivfpq only)
@@ -57,10 +57,10 @@ class EngineConfig:
     levels_from_pnp: int = 2              # finest levels aligned from a PnP start (all: coarse too)
     # --- hypotheses and verdict
     use_reference_hypotheses: bool = True # also start LM from the retrieved references' poses
-    max_hypotheses: int = 4
+    max_hypotheses: int = 6
     early_accept_support: float = 0.5     # stop trying hypotheses once one has this support
     inlier_threshold: float = 0.5         # squared feature residual norm counted as support
-    min_support: float = 0.2              # fraction of points with low residual to accept
+    min_support: float = 0.25             # fraction of points with low residual to accept
     min_confidence: float = 0.2           # below: not_localized
     seed: int = 0                         # for point subsampling
 

@@ -21,6 +21,8 @@ def decode_image(data: bytes, camera: Camera, name: str) -> np.ndarray:
     """Encoded PNG/JPEG bytes -> (H, W, 3) uint8 RGB, checked against the camera size."""
     import cv2
 
+    if not data:
+        raise ValueError(f"image {name!r}: no image data (read the map with load_images=True)")
     img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
     if img is None:
         raise ValueError(f"image {name!r}: cannot decode the image data")

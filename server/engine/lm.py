@@ -172,7 +172,7 @@ def evaluate(points: np.ndarray, level: Level, T_cam_map: Pose, opts: LMOptions,
     if jacobians:
         uv, _, J_uv = level.camera.project_with_jacobian(p_cam)
     else:
-        uv, _ = level.camera._project(p_cam)
+        uv, _ = level.camera.project(p_cam)
     in_front = p_cam[:, 2] > 1e-3
     if jacobians:
         feats, grad, valid = sample_with_gradient(level.query_features, uv, opts.margin)

@@ -138,9 +138,11 @@ class Localizer:
 
     def _references(self, prepared: PreparedMap, image, prior: Prior | None, st: Stages) -> list[int]:
         if prior is not None:
-            ids = retrieve.references_near_prior(prepared.T_map_cam, prior.T_map_cam,
-                                                 st.num_references, st.prior_max_distance_m,
-                                                 st.prior_max_angle_deg)
+            # a loose prior widens the search: 3 sigma, at least the configured radius
+            ids = retrieve.references_near_prior(
+                prepared.T_map_cam, prior.T_map_cam, st.num_references,
+                max(st.prior_max_distance_m, 3.0 * prior.sigma_t_m),
+                min(max(st.prior_max_angle_deg, 3.0 * prior.sigma_r_deg), 180.0))
             if len(ids):
                 return [int(i) for i in ids]
             log.info("no database image near the prior: falling back to retrieval")

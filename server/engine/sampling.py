@@ -58,14 +58,15 @@ def sample_with_gradient(
     if margin < 1.0:
         raise ValueError(f"margin must be >= 1 cell for gradients, got {margin}")
     uv = np.asarray(uv, dtype=np.float64)
-    vals, valid = sample(fmap, uv, margin)
     n = len(uv)
-    shifts = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
-    stacked = (uv[None] + shifts[:, None]).reshape(-1, 2)
-    s, _ = sample(fmap, stacked, 0.0)
-    s = s.reshape(4, n, -1)
-    grad = np.stack([(s[0] - s[1]) * 0.5, (s[2] - s[3]) * 0.5], axis=-1)
-    return vals, grad, valid
+    shifts = np.array([[0.0, 0.0], [1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
+    s, ok = sample(fmap, (uv[None] + shifts[:, None]).reshape(-1, 2), 0.0)
+    s = s.reshape(5, n, -1)
+    _, h, w = fmap.shape
+    valid = ok[:n] & (uv[:, 0] >= margin) & (uv[:, 0] <= w - 1 - margin) \
+        & (uv[:, 1] >= margin) & (uv[:, 1] <= h - 1 - margin)
+    grad = np.stack([(s[1] - s[2]) * 0.5, (s[3] - s[4]) * 0.5], axis=-1)
+    return s[0], grad, valid
 
 
 def sample_scalar(cmap: np.ndarray | None, uv: np.ndarray) -> np.ndarray:

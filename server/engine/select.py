@@ -63,7 +63,7 @@ def select_for_query(sel: Selection, camera: Camera, T_cam_map: Pose, max_points
     if len(sel) == 0:
         return sel
     p_cam = T_cam_map.transform(sel.xyz)
-    uv, _ = camera._project(p_cam)
+    uv, _ = camera.project(p_cam)
     m = slack * max(camera.width, camera.height)
     ok = (p_cam[:, 2] > 1e-3) & camera.in_image(uv, -m) & np.all(np.isfinite(uv), axis=1)
     idx = np.flatnonzero(ok) if np.any(ok) else np.arange(len(sel))

@@ -201,3 +201,25 @@ def test_config_factory_and_validation():
     with pytest.raises(ValueError, match="valid"):
         EngineConfig().replace(bogus=1)
     assert EngineConfig(levels=[2, 1]).levels == (2, 1)
+
+
+def test_import_is_light():
+    """Importing the engine (even the orchestrator) loads no heavy library."""
+    import subprocess
+    import sys
+
+    code = ("import sys; from cloudvision.server.engine import Localizer, EngineConfig; "
+            "print(sorted(m for m in ('onnxruntime', 'faiss', 'cv2', 'torch') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]", out.stdout
+
+
+def test_prior_validation():
+    from cloudvision.server.engine import Prior
+
+    p = Prior(Pose.identity(), covariance=np.diag([0.01] * 3 + [np.radians(2.0) ** 2] * 3))
+    assert p.sigma_t_m == pytest.approx(0.1) and p.sigma_r_deg == pytest.approx(2.0)
+    with pytest.raises(ValueError, match="covariance"):
+        Prior(Pose.identity(), covariance=np.eye(3))
+    with pytest.raises(ValueError, match="Pose"):
+        Prior(np.eye(4))
