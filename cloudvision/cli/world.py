@@ -52,16 +52,16 @@ def register(cli) -> None:
              "map frame (metres, z up); all poses are in it (KITTI frame 0 is not the identity).",
         group="world", group_help=GROUP_HELP)
     p.add_argument("--scenario", default="office",
-                   help="office (rooms + corridor ring, 79 m loop), small (one room, fast), "
+                   help="office (rooms + corridor ring, 77 m loop), small (one room, fast), "
                         "office-changed (robot under other lighting/exposure, a few objects moved)")
     p.add_argument("--out", required=True, help="output folder (must be empty unless --overwrite)")
     p.add_argument("--seed", type=int, default=0, help="random seed (same seed -> identical files)")
     p.add_argument("--scout-frames", type=int, default=None,
                    help="scout frames at 10 Hz, at most 1.5 m/s: one loop when that suffices "
-                        "(default: office 520 = the whole 78 m loop, small 50)")
+                        "(default: office 520 = the whole 77 m loop, small 40)")
     p.add_argument("--robot-frames", type=int, default=None,
                    help="robot query frames at 5 Hz, at most 1.3 m/s (default: office 300 = one "
-                        "loop, small 30)")
+                        "loop, small 24)")
     p.add_argument("--lateral-offset", type=float, default=1.0,
                    help="robot lateral offset from the scout path: varies smoothly in "
                         "[0.3, 1.0] x this (metres), reduced near obstacles")

@@ -44,8 +44,8 @@ class ScenarioSpec:
 
 SCENARIOS: dict[str, ScenarioSpec] = {
     "office": ScenarioSpec(layouts.office_layout, 520, 300, False,
-                           "six rooms around a corridor ring (79 m loop), doors, furniture"),
-    "small": ScenarioSpec(layouts.small_layout, 50, 30, False, "one furnished room (fast tests)"),
+                           "six rooms around a corridor ring (77 m loop), doors, furniture"),
+    "small": ScenarioSpec(layouts.small_layout, 40, 24, False, "one furnished room (fast tests)"),
     "office-changed": ScenarioSpec(layouts.office_layout, 520, 300, True,
                                    "office; the robot runs under other lighting/exposure with objects moved"),
 }

@@ -205,7 +205,7 @@ def _ellipse(cx, cy, a, b, n) -> np.ndarray:
 
 
 def office_layout(rng: np.random.Generator) -> Layout:
-    """A 28 m x 18 m floor: a corridor ring (3.05 m wide, centre loop ~78 m) around six rooms
+    """A 28 m x 18 m floor: a corridor ring (3.05 m wide, centre loop ~77 m) around six rooms
     (two rows of three), each opening onto the corridor by a door; furniture in the rooms and
     along the corridor walls; pictures along the corridor; ceiling lights."""
     W, D, H, cw = 28.0, 18.0, 2.8, 3.2
