@@ -21,7 +21,7 @@ class EngineConfig:
     dense_features: str = "default"       # dense feature model (kind "dense_features")
     global_descriptor: str = "default"    # retrieval model (kind "global_descriptor")
     num_threads: int = 2                  # onnxruntime intra-op threads per session
-    dense_max_side: int | None = None     # resize images so max(W, H) <= this before the dense net
+    dense_max_side: int | None = 480      # resize images so max(W, H) <= this before the dense net
     retrieval_max_side: int | None = 320  # same for the global descriptor net
     # --- retrieval
     num_references: int = 6               # top-k database images per query
@@ -57,10 +57,10 @@ class EngineConfig:
     levels_from_pnp: int = 2              # finest levels aligned from a PnP start (all: coarse too)
     # --- hypotheses and verdict
     use_reference_hypotheses: bool = True # also start LM from the retrieved references' poses
-    max_hypotheses: int = 6
+    max_hypotheses: int = 8
     early_accept_support: float = 0.5     # stop trying hypotheses once one has this support
     inlier_threshold: float = 0.5         # squared feature residual norm counted as support
-    min_support: float = 0.25             # fraction of points with low residual to accept
+    min_support: float = 0.3              # fraction of points with low residual to accept
     min_confidence: float = 0.2           # below: not_localized
     seed: int = 0                         # for point subsampling
 

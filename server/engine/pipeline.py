@@ -88,6 +88,7 @@ class Localizer:
             raise ValueError(f"image_rgb is {image_rgb.shape[1]}x{image_rgb.shape[0]}, "
                              f"camera is {camera.width}x{camera.height}")
         st = self._stages(options)
+        self._check_compatible(prepared)
         timer = _Timer.fromkeys(("retrieve", "extract", "init", "select", "align", "verify"), 0.0)
         timer.cpu = dict.fromkeys(timer, 0.0)
         c_start = time.process_time()
@@ -136,6 +137,18 @@ class Localizer:
             raise ValueError(f"options {fixed} are fixed when the engine/map is built")
         return build_stages(self.config.replace(**dict(options)))
 
+    def _check_compatible(self, prepared: PreparedMap) -> None:
+        """The cached reference features only compare with the query's when both come from
+        the same dense model at the same input size."""
+        info, c = prepared.info, self.config
+        expected = {"dense_features": self.dense.path.name, "dense_max_side": c.dense_max_side,
+                    "keypoints": c.keypoints}
+        bad = {k: (info[k], v) for k, v in expected.items() if k in info and info[k] != v}
+        if bad:
+            raise ValueError("prepared map does not match this engine (prepared, engine): "
+                             + ", ".join(f"{k} {a!r} vs {b!r}" for k, (a, b) in bad.items())
+                             + "; prepare the map again")
+
     def _references(self, prepared: PreparedMap, image, prior: Prior | None, st: Stages) -> list[int]:
         if prior is not None:
             # a loose prior widens the search: 3 sigma, at least the configured radius
@@ -152,7 +165,8 @@ class Localizer:
     def _hypotheses(self, prepared: PreparedMap, image, camera: Camera, refs: list[int],
                     prior: Prior | None, st: Stages, timer: "_Timer"):
         """Initial poses, lazily (the caller stops at the first well-supported one): the
-        prior, then PnP against each retrieved reference (keypoints detected once), then
+        prior, then PnP against each retrieved reference and their neighbours in the map
+        (keypoints detected once), then
         the best reference's own pose (or all of them when nothing else exists)."""
         n = 0
         if prior is not None:
@@ -160,12 +174,9 @@ class Localizer:
             yield Hypothesis("prior", prior.T_map_cam.inverse(), all_levels=True)
         init = st.initializer
         if init is not None and refs:
-            if prepared.info.get("keypoints", init.kind) != init.kind:
-                raise ValueError(f"map keypoints are {prepared.info['keypoints']!r}, "
-                                 f"the engine's {init.kind!r}")
             with timer("init"):
                 kps = init.detect(image)
-            for i in refs:
+            for i in self._pnp_references(prepared, refs, st):
                 with timer("init"):
                     pnp = init.estimate(kps, camera, prepared.keypoints(i))
                 if pnp is not None and n < st.max_hypotheses:
@@ -177,6 +188,21 @@ class Localizer:
                     n += 1
                     yield Hypothesis(f"reference:{prepared.names[i]}",
                                      prepared.T_map_cam[i].inverse(), all_levels=True)
+
+    def _pnp_references(self, prepared: PreparedMap, refs: list[int], st: Stages):
+        """The retrieved references, then the map neighbours (by pose) of the two best: the
+        image nearest to the query is often next to a retrieved one but not retrieved."""
+        seen = set()
+        for i in refs:
+            seen.add(i)
+            yield i
+        for i in refs[:2]:
+            for j in retrieve.references_near_prior(prepared.T_map_cam, prepared.T_map_cam[i],
+                                                    st.num_references, st.prior_max_distance_m,
+                                                    st.prior_max_angle_deg):
+                if int(j) not in seen:
+                    seen.add(int(j))
+                    yield int(j)
 
     def _select(self, prepared: PreparedMap, dense, camera: Camera, h: Hypothesis,
                 retrieved: list[int], st: Stages):

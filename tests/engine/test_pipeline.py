@@ -148,3 +148,11 @@ def test_input_and_config_errors(world):
     with pytest.raises(ValueError, match="loss"):
         EngineConfig(loss="l3")
     assert EngineConfig.from_dict({"max_points": 5}).max_points == 5
+
+
+def test_prepared_map_must_match_the_engine(world):
+    _, _, loc, pm = world
+    other = Localizer.from_config(loc.config.replace(dense_max_side=120))
+    img = np.zeros((CAM.height, CAM.width, 3), np.uint8)
+    with pytest.raises(ValueError, match="dense_max_side"):
+        other.localize(pm, img, CAM)
