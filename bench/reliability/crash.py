@@ -18,7 +18,7 @@ from pathlib import Path
 
 import httpx
 
-from .procs import KEYS, ServerProcess, headers, store_check
+from .procs import ServerProcess, headers, store_check
 
 logger = logging.getLogger(__name__)
 UPLOAD_CHUNK = 16 * 1024
@@ -194,7 +194,6 @@ def run_crashes(store: Path, archive: Path, image: bytes, camera: dict, rounds: 
     rng = random.Random(seed)
     results = []
     server = ServerProcess(store, prepare_delay_s=prepare_delay_s)
-    server.prepare_delay_s = prepare_delay_s
     try:
         server.start()
         for i in range(rounds):
@@ -213,4 +212,4 @@ def run_crashes(store: Path, archive: Path, image: bytes, camera: dict, rounds: 
     return results
 
 
-__all__ = ["CrashRound", "crash_round", "run_crashes", "check_maps", "KEYS"]
+__all__ = ["CrashRound", "crash_round", "run_crashes", "check_maps"]

@@ -49,6 +49,7 @@ class ServerProcess:
     def __init__(self, store: Path, *, env: dict | None = None, localize_delay_ms: float = 0,
                  prepare_delay_s: float = 0, engine: dict | None = None):
         self.store = Path(store)
+        self.prepare_delay_s = prepare_delay_s
         self.port = free_port()
         self.base_url = f"http://{HOST}:{self.port}"
         self.env = {

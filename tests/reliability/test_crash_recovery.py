@@ -38,7 +38,7 @@ def ready_store(tmp_path, archive):
     return store_dir, map_id, job_id
 
 
-def _set_job_running(store_dir, job_id, source=None):
+def _set_job_running(store_dir, job_id):
     store = LocalMapStore(store_dir)
     try:
         store.update_job(job_id, state="running", progress=0.95, message="saving prepared map")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import time
+from pathlib import Path
 from urllib.parse import quote
 
 import httpx
@@ -145,7 +146,7 @@ def hostile_archives(archive):
     }
 
 
-def test_hostile_archives_fail_cleanly(server, hostile_archives, tmp_path):
+def test_hostile_archives_fail_cleanly(server, hostile_archives):
     for what, body in hostile_archives.items():
         rss0 = server.rss()
         r = _upload(server, body)
@@ -161,7 +162,7 @@ def test_hostile_archives_fail_cleanly(server, hostile_archives, tmp_path):
     for evil in ("evil-slip.txt", "evil-nested.txt"):
         assert not list(root.rglob(evil)), evil
     assert not (server.store.parent.parent / "evil-slip.txt").exists()
-    assert not __import__("pathlib").Path("/tmp/evil-abs.txt").exists()
+    assert not Path("/tmp/evil-abs.txt").exists()
 
 
 @pytest.mark.xfail(strict=True, reason="bug: failed-ingest reasons (job and map 'message') name "
