@@ -24,7 +24,8 @@ class EngineConfig:
     dense_max_side: int | None = 480      # resize images so max(W, H) <= this before the dense net
     retrieval_max_side: int | None = 320  # same for the global descriptor net
     # --- retrieval
-    num_references: int = 6               # top-k database images per query
+    num_references: int = 6               # top-k database images per query (PnP candidates)
+    align_references: int = 3             # database images nearest a hypothesis whose points align
     index_type: str = "flat"              # "flat" (exact inner product) or "ivfpq" (large maps)
     ivf_nlist: int = 64                   # IVF cells (ivfpq only)
     pq_m: int = 16                        # PQ sub-quantisers (ivfpq only)
@@ -75,7 +76,7 @@ class EngineConfig:
             if value not in valid:
                 raise ValueError(f"EngineConfig.{key}: {value!r} is not one of {list(valid)}")
         positive = (
-            "num_threads", "num_references", "max_points_per_image", "max_points",
+            "num_threads", "num_references", "align_references", "max_points_per_image", "max_points",
             "lm_max_iterations", "min_points", "num_keypoints", "max_hypotheses", "levels_from_pnp",
             "ivf_nlist", "pq_m",
         )

@@ -12,6 +12,7 @@ from .verify import Verifier
 @dataclass(frozen=True)
 class Stages:
     num_references: int
+    align_references: int
     prior_max_distance_m: float
     prior_max_angle_deg: float
     max_points: int
@@ -42,7 +43,8 @@ def build_stages(config: EngineConfig) -> Stages:
     verifier = Verifier(inlier_threshold=c.inlier_threshold, min_support=c.min_support,
                         min_confidence=c.min_confidence)
     return Stages(
-        num_references=c.num_references, prior_max_distance_m=c.prior_max_distance_m,
+        num_references=c.num_references, align_references=c.align_references,
+        prior_max_distance_m=c.prior_max_distance_m,
         prior_max_angle_deg=c.prior_max_angle_deg, max_points=c.max_points, levels=c.levels,
         lm_options=lm_options, initializer=initializer,
         use_reference_hypotheses=c.use_reference_hypotheses, max_hypotheses=c.max_hypotheses,

@@ -209,9 +209,9 @@ class Localizer:
         """Points and levels for one hypothesis: the references nearest to its pose (their
         features resemble the query's most), else the retrieved ones."""
         near = retrieve.references_near_prior(prepared.T_map_cam, h.T_cam_map.inverse(),
-                                              st.num_references, st.prior_max_distance_m,
+                                              st.align_references, st.prior_max_distance_m,
                                               st.prior_max_angle_deg)
-        refs = [int(i) for i in near] if len(near) else retrieved
+        refs = [int(i) for i in near] if len(near) else retrieved[: st.align_references]
         sel = select.gather(prepared, refs)
         sel = select.select_for_query(sel, camera, h.T_cam_map, st.max_points,
                                       np.random.default_rng(st.seed))
