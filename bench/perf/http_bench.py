@@ -106,3 +106,40 @@ def throughput(server, map_id: str, queries, clients: int, duration_s: float,
             "requests_per_s": len(lat) / wall if wall > 0 else float("nan"),
             "latency_ms": percentiles(lat), "server_rss_mb": rss_mb(server.pid),
             **{k: v for k, v in sw.done().items() if k != "wall_s"}}
+
+
+def overhead(server, map_id: str, queries, repeats: int = 3) -> dict:
+    """Everything but the engine: against a ``BenchServer(memo=True)`` (repeated images are
+    answered from a cache), after one pass that fills the cache. Through the SDK and as a
+    bare ``httpx`` multipart post, to tell SDK cost from server cost."""
+    import json
+
+    import httpx
+
+    payloads = _payloads(queries)
+    with server.client() as c:
+        for _, data, cam, _ in payloads:  # fill the cache (runs the engine once per image)
+            c.localize(map_id, data, cam)
+        sw = Stopwatch()
+        sdk, server_ms = [], []
+        for _ in range(repeats):
+            for _, data, cam, _ in payloads:
+                t0 = time.perf_counter()
+                r = c.localize(map_id, data, cam)
+                sdk.append(1e3 * (time.perf_counter() - t0))
+                server_ms.append(r.timings_ms.get("total", np.nan))
+    raw = []
+    headers = {"Authorization": f"Bearer {server.keys['robot']}"}
+    with httpx.Client(base_url=server.url, headers=headers, timeout=120) as h:
+        for _ in range(repeats):
+            for name, data, cam, _ in payloads:
+                req = json.dumps({"camera": cam.to_dict()})
+                t0 = time.perf_counter()
+                resp = h.post(f"/v1/maps/{map_id}/localize", files={"image": (name, data, "image/png")},
+                              data={"request": req})
+                resp.raise_for_status()
+                resp.json()
+                raw.append(1e3 * (time.perf_counter() - t0))
+    return {"sdk_round_trip_ms": percentiles(sdk), "raw_httpx_round_trip_ms": percentiles(raw),
+            "server_total_ms": percentiles(server_ms),
+            "image_kb": float(np.mean([len(p[1]) for p in payloads]) / 1024), **sw.done()}

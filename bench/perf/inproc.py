@@ -50,10 +50,12 @@ def run_engine(localizer, prepared, items, options: dict | None = None, warmup: 
         records.append({"name": q.name, "latency_ms": wall, "cpu_ms": cpu, "status": res.status,
                         "error_t_m": et, "error_r_deg": er, "timings_ms": dict(res.timings_ms),
                         "hypotheses": res.details.get("hypotheses"),
+                        "cpu_stages_ms": dict(res.details.get("cpu_ms") or {}),
                         "lm_iterations": [it for _, it, _ in res.details.get("lm", [])]})
     out = _summary(records)
     out["stages_ms"] = stage_percentiles(grouped_stages(r["timings_ms"]) for r in records)
     out["engine_stages_ms"] = stage_percentiles(r["timings_ms"] for r in records)
+    out["engine_stages_cpu_ms"] = stage_percentiles(r["cpu_stages_ms"] for r in records)
     out["hypotheses_tried"] = percentiles([len(r["hypotheses"] or []) for r in records], (50, 95))
     return {**out, "queries": records, **sw.done()}
 

@@ -25,6 +25,16 @@ def latency_table(doc: dict) -> str:
                      "(5cm,2°) %", "failed", "load"], rows)
 
 
+def overhead_table(doc: dict) -> str:
+    rows = []
+    for name, sec in doc.get("overhead", {}).items():
+        sdk, raw, srv = sec["sdk_round_trip_ms"], sec["raw_httpx_round_trip_ms"], sec["server_total_ms"]
+        rows.append((name, sec["image_kb"], sdk["p50"], sdk["p95"], raw["p50"], srv["p50"],
+                     sdk["p50"] - srv["p50"], f"{sec['loadavg_start']:.1f}"))
+    return md_table(["dataset", "image KiB", "SDK round trip p50", "p95", "bare httpx p50",
+                     "server decode+lookup p50", "HTTP + SDK p50", "load"], rows)
+
+
 def throughput_table(doc: dict) -> str:
     sec = doc.get("throughput", {})
     rows = [(r["clients"], r["requests"], r["requests_per_s"], r["latency_ms"]["p50"],
@@ -120,6 +130,7 @@ def render(doc: dict) -> str:
              f"engine options {doc['engine_options'] or 'default'}, server settings {doc['server_settings']}", ""]
     sections = [
         ("1. HTTP localize latency (one client, ms; stages p50)", "latency", latency_table),
+        ("1b. Cost of a request without the engine (memoising engine, ms)", "overhead", overhead_table),
         ("2. Throughput (concurrent SDK clients, one server)", "throughput", throughput_table),
         ("3. Scale (padded maps, in process, memory-mapped load)", "scale", scale_table),
         ("4. Ingest", "ingest", ingest_table),

@@ -28,7 +28,7 @@ from data import DEFAULT_7SCENES, DEFAULT_CACHE, load_datasets  # noqa: E402
 
 log = logging.getLogger("bench.perf")
 
-SECTIONS = ("latency", "throughput", "ingest", "side_by_side", "profile", "variants", "scale")
+SECTIONS = ("latency", "throughput", "ingest", "overhead", "side_by_side", "profile", "variants", "scale")
 MODES = {  # queries per dataset, throughput seconds per client count, scale sizes, variants
     "full": {"queries": None, "tp_seconds": 20.0, "scale": [1000, 10000, 100000], "variants": "all",
              "profile_queries": 10, "scale_queries": 10},
@@ -105,10 +105,17 @@ def main(argv=None) -> int:
                 load_datasets([s.strip() for s in args.datasets.split(",") if s.strip()],
                               args.cache, args.seven_scenes)]
 
+    doc["_out"] = args.out
     if {"latency", "throughput", "ingest"} & set(sections):
-        http_sections(doc, datasets, sections, engine_options, server_settings, mode, args, say)
+        guarded(doc, "http", say, http_sections, doc, datasets, sections, engine_options,
+                server_settings, mode, args, say)
+    if "overhead" in sections:
+        guarded(doc, "overhead", say, overhead_section, doc, datasets, engine_options,
+                server_settings, say)
     if {"side_by_side", "profile", "variants", "scale"} & set(sections):
         inproc_sections(doc, datasets, sections, engine_options, mode, args, say)
+    del doc["_out"]
+    (args.out / "results.partial.json").unlink(missing_ok=True)
 
     doc["wall_s"] = time.perf_counter() - t_start
     doc["loadavg_end"] = list(os.getloadavg())
@@ -121,7 +128,27 @@ def main(argv=None) -> int:
         (args.out / "profile.txt").write_text(doc["profile"]["tottime"] + "\n\n" + doc["profile"]["cumulative"])
     print(table)
     say(f"[perf] done in {doc['wall_s']:.0f} s -> {args.out}")
-    return 0
+    for err in doc.get("errors", []):
+        say(f"[perf] section {err['section']} failed: {err['error'][:300]}")
+    return 1 if doc.get("errors") else 0
+
+
+def guarded(doc: dict, what: str, say, fn, *args):
+    """Run one section; an exception is recorded in ``doc["errors"]`` (the run goes on and
+    exits 1 at the end) instead of losing the sections already measured."""
+    import traceback
+
+    try:
+        return fn(*args)
+    except Exception as exc:  # one failing section must not lose the others
+        say(f"[perf] {what} FAILED: {type(exc).__name__}: {str(exc)[:500]}")
+        doc.setdefault("errors", []).append({"section": what, "error": f"{type(exc).__name__}: {exc}",
+                                             "traceback": traceback.format_exc()[-4000:]})
+        return None
+    finally:
+        if "_out" in doc:
+            common.write_json(doc["_out"] / "results.partial.json",
+                              {k: v for k, v in doc.items() if k != "_out"})
 
 
 def http_sections(doc, datasets, sections, engine_options, server_settings, mode, args, say) -> None:
@@ -139,14 +166,31 @@ def http_sections(doc, datasets, sections, engine_options, server_settings, mode
         if "latency" in sections:
             for ds in datasets:
                 say(f"[perf] latency {ds.name}: {len(ds.queries)} queries")
-                doc.setdefault("latency", {})[ds.name] = http_bench.latency(srv, maps[ds.name], ds.queries)
+                res = guarded(doc, f"latency:{ds.name}", say, http_bench.latency, srv, maps[ds.name],
+                              ds.queries)
+                if res is not None:
+                    doc.setdefault("latency", {})[ds.name] = res
         if "throughput" in sections:
             ds = datasets[0]
             runs = []
             for n in [int(c) for c in args.clients.split(",") if c.strip()]:
                 say(f"[perf] throughput {ds.name}: {n} clients, {mode['tp_seconds']:g} s")
-                runs.append(http_bench.throughput(srv, maps[ds.name], ds.queries, n, mode["tp_seconds"]))
+                res = guarded(doc, f"throughput:{n}", say, http_bench.throughput, srv, maps[ds.name],
+                              ds.queries, n, mode["tp_seconds"])
+                if res is not None:
+                    runs.append(res)
             doc["throughput"] = {"dataset": ds.name, "runs": runs}
+
+
+def overhead_section(doc, datasets, engine_options, server_settings, say) -> None:
+    import http_bench
+    from server import BenchServer
+
+    say("[perf] HTTP overhead: server with a memoising engine")
+    with BenchServer(engine_options, server_settings, memo=True) as srv:
+        for ds in datasets:
+            map_id, _ = srv.upload(ds.map_dir, name=f"bench-memo-{ds.name}")
+            doc.setdefault("overhead", {})[ds.name] = http_bench.overhead(srv, map_id, ds.queries)
 
 
 def inproc_sections(doc, datasets, sections, engine_options, mode, args, say) -> None:
@@ -156,34 +200,46 @@ def inproc_sections(doc, datasets, sections, engine_options, mode, args, say) ->
     from cloudvision.server.engine import Localizer
 
     loc = Localizer.from_config(engine_options)
+    doc["engine_config"] = loc.config.to_dict()
     for k, ds in enumerate(datasets):
         map_data = read_map(ds.map_dir)
         say(f"[perf] {ds.name}: engine ingest in process")
-        pm, ingest = inproc.prepare(loc, map_data)
+        prepared = guarded(doc, f"prepare:{ds.name}", say, inproc.prepare, loc, map_data)
+        if prepared is None:
+            continue
+        pm, ingest = prepared
         items = inproc.decoded(ds.queries)
         if "side_by_side" in sections:
             say(f"[perf] {ds.name}: ours vs SIFT + PnP-RANSAC, {len(items)} queries")
-            ours = inproc.run_engine(loc, pm, items)
-            sift = inproc.run_sift(map_data, items, engine_options)
-            doc.setdefault("side_by_side", {})[ds.name] = {
-                "ours": ours, "sift": sift, "ours_ingest": ingest,
-                "ratios": inproc.ratios(ours, sift)}
+
+            def side(ds=ds, pm=pm, items=items, map_data=map_data, ingest=ingest):
+                ours = inproc.run_engine(loc, pm, items)
+                sift = inproc.run_sift(map_data, items, engine_options)
+                doc.setdefault("side_by_side", {})[ds.name] = {
+                    "ours": ours, "sift": sift, "ours_ingest": ingest,
+                    "ratios": inproc.ratios(ours, sift)}
+            guarded(doc, f"side_by_side:{ds.name}", say, side)
         if "profile" in sections and k == 0:
             say(f"[perf] {ds.name}: profile")
-            doc["profile"] = {"dataset": ds.name,
-                              **tuning.profile_engine(loc, pm, items[: mode["profile_queries"]])}
+            prof = guarded(doc, "profile", say, tuning.profile_engine, loc, pm,
+                           items[: mode["profile_queries"]])
+            if prof is not None:
+                doc["profile"] = {"dataset": ds.name, **prof}
         if "variants" in sections and (k == 0 or mode["variants"] == "all"):
             names = (args.variants.split(",") if args.variants else
                      list(tuning.VARIANTS) if mode["variants"] == "all" else
                      list(tuning.QUICK_VARIANTS) if mode["variants"] == "quick" else mode["variants"])
             say(f"[perf] {ds.name}: {len(names)} settings")
-            doc.setdefault("variants", {})[ds.name] = tuning.measure_variants(map_data, items, names, loc, pm)
+            res = guarded(doc, f"variants:{ds.name}", say, tuning.measure_variants, map_data, items,
+                          names, loc, pm)
+            if res is not None:
+                doc.setdefault("variants", {})[ds.name] = res
         if "scale" in sections and k == 0:
-            scale_section(doc, ds, pm, map_data, engine_options, mode, args, say)
+            guarded(doc, "scale", say, scale_section, doc, ds, pm, loc, mode, args, say)
         del pm
 
 
-def scale_section(doc, ds, pm, map_data, engine_options, mode, args, say) -> None:
+def scale_section(doc, ds, pm, loc, mode, args, say) -> None:
     import shutil
 
     import scale
@@ -199,9 +255,11 @@ def scale_section(doc, ds, pm, map_data, engine_options, mode, args, say) -> Non
     payload = scale.real_payload_mb_per_image(real, pm.num_images)
     shutil.rmtree(real, ignore_errors=True)
     say(f"[perf] scale on {ds.name}: sizes {sizes}")
-    rows = scale.measure(pm, sizes, work, ds.subset(mode["scale_queries"]).queries, engine_options,
-                         args.scale_ref_per_image, args.scale_kp_per_image)
-    shutil.rmtree(work, ignore_errors=True)
+    try:  # the child gets the full config, so that it matches the prepared map exactly
+        rows = scale.measure(pm, sizes, work, ds.subset(mode["scale_queries"]).queries,
+                             loc.config.to_dict(), args.scale_ref_per_image, args.scale_kp_per_image)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
     sec = {"dataset": ds.name, "real_images": pm.num_images, "rows": rows,
            "real_payload_mb_per_image": payload}
     if len(rows) >= 2:  # resident overhead per added image, between the smallest and largest

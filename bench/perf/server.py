@@ -1,7 +1,7 @@
 """A real CloudVision server for the benchmark: uvicorn in a subprocess on 127.0.0.1.
 
-The listening socket is bound here and handed to uvicorn (``--fd``), so the port is free by
-construction; API keys are generated per run. Engine options and server settings go in
+The listening socket is bound here and handed to the child (``serve_app.py FD``), so the
+port is free by construction; API keys are generated per run. Engine options and server settings go in
 through the environment (``CLOUDVISION_ENGINE``, ``CLOUDVISION_LOCALIZE_WORKERS``, ...).
 """
 from __future__ import annotations
@@ -25,10 +25,11 @@ class BenchServer:
     """Use as a context manager; the process and its temporary store are always removed."""
 
     def __init__(self, engine: dict | None = None, settings: dict | None = None,
-                 timeout_s: float = 300.0):
+                 timeout_s: float = 300.0, memo: bool = False):
         self.engine = dict(engine or {})
         self.settings = dict(settings or {})
         self.timeout_s = timeout_s
+        self.memo = memo  # serve_app.py --memo: repeated images skip the engine (HTTP overhead)
         self.keys = {"admin": "bench-admin-" + secrets.token_hex(16),
                      "robot": "bench-robot-" + secrets.token_hex(16)}
         self.proc: subprocess.Popen | None = None
@@ -63,8 +64,9 @@ class BenchServer:
                    CLOUDVISION_ENGINE=json.dumps(self.engine))
         env.update({f"CLOUDVISION_{k.upper()}": str(v) for k, v in self.settings.items()})
         env.setdefault("OMP_NUM_THREADS", "1")
-        cmd = [sys.executable, "-m", "uvicorn", "cloudvision.server.app:create_app", "--factory",
-               "--fd", str(sock.fileno()), "--log-level", "warning", "--no-access-log"]
+        # not ``uvicorn --fd``: it loses TCP_NODELAY (+40 ms per request; see serve_app.py)
+        cmd = [sys.executable, str(Path(__file__).resolve().parent / "serve_app.py"),
+               str(sock.fileno())] + (["--memo"] if self.memo else [])
         with open(self.log_path, "ab") as logf:
             self.proc = subprocess.Popen(cmd, env=env, stdout=logf, stderr=subprocess.STDOUT,
                                          pass_fds=(sock.fileno(),), start_new_session=True)

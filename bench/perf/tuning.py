@@ -24,7 +24,7 @@ log = logging.getLogger(__name__)
 VARIANTS: dict[str, dict] = {
     "default": {},
     "num_threads=1": {"num_threads": 1},
-    "keypoint_max_side=320": {"keypoint_max_side": 320},
+    "keypoint_max_side=240": {"keypoint_max_side": 240},
     "num_keypoints=500": {"num_keypoints": 500},
     "keypoints=orb": {"keypoints": "orb"},
     "dense_max_side=320": {"dense_max_side": 320},
@@ -33,10 +33,12 @@ VARIANTS: dict[str, dict] = {
     "max_points=512": {"max_points": 512},
     "lm_max_iterations=10": {"lm_max_iterations": 10},
     "num_references=2": {"num_references": 2},
-    "fast (combined)": {"keypoint_max_side": 320, "num_keypoints": 500, "max_hypotheses": 2,
-                        "early_accept_support": 0.3, "max_points": 512, "num_threads": 1},
+    "fast A (combined)": {"num_threads": 1, "num_keypoints": 500, "max_points": 512,
+                          "max_hypotheses": 2},
+    "fast B (A + dense_max_side=320)": {"num_threads": 1, "num_keypoints": 500, "max_points": 512,
+                                         "max_hypotheses": 2, "dense_max_side": 320},
 }
-QUICK_VARIANTS = ("default", "keypoint_max_side=320", "max_hypotheses=2", "fast (combined)")
+QUICK_VARIANTS = ("default", "num_threads=1", "dense_max_side=320", "fast A (combined)")
 
 #: Native calls whose own time is reported as a share of the profiled time.
 HOTSPOTS = {
