@@ -25,7 +25,7 @@ class EngineConfig:
     retrieval_max_side: int | None = 320  # same for the global descriptor net
     # --- retrieval
     num_references: int = 6               # top-k database images per query (PnP candidates)
-    align_references: int = 3             # database images nearest a hypothesis whose points align
+    align_references: int = 2             # database images nearest a hypothesis whose points align
     index_type: str = "flat"              # "flat" (exact inner product) or "ivfpq" (large maps)
     ivf_nlist: int = 64                   # IVF cells (ivfpq only)
     pq_m: int = 16                        # PQ sub-quantisers (ivfpq only)
@@ -61,7 +61,7 @@ class EngineConfig:
     max_hypotheses: int = 8
     early_accept_support: float = 0.5     # stop trying hypotheses once one has this support
     inlier_threshold: float = 0.5         # squared feature residual norm counted as support
-    min_support: float = 0.3              # fraction of points with low residual to accept
+    min_support: float = 0.4              # fraction of points with low residual to accept
     min_confidence: float = 0.2           # below: not_localized
     seed: int = 0                         # for point subsampling
 

@@ -101,7 +101,8 @@ class Verifier:
             and (lambda d: d[0] <= self.agree_m and d[1] <= self.agree_deg)(
                 results[i].T_cam_map.inverse().distance(T_map_cam))
         )
-        conf = float(np.clip((sup - 0.5 * self.min_support) / (1.5 * self.min_support), 0.0, 1.0))
+        ms = max(self.min_support, 0.05)  # confidence 0 at half the threshold, 1 at twice it
+        conf = float(np.clip((sup - 0.5 * ms) / (1.5 * ms), 0.0, 1.0))
         if len(ok) > 1:
             conf = float(np.clip(conf * (0.8 + 0.2 * agree / (len(ok) - 1)) + 0.1 * (agree > 0), 0, 1))
         cov = covariance_map_cam(res.H, res.sigma2, res.T_cam_map)
