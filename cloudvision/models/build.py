@@ -77,8 +77,9 @@ def build_cnn(out_dir: Path, seed: int, conf=None, work_dir: Path | None = None)
         "seed": seed,
         "source": f"cloudvision models build --train --seed {seed} (InfoNCE on rendered view "
                   "pairs of synthetic worlds, CPU, one thread)",
-        "training": json.dumps({k: info[k] for k in ("worlds_s", "pairs_s", "train_s")}
-                               | {"final_loss": last.get("loss"), "final_acc": last.get("acc")}),
+        # deterministic values only (no timings), so that a rebuild gives the same file
+        "training": json.dumps({"steps": conf.steps, "final_loss": last.get("loss"),
+                                "final_acc": last.get("acc")}),
         "config": repr(asdict(conf)),
         "model_config": repr(asdict(model.conf)),
     }

@@ -24,7 +24,10 @@ def register(cli) -> None:
     p = cli.command("feature-metrics", cmd_feature_metrics, group="models", group_help=GROUP_HELP,
                     help="feature-level metrics of dense models on held-out rendered pairs of a "
                          "world: 9x9 nearest-neighbour accuracy, alignment-cost basin, runtime")
-    p.add_argument("--world", type=Path, required=True, help="a generated world folder")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--world", type=Path, help="a generated world folder (rendered pairs)")
+    src.add_argument("--7scenes", dest="sevenscenes", type=Path, metavar="DIR",
+                     help="a 7-Scenes folder (frame k, k + 10 pairs; depth not registered)")
     p.add_argument("--model", action="append", default=None,
                    help="registry name or .onnx path (repeatable; default: every dense model)")
     p.add_argument("--pairs", type=int, default=12, help="number of held-out view pairs")
@@ -72,7 +75,7 @@ def cmd_build(args: argparse.Namespace) -> int:
 
 
 def cmd_feature_metrics(args: argparse.Namespace) -> int:
-    from .featmetrics import MetricsConfig, feature_metrics, held_out_pairs
+    from .featmetrics import MetricsConfig, feature_metrics, held_out_pairs, rgbd_pairs
     from .registry import MODELS, get_model_path
 
     specs = args.model or list(MODELS["dense_features"])
@@ -80,7 +83,10 @@ def cmd_feature_metrics(args: argparse.Namespace) -> int:
         paths = [Path(s) if s.endswith(".onnx") else get_model_path("dense_features", s)
                  for s in specs]
         conf = MetricsConfig(num_pairs=args.pairs, seed=args.seed)
-        pairs = held_out_pairs(args.world, conf)
+        if args.world is not None:
+            pairs = held_out_pairs(args.world, conf)
+        else:
+            pairs = rgbd_pairs(args.sevenscenes, num_pairs=args.pairs)
     except (OSError, ValueError, LookupError) as exc:
         raise _user_error(exc) from exc
     results = []

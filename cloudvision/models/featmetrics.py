@@ -21,7 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .pairs import Pair, PairConfig, make_pairs
+from cloudvision.geometry import Camera
+
+from .pairs import Pair, PairConfig, correspondences, make_pairs
 
 logger = logging.getLogger(__name__)
 
@@ -41,6 +43,40 @@ def held_out_pairs(world_dir: Path, conf: MetricsConfig = MetricsConfig()) -> li
     """Full-view (640 x 480, focal 525) pairs of ``world_dir``, deterministic for conf.seed."""
     pc = PairConfig(crop_hw=(480, 640), focal_scale=(1.0, 1.0))
     return make_pairs([Path(world_dir)], conf.num_pairs, conf.seed, pc)
+
+
+def rgbd_pairs(folder: Path, gap: int = 10, num_pairs: int = 12) -> list[Pair]:
+    """Pairs (frame k, frame k + gap) of a 7-Scenes folder with correspondences from the depth
+    PNGs and the ground-truth poses. The colour camera is taken as nominal 525 / 525 / 319.5 /
+    239.5 and the depth as registered to it, which it is not (a few pixels of error, more at
+    depth edges): read the numbers as a relative comparison between models."""
+    import cv2
+
+    from cloudvision.evaluation.queries import read_7scenes_pose
+
+    folder = Path(folder)
+    frames = sorted(p.name[:-len(".color.png")] for p in folder.glob("frame-*.color.png"))
+    if len(frames) <= gap:
+        raise ValueError(f"{folder}: {len(frames)} frames, need more than gap={gap}")
+    cam = Camera.pinhole(640, 480, 525.0, 525.0, 319.5, 239.5)
+    starts = np.linspace(0, len(frames) - gap - 1, min(num_pairs, len(frames) - gap)).astype(int)
+    pairs = []
+
+    def load(name):
+        bgr = cv2.imread(str(folder / f"{name}.color.png"), cv2.IMREAD_COLOR)
+        d = cv2.imread(str(folder / f"{name}.depth.png"), cv2.IMREAD_UNCHANGED)
+        if bgr is None or d is None or bgr.shape[:2] != (480, 640) or d.shape != (480, 640):
+            raise ValueError(f"{folder}/{name}: needs 640x480 colour and depth PNGs")
+        depth = np.where(d == 65535, 0, d).astype(np.float32) / 1000.0
+        return bgr[..., ::-1].copy(), depth, read_7scenes_pose(folder / f"{name}.pose.txt")
+
+    for k in starts:
+        rgb_a, depth_a, T_world_a = load(frames[k])
+        rgb_b, depth_b, T_world_b = load(frames[k + gap])
+        T_a_b = T_world_a.inverse() @ T_world_b
+        uv_b, valid = correspondences(cam, depth_a, cam, depth_b, T_a_b.inverse(), (0.05, 0.03))
+        pairs.append(Pair(rgb_a, rgb_b, uv_b, valid, T_a_b))
+    return pairs
 
 
 def bilinear(fmap: np.ndarray, uv: np.ndarray) -> np.ndarray:

@@ -119,3 +119,32 @@ def test_feature_metrics_bilinear_sampling():
     np.testing.assert_allclose(out[0], fmap[:, 2, 1])
     np.testing.assert_allclose(out[1], 0.5 * (fmap[:, 0, 1] + fmap[:, 0, 2]))
     np.testing.assert_allclose(out[2], 0.0)
+
+
+def test_engine_loads_the_cnn_by_registry_name():
+    from cloudvision.server.engine.networks import DenseFeatureNet, resolve_model
+
+    net = DenseFeatureNet(resolve_model("cnn", "dense_features"), num_threads=1)
+    assert net.strides == (1, 4, 16)
+    image = (textured_image(48, 64)[0].transpose(1, 2, 0) * 255).astype(np.uint8)
+    out = net(image, Camera.pinhole(64, 48, 60.0, 60.0, 31.5, 23.5))
+    assert [f.shape for f in out.features] == [(16, 48, 64), (32, 12, 16), (32, 3, 4)]
+    assert out.cameras[2].width == 4 and out.cameras[2].height == 3
+
+
+def test_level_metrics_of_identical_maps_are_perfect_and_of_noise_poor():
+    import cv2
+
+    from cloudvision.models.featmetrics import MetricsConfig, _level_metrics
+
+    rng = np.random.default_rng(0)
+    smooth = np.stack([cv2.GaussianBlur(rng.normal(size=(40, 50)).astype(np.float32), (0, 0), 2.0)
+                       for _ in range(8)])
+    smooth /= np.linalg.norm(smooth, axis=0, keepdims=True)
+    pts = np.round(rng.uniform([6, 6], [43, 33], size=(100, 2)))  # on the pixel grid
+    same = _level_metrics(smooth, smooth, pts, pts, MetricsConfig())
+    assert same["nn_acc"] == 1.0 and same["basin_level_px"] >= 1.0
+    noise = rng.normal(size=smooth.shape).astype(np.float32)
+    noise /= np.linalg.norm(noise, axis=0, keepdims=True)
+    other = _level_metrics(smooth, noise, pts, pts, MetricsConfig())
+    assert other["nn_acc"] < 0.3
