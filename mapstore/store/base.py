@@ -114,6 +114,12 @@ class MapStore(abc.ABC):
     def new_staging_dir(self, map_id: str) -> Path:
         """A fresh, empty local folder in which a map is assembled before ``publish_map``."""
 
+    @abc.abstractmethod
+    def clear_staging(self, map_id: str) -> int:
+        """Remove this process's local staging folders of ``map_id`` (``staging/<map_id>.*``,
+        left by a run that was killed); -> how many were removed. Call it only while no job
+        of that map runs here, e.g. before a resumed job makes its new staging folder."""
+
     # ---------------------------------------------------------------- maps
     @abc.abstractmethod
     def create_map(self, map_id: str, name: str, job: JobRecord) -> MapRecord:
@@ -156,6 +162,18 @@ class MapStore(abc.ABC):
         message: str | None = None,
     ) -> JobRecord:
         """Update some fields of a job (and ``updated_at``)."""
+
+    @abc.abstractmethod
+    def fail_job_and_map(self, job_id: str, map_id: str, reason: str) -> None:
+        """In one transaction: the job ``failed`` and its map ``failed``, both with ``reason``.
+        The map changes only while it is ``ingesting``: a job never fails a ready map. Raises
+        ``JobNotFound`` when there is no such job."""
+
+    @abc.abstractmethod
+    def fail_orphan_maps(self, reason: str) -> list[str]:
+        """In one transaction: every ``ingesting`` map that has no queued or running job
+        (left so by a kill between a job's end and its map's) becomes ``failed``, with the
+        message of its latest failed job, else ``reason``. -> the ids of those maps."""
 
     @abc.abstractmethod
     def list_jobs(self, states: Iterable[str] | None = None) -> list[JobRecord]:

@@ -71,11 +71,15 @@ class CloudStoreConfig:
     s3_key_prefix: str = ""
     s3_create_bucket: bool = True
     job_lease_s: float = 30.0
+    db_pool_size: int = 4  # PostgreSQL connections per replica (all threads share them)
 
     def __post_init__(self) -> None:
         self.cache_dir = Path(self.cache_dir).expanduser()
         if not self.job_lease_s > 0:
             raise ValueError(f"job_lease_s must be > 0, got {self.job_lease_s}")
+        if isinstance(self.db_pool_size, bool) or int(self.db_pool_size) < 1:
+            raise ValueError(f"db_pool_size must be an integer >= 1, got {self.db_pool_size}")
+        self.db_pool_size = int(self.db_pool_size)
 
 
 class CloudMapStore(MapStore):
@@ -102,7 +106,7 @@ class CloudMapStore(MapStore):
             shutil.rmtree(leftover, ignore_errors=True)
         self.owner = f"{socket.gethostname()}/{os.getpid()}/{secrets.token_hex(4)}"
         self.lease_s = float(config.job_lease_s)
-        self.db = Database(config.database_url)
+        self.db = Database(config.database_url, pool_size=config.db_pool_size)
         try:
             self.blobs = BlobStore(config.s3_bucket, endpoint_url=config.s3_endpoint_url,
                                    region=config.s3_region, key_prefix=config.s3_key_prefix,
@@ -139,6 +143,23 @@ class CloudMapStore(MapStore):
         path = self.staging_dir / f"{map_id}.{secrets.token_hex(6)}"
         path.mkdir()
         return path
+
+    def clear_staging(self, map_id: str) -> int:
+        _check_id(map_id)
+        removed = 0
+        for folder in list(self.staging_dir.glob(f"{map_id}.*")):
+            if folder.name.split(".", 1)[0] != map_id:
+                continue
+            trash = self.tmp_dir / f"staging-{secrets.token_hex(6)}"
+            try:
+                os.replace(folder, trash)
+            except FileNotFoundError:
+                continue
+            shutil.rmtree(trash, ignore_errors=True)
+            removed += 1
+        if removed:
+            logger.info("removed %d leftover staging folder(s) of map %s", removed, map_id)
+        return removed
 
     # ---------------------------------------------------------------- maps
     def create_map(self, map_id: str, name: str, job: JobRecord) -> MapRecord:
@@ -365,6 +386,39 @@ class CloudMapStore(MapStore):
                 self._owned.discard(job_id)
         return JobRecord(**row)
 
+    def fail_job_and_map(self, job_id: str, map_id: str, reason: str) -> None:
+        """See ``MapStore``; raises ``JobLeased`` while another live replica holds the job."""
+        if not is_valid_id(job_id):
+            raise JobNotFound(job_id)
+        now = time.time()
+        with self.db.tx() as cur:
+            cur.execute(
+                "UPDATE cloudvision_jobs SET state='failed', message=%s, updated_at=%s, "
+                f"owner=%s, lease_until=NULL WHERE job_id=%s AND (state NOT IN {_ACTIVE} OR "
+                f"owner IS NULL OR owner=%s OR lease_until IS NULL OR lease_until < {NOW}) "
+                "RETURNING job_id", (reason, now, self.owner, job_id, self.owner))
+            if cur.fetchone() is None:
+                cur.execute("SELECT owner FROM cloudvision_jobs WHERE job_id=%s", (job_id,))
+                held = cur.fetchone()
+                if held is None:
+                    raise JobNotFound(job_id)
+                raise JobLeased(f"job {job_id!r} is being run by replica {held['owner']}")
+            cur.execute("UPDATE cloudvision_maps SET state='failed', message=%s, updated_at=%s "
+                        "WHERE map_id=%s AND state='ingesting'", (reason, now, map_id))
+        with self._owned_lock:
+            self._owned.discard(job_id)
+
+    def fail_orphan_maps(self, reason: str) -> list[str]:
+        with self.db.tx() as cur:
+            cur.execute(
+                "UPDATE cloudvision_maps AS m SET state='failed', updated_at=%s, message="
+                "COALESCE((SELECT j.message FROM cloudvision_jobs AS j WHERE j.map_id = m.map_id"
+                " AND j.state = 'failed' ORDER BY j.updated_at DESC LIMIT 1), %s) "
+                "WHERE m.state='ingesting' AND NOT EXISTS (SELECT 1 FROM cloudvision_jobs AS a "
+                f"WHERE a.map_id = m.map_id AND a.state IN {_ACTIVE}) RETURNING m.map_id",
+                (time.time(), reason))
+            return [r["map_id"] for r in cur.fetchall()]
+
     def list_jobs(self, states: Iterable[str] | None = None) -> list[JobRecord]:
         with self.db.tx() as cur:
             if states is None:
@@ -396,8 +450,9 @@ class CloudMapStore(MapStore):
 
     def reap_expired_jobs(self) -> list[JobRecord]:
         """Fail the active jobs whose owner's lease ran out (the replica died), fail their
-        maps (never ready: their files were not published) and remove the objects they may
-        have uploaded. -> the jobs failed here."""
+        maps (still ``ingesting``: their files were not published) and remove the objects
+        they may have uploaded. A job whose map is already ``ready`` (the replica died after
+        publishing) is marked succeeded instead. -> the jobs failed here."""
         reason = ("the replica running this job stopped (its lease ran out); "
                   "upload the map again")
         with self.db.tx() as cur:
@@ -409,6 +464,16 @@ class CloudMapStore(MapStore):
             if not ids:
                 return []
             now = time.time()
+            # the replica died after publishing: the map is whole, the job just succeeded
+            cur.execute("UPDATE cloudvision_jobs AS j SET state='succeeded', progress=1, "
+                        "message='ready', updated_at=%s, lease_until=NULL WHERE j.job_id = "
+                        "ANY(%s) AND EXISTS (SELECT 1 FROM cloudvision_maps AS m WHERE "
+                        "m.map_id = j.map_id AND m.state = 'ready') RETURNING j.job_id",
+                        (now, ids))
+            done = {r["job_id"] for r in cur.fetchall()}
+            ids = [i for i in ids if i not in done]
+            if not ids:
+                return []
             cur.execute("UPDATE cloudvision_jobs SET state='failed', message=%s, updated_at=%s,"
                         f" lease_until=NULL WHERE job_id = ANY(%s) RETURNING {_JOB_COLS}",
                         (reason, now, ids))

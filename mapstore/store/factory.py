@@ -62,6 +62,13 @@ def open_store(settings: Any, environ: Mapping[str, str] | None = None) -> MapSt
         lease = float(lease)
     except (TypeError, ValueError):
         raise ValueError(f"CLOUDVISION_JOB_LEASE_S: not a number: {lease!r}") from None
+    pool = _field(settings, "db_pool_size", environ, 4)
+    try:
+        pool = int(pool)
+    except (TypeError, ValueError):
+        raise ValueError(f"CLOUDVISION_DB_POOL_SIZE: not an integer: {pool!r}") from None
+    if pool < 1:
+        raise ValueError(f"CLOUDVISION_DB_POOL_SIZE: must be >= 1, got {pool}")
     config = CloudStoreConfig(
         database_url=str(database_url), s3_bucket=str(bucket),
         cache_dir=Path(_field(settings, "cache_dir", environ, store_dir / "cache")),
@@ -70,6 +77,6 @@ def open_store(settings: Any, environ: Mapping[str, str] | None = None) -> MapSt
         s3_key_prefix=str(_field(settings, "s3_key_prefix", environ, "")),
         s3_create_bucket=_bool("s3_create_bucket",
                                _field(settings, "s3_create_bucket", environ, True)),
-        job_lease_s=lease,
+        job_lease_s=lease, db_pool_size=pool,
     )
     return CloudMapStore(config)

@@ -145,6 +145,23 @@ class LocalMapStore(MapStore):
         path.mkdir()
         return path
 
+    def clear_staging(self, map_id: str) -> int:
+        _check_id(map_id)
+        removed = 0
+        for folder in list(self.staging_dir.glob(f"{map_id}.*")):
+            if folder.name.split(".", 1)[0] != map_id:
+                continue
+            trash = self.trash_dir / f"{folder.name}.{secrets.token_hex(6)}"
+            try:
+                os.replace(folder, trash)
+            except FileNotFoundError:
+                continue
+            shutil.rmtree(trash, ignore_errors=True)
+            removed += 1
+        if removed:
+            logger.info("removed %d leftover staging folder(s) of map %s", removed, map_id)
+        return removed
+
     # ---------------------------------------------------------------- maps
     def create_map(self, map_id: str, name: str, job: JobRecord) -> MapRecord:
         _check_id(map_id)
@@ -264,6 +281,30 @@ class LocalMapStore(MapStore):
             if cur.rowcount != 1:
                 raise JobNotFound(job_id)
         return self.get_job(job_id)
+
+    def fail_job_and_map(self, job_id: str, map_id: str, reason: str) -> None:
+        now = time.time()
+        with self._tx() as db:
+            cur = db.execute("UPDATE jobs SET state='failed', message=?, updated_at=? "
+                             "WHERE job_id=?", (reason, now, job_id))
+            if cur.rowcount != 1:
+                raise JobNotFound(job_id)
+            db.execute("UPDATE maps SET state='failed', message=?, updated_at=? "
+                       "WHERE map_id=? AND state='ingesting'", (reason, now, map_id))
+
+    def fail_orphan_maps(self, reason: str) -> list[str]:
+        marks = ",".join("?" * len(ACTIVE_JOB_STATES))
+        with self._tx() as db:
+            rows = db.execute(
+                "SELECT map_id, (SELECT message FROM jobs WHERE jobs.map_id = maps.map_id AND "
+                "jobs.state = 'failed' ORDER BY updated_at DESC LIMIT 1) AS last FROM maps "
+                "WHERE state='ingesting' AND map_id NOT IN (SELECT map_id FROM jobs WHERE "
+                f"state IN ({marks}))", ACTIVE_JOB_STATES).fetchall()
+            now = time.time()
+            for row in rows:
+                db.execute("UPDATE maps SET state='failed', message=?, updated_at=? "
+                           "WHERE map_id=?", (row["last"] or reason, now, row["map_id"]))
+        return [row["map_id"] for row in rows]
 
     def list_jobs(self, states: Iterable[str] | None = None) -> list[JobRecord]:
         if states is None:

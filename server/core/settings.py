@@ -55,6 +55,7 @@ class Settings(BaseSettings):
     cache_dir: Path | None = Field(None, description="local cache of remote maps "
                                                      "(default <store_dir>/cache)")
     job_lease_s: float = Field(30.0, gt=0, description="ingest job lease between replicas")
+    db_pool_size: int = Field(4, ge=1, description="PostgreSQL connections per replica (cloud)")
 
     @field_validator("api_keys")
     @classmethod
