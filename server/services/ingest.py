@@ -1,8 +1,16 @@
 """Ingest jobs: uploaded archive -> validated map -> prepared artefacts -> published map.
 
 Jobs run in a bounded thread pool, never on the event loop. Their state lives in the store
-(SQLite), so after a restart ``resume_unfinished`` re-runs a job whose upload is still there
-(from the start, in a fresh staging folder) and fails one whose upload is gone, with a reason.
+(SQLite), so after a restart ``resume_unfinished`` takes over what a killed server left:
+
+- a job whose map is already ``ready`` (killed after publishing) is just marked succeeded;
+- a job whose upload is still there is re-run from the start, in a fresh staging folder (the
+  killed run's staging folder is removed first);
+- a job whose upload is gone is failed with a reason, its map with it (one transaction);
+- an ``ingesting`` map with no active job (killed between a job's end and its map's) is failed.
+
+The upload is deleted only after the job's end is written, and every failure reason is
+stripped of server paths (any robot key can read it).
 """
 from __future__ import annotations
 
@@ -19,6 +27,7 @@ import numpy as np
 from cloudvision.mapstore.store import (
     MAP_SUBDIR,
     PREPARED_SUBDIR,
+    JobNotFound,
     JobRecord,
     MapNotFound,
     MapStore,
@@ -27,6 +36,8 @@ from cloudvision.mapstore.store import (
 )
 
 from .engine import Engine
+from .integrity import write_prepared_checksums
+from .redact import public_reason
 
 logger = logging.getLogger(__name__)
 _PROGRESS_WRITE_INTERVAL_S = 0.5
@@ -64,12 +75,15 @@ class IngestService:
             self._futures[job.job_id] = self._pool.submit(self._run, job)
 
     def resume_unfinished(self) -> None:
-        """Resume (or fail) the jobs this server may take over after a restart. A store shared
-        by several replicas hands out only jobs no live replica holds (``claim_unfinished``)."""
+        """Resume (or end) the jobs this server may take over after a restart, then fail the
+        maps left ``ingesting`` without a job. A store shared by several replicas hands out
+        only jobs no live replica holds (``claim_unfinished``)."""
         claim = getattr(self.store, "claim_unfinished", None)
         jobs = claim() if claim is not None else self.store.list_jobs(("queued", "running"))
         for job in jobs:
             try:
+                if self._settled_by_map(job):
+                    continue
                 if job.kind == "ingest" and job.source and Path(job.source).is_file():
                     logger.info("resuming ingest job %s for map %s", job.job_id, job.map_id)
                     self.store.update_job(job.job_id, state="queued", progress=0.0,
@@ -80,6 +94,35 @@ class IngestService:
                                     "gone; upload the map again")
             except StoreError as exc:  # e.g. another replica holds its lease now
                 logger.info("not resuming job %s: %s", job.job_id, exc)
+        try:
+            for map_id in self.store.fail_orphan_maps(
+                    "the server stopped during ingest; upload the map again"):
+                logger.warning("map %s was left ingesting without a job: marked failed", map_id)
+        except StoreError as exc:
+            logger.warning("could not fail maps left ingesting: %s", exc)
+
+    def _settled_by_map(self, job: JobRecord) -> bool:
+        """End a job whose map already ended -> True (False: the job must run).
+
+        A map ``ready`` means the job was killed after ``publish_map``: the job succeeded
+        (then its upload is removed, in that order). A map ``failed`` or ``unhealthy`` is
+        never published by a job: the job fails with the map's reason."""
+        try:
+            record = self.store.get_map(job.map_id)
+        except MapNotFound:
+            return False  # deleted: the run finds out and ends the job
+        if record.state == "ingesting":
+            return False
+        if record.state == "ready":
+            self.store.update_job(job.job_id, state="succeeded", progress=1.0, message="ready")
+            self._count("succeeded")
+            logger.info("job %s: map %s was already published; job marked succeeded",
+                        job.job_id, job.map_id)
+        else:
+            self._fail(job, record.message or f"the map is {record.state}")
+        if job.source:
+            Path(job.source).unlink(missing_ok=True)
+        return True
 
     def wait(self, job_id: str, timeout: float | None = None) -> None:
         """Block until the job ends (tests, CLI)."""
@@ -95,13 +138,18 @@ class IngestService:
     def _run(self, job: JobRecord) -> None:
         staging = None
         try:
+            if self._settled_by_map(job):
+                return
             self.store.update_job(job.job_id, state="running", progress=0.0, message="unpacking")
+            self.store.clear_staging(job.map_id)  # what a killed run of this job left
             staging = self.store.new_staging_dir(job.map_id)
             summary = self._build(job, Path(job.source), staging)
             self.store.publish_map(job.map_id, staging, summary)
             staging = None
-            Path(job.source).unlink(missing_ok=True)
+            # the job's end first, then its upload: a kill in between leaves a stray upload
+            # (store check removes it), never a ready map whose job must be re-run
             self.store.update_job(job.job_id, state="succeeded", progress=1.0, message="ready")
+            Path(job.source).unlink(missing_ok=True)
             self._count("succeeded")
             logger.info("map %s ready (%d points, %d images)", job.map_id,
                         summary.num_points, summary.num_images)
@@ -115,6 +163,11 @@ class IngestService:
             else:
                 logger.exception("ingest job %s failed", job.job_id)
                 reason = f"ingest failed: {type(exc).__name__}: {exc}"
+            names = {job.source: "upload"} if job.source else {}
+            if staging is not None:
+                names.update({staging / MAP_SUBDIR: MAP_SUBDIR,
+                              staging / PREPARED_SUBDIR: PREPARED_SUBDIR, staging: "staging"})
+            reason = public_reason(reason, names)
             # clean up first: once the job reads 'failed', nothing of it is left on disk
             if staging is not None:
                 shutil.rmtree(staging, ignore_errors=True)
@@ -151,6 +204,7 @@ class IngestService:
                 raise
             target.mkdir()  # an engine whose save() writes into an existing folder
             prepared.save(target)
+        write_prepared_checksums(staging)  # checked whenever the map is loaded
         points = np.asarray(map_data.points)
         has_points = points.ndim == 2 and len(points) > 0
         return MapSummary(
@@ -168,11 +222,11 @@ class IngestService:
             self.store.update_job(job.job_id, progress=round(fraction, 4), message=message)
 
     def _fail(self, job: JobRecord, reason: str) -> None:
+        """The job and its map (unless no longer ingesting) failed, in one transaction."""
         logger.warning("ingest job %s for map %s failed: %s", job.job_id, job.map_id, reason)
         try:
-            self.store.update_job(job.job_id, state="failed", message=reason)
-            self.store.set_map_state(job.map_id, "failed", reason)
-        except MapNotFound:
+            self.store.fail_job_and_map(job.job_id, job.map_id, reason)
+        except (MapNotFound, JobNotFound):
             pass
         except StoreError as exc:  # another replica holds the job's lease
             logger.info("could not mark job %s failed: %s", job.job_id, exc)

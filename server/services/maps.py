@@ -1,4 +1,10 @@
-"""Loaded maps: an LRU of prepared maps bounded by a memory budget."""
+"""Loaded maps: an LRU of prepared maps bounded by a memory budget.
+
+Loading a map checks its files first (``integrity.verify_published``: the map format's
+checksums and the server's checksums of the prepared artefacts). A map whose files do not
+verify, or whose prepared map does not load, is marked ``unhealthy`` with a reason naming the
+file (never a server path) and answers ``MapUnhealthy``; the other maps keep serving.
+"""
 from __future__ import annotations
 
 import logging
@@ -6,11 +12,24 @@ import threading
 from collections import OrderedDict
 from typing import Any
 
-from cloudvision.mapstore.store import PREPARED_SUBDIR, MapConflict, MapStore
+from cloudvision.mapstore.store import PREPARED_SUBDIR, MapConflict, MapNotFound, MapStore
 
 from .engine import Engine
+from .integrity import verify_published
+from .redact import public_reason
 
 logger = logging.getLogger(__name__)
+_MAX_REASONS = 3
+
+
+class MapUnhealthy(MapConflict):
+    """The map's stored files are damaged (or its prepared map does not load); ``reason``
+    names the file. The map is ``unhealthy`` in the store."""
+
+    def __init__(self, map_id: str, reason: str):
+        super().__init__(f"map {map_id} is unhealthy: {reason}")
+        self.map_id = map_id
+        self.reason = reason
 
 
 class MapCache:
@@ -51,12 +70,16 @@ class MapCache:
                 if hit is not None:
                     self._entries.move_to_end(map_id)
                     return hit[0]
-            record = self.store.get_map(map_id)
+            try:
+                record = self.store.get_map(map_id)
+            except MapNotFound:
+                self.evict(map_id)  # deleted (e.g. through another replica)
+                raise
+            if record.state == "unhealthy":
+                raise MapUnhealthy(map_id, record.message or "see the server log")
             if record.state != "ready":
                 raise MapConflict(f"map {map_id!r} is {record.state}, not ready")
-            folder = self.store.map_folder(map_id) / PREPARED_SUBDIR
-            prepared = self.engine.load_prepared(folder)
-            nbytes = self.engine.prepared_nbytes(prepared, folder)
+            prepared, nbytes = self._load(map_id)
             with self._lock:
                 self._entries[map_id] = (prepared, nbytes)
                 self._evict_locked(keep=map_id)
@@ -64,6 +87,41 @@ class MapCache:
             logger.info("loaded map %s (%.1f MB)", map_id, nbytes / 1e6)
             self._update_metrics()
             return prepared
+
+    def _load(self, map_id: str) -> tuple[Any, int]:
+        """Fetch (remote stores), verify and load one ready map -> (prepared, nbytes); marks it
+        unhealthy and raises ``MapUnhealthy`` when its files are damaged."""
+        from cloudvision.mapstore.store.s3 import BlobIntegrityError
+
+        try:
+            root = self.store.map_folder(map_id)
+        except BlobIntegrityError as exc:  # the remote copy does not match its manifest
+            raise self._unhealthy(map_id, public_reason(str(exc))) from None
+        problems = verify_published(root)
+        if problems:
+            more = f" (+{len(problems) - _MAX_REASONS} more)" if len(problems) > _MAX_REASONS \
+                else ""
+            raise self._unhealthy(map_id, "; ".join(problems[:_MAX_REASONS]) + more)
+        folder = root / PREPARED_SUBDIR
+        try:
+            prepared = self.engine.load_prepared(folder)
+        except Exception as exc:  # noqa: BLE001 - any load failure makes the map unhealthy
+            logger.exception("prepared map of %s failed to load", map_id)
+            text = public_reason(f"{type(exc).__name__}: {exc}", {folder: PREPARED_SUBDIR})
+            raise self._unhealthy(map_id, f"prepared map failed to load: {text[:300]}") \
+                from None
+        return prepared, self.engine.prepared_nbytes(prepared, folder)
+
+    def _unhealthy(self, map_id: str, reason: str) -> MapUnhealthy:
+        logger.error("map %s is unhealthy: %s", map_id, reason)
+        try:
+            self.store.set_map_state(map_id, "unhealthy", reason)
+        except MapNotFound:
+            pass
+        except Exception:  # noqa: BLE001 - the answer stays MapUnhealthy
+            logger.exception("could not mark map %s unhealthy", map_id)
+        self.evict(map_id)
+        return MapUnhealthy(map_id, reason)
 
     def fits(self, nbytes: int) -> bool:
         return self.loaded_bytes + nbytes <= self.budget_bytes
@@ -98,13 +156,10 @@ class MapCache:
             try:
                 self.get(record.map_id)
                 count += 1
-            except Exception:  # a broken map must not stop the service
-                logger.exception("could not load map %s; marking it unhealthy", record.map_id)
-                try:
-                    self.store.set_map_state(record.map_id, "unhealthy", "prepared map failed "
-                                             "to load; see the server log")
-                except Exception:
-                    logger.exception("could not mark map %s unhealthy", record.map_id)
+            except (MapUnhealthy, MapConflict, MapNotFound) as exc:  # marked, or changed meanwhile
+                logger.warning("not preloading map %s: %s", record.map_id, exc)
+            except Exception:  # a broken store must not stop the service
+                logger.exception("could not load map %s", record.map_id)
         return count
 
     def _update_metrics(self) -> None:

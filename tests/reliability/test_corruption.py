@@ -7,10 +7,6 @@ import pytest
 from reliability import corrupt, procs
 from reliability.inproc import app_on, ingest
 
-UNDETECTED = pytest.mark.xfail(strict=True, reason="bug: the server never verifies stored "
-                               "files on load (no checksum check of map/ nor of prepared/; a "
-                               "broken prepared.json gives 'see the server log', no file name)")
-
 
 @pytest.fixture(scope="module")
 def corrupted(tmp_path_factory, archive, query):
@@ -34,7 +30,6 @@ def test_other_maps_keep_serving(corrupted):
     assert all(row["localize"] != 500 for row in corrupted.values()), corrupted
 
 
-@UNDETECTED
 @pytest.mark.parametrize("kind", sorted(corrupt.KINDS))
 def test_corruption_detected_on_load(corrupted, kind):
     row = corrupted[kind]

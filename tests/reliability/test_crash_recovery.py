@@ -14,8 +14,6 @@ from reliability.inproc import app_on, ingest, wait_settled
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="bug: a resumed ingest job leaves the staging folder of "
-                   "its killed run behind (store check: partial_folder)")
 def test_sigkill_during_upload_and_ingest(tmp_path, archive, query):
     image, camera = query
     # kills land inside the streamed upload and inside prepare_map (the bench: anywhere)
@@ -47,9 +45,6 @@ def _set_job_running(store_dir, job_id):
         store.close()
 
 
-@pytest.mark.xfail(strict=True, reason="bug: a job killed after publish_map but before it was "
-                   "marked succeeded is resumed at start; publish_map then refuses the ready map "
-                   "and the job marks the READY map failed (map lost)")
 def test_kill_after_publish_before_job_succeeded_keeps_map(ready_store, archive):
     store_dir, map_id, job_id = ready_store
     job = _set_job_running(store_dir, job_id)
@@ -59,9 +54,6 @@ def test_kill_after_publish_before_job_succeeded_keeps_map(ready_store, archive)
         assert maps[map_id]["state"] == "ready", maps[map_id]
 
 
-@pytest.mark.xfail(strict=True, reason="bug: a job killed after its upload was deleted but "
-                   "before it was marked succeeded is failed at start ('upload is gone'), which "
-                   "marks the READY map failed; store check --fix then deletes its files")
 def test_kill_after_upload_deleted_before_job_succeeded_keeps_map(ready_store):
     store_dir, map_id, job_id = ready_store
     _set_job_running(store_dir, job_id)  # the upload is already gone
@@ -70,8 +62,6 @@ def test_kill_after_upload_deleted_before_job_succeeded_keeps_map(ready_store):
         assert maps[map_id]["state"] == "ready", maps[map_id]
 
 
-@pytest.mark.xfail(strict=True, reason="bug: a kill between the two writes of IngestService._fail "
-                   "(job failed, map not yet) leaves the map 'ingesting' forever")
 def test_kill_between_job_failed_and_map_failed(tmp_path):
     store_dir = tmp_path / "store"
     store = LocalMapStore(store_dir)
@@ -86,8 +76,6 @@ def test_kill_between_job_failed_and_map_failed(tmp_path):
         assert maps["m1"]["state"] == "failed", maps["m1"]
 
 
-@pytest.mark.xfail(strict=True, reason="bug: resuming an ingest job does not remove the staging "
-                   "folder of its killed run; it stays forever (store check: partial_folder)")
 def test_resumed_job_leaves_no_staging_folder(tmp_path, archive):
     store_dir = tmp_path / "store"
     store = LocalMapStore(store_dir)

@@ -165,9 +165,6 @@ def test_hostile_archives_fail_cleanly(server, hostile_archives):
     assert not Path("/tmp/evil-abs.txt").exists()
 
 
-@pytest.mark.xfail(strict=True, reason="bug: failed-ingest reasons (job and map 'message') name "
-                   "the server's upload path (e.g. '<store>/uploads/<token>.part: not a readable "
-                   "ZIP archive'), leaking the store location to any robot key")
 def test_failure_reasons_do_not_leak_server_paths(server):
     r = _upload(server, b"definitely not a zip archive")
     job = _job_end(server, r.json()["job"]["job_id"])

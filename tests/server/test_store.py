@@ -33,6 +33,21 @@ def _staged(store: LocalMapStore, map_id: str):
     return staging
 
 
+def _publish_valid(store, map_id: str, archive):
+    """Publish a map that verifies on load: the archive's map/ plus a fake prepared/ with the
+    server's checksums. -> the published folder."""
+    from cloudvision.mapstore.format import unpack_map
+    from cloudvision.server.services.integrity import write_prepared_checksums
+
+    staged = store.new_staging_dir(map_id)
+    unpack_map(archive, staged / "map")
+    (staged / "prepared").mkdir()
+    (staged / "prepared" / "fake.json").write_text('{"names": ["a"], "poses": [[0,0,0]]}')
+    write_prepared_checksums(staged)
+    store.publish_map(map_id, staged, SUMMARY)
+    return store.map_folder(map_id)
+
+
 SUMMARY = MapSummary(5, 2, [0, 0, 0], [1, 1, 1], {"source": "t"})
 
 
@@ -138,9 +153,9 @@ def test_preload_and_lru_budget(tmp_path, archive, settings):
     engine = FakeEngine()
     for i in range(3):
         store.create_map(f"m{i}", "x", _job(f"m{i}", f"j{i}"))
-        staged = _staged(store, f"m{i}")
-        (staged / "prepared" / "fake.json").write_text('{"names": ["a"], "poses": [[0,0,0]]}')
-        store.publish_map(f"m{i}", staged, SUMMARY)
+        _publish_valid(store, f"m{i}", archive)
+    # preload estimates a map's memory by its size on disk: make it the fake engine's 1000 bytes
+    store._db.execute("UPDATE maps SET size_bytes=1000")
     cache = MapCache(store, engine, budget_bytes=2500)  # FakeEngine: 1000 bytes per map
     assert cache.preload() == 2 and set(cache.loaded_ids) == {"m2", "m1"}  # newest first
     cache.get("m0")  # over budget: evicts m2, the least recently used

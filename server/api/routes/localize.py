@@ -14,12 +14,18 @@ from cloudvision.mapstore.store import MapConflict, MapNotFound
 from ...core.errors import ApiError, request_id_of
 from ...services.localize import InvalidQuery, check_image_header, parse_query, response_body
 from ...services.localize import run_query
+from ...services.maps import MapUnhealthy
 from ..deps import MapId, RobotKey, ServicesDep
 from ..schemas import ErrorBody, LocalizeRequest, LocalizeResponse
 from .maps import map_not_found
 
 logger = logging.getLogger(__name__)
 router = APIRouter(tags=["localize"])
+
+
+def map_unhealthy(map_id: str, reason: str) -> ApiError:
+    return ApiError(409, "map_unhealthy", f"map {map_id} is unhealthy: "
+                    f"{reason or 'see the server log'}; delete it and upload it again")
 _REQUEST_PART_LIMIT = 64 * 1024
 
 _MULTIPART_BODY = {
@@ -81,8 +87,12 @@ async def localize(request: Request, principal: RobotKey, map_id: MapId,
     try:
         record = await run_in_threadpool(services.store.get_map, map_id)
     except MapNotFound:
+        services.cache.evict(map_id)  # deleted through another replica: free its memory
         raise map_not_found(map_id) from None
     if record.state != "ready":
+        services.cache.evict(map_id)
+        if record.state == "unhealthy":
+            raise map_unhealthy(map_id, record.message)
         raise ApiError(409, "conflict", f"map {map_id} is {record.state}, not ready")
     ctype = request.headers.get("content-type", "")
     if not ctype.lower().startswith("multipart/form-data"):
@@ -114,6 +124,8 @@ async def localize(request: Request, principal: RobotKey, map_id: MapId,
         raise ApiError(422, exc.code, str(exc)) from None
     except MapNotFound:
         raise map_not_found(map_id) from None
+    except MapUnhealthy as exc:
+        raise map_unhealthy(map_id, exc.reason) from None
     except MapConflict as exc:
         raise ApiError(409, "conflict", str(exc)) from None
     except ApiError:
