@@ -11,10 +11,13 @@ from fastapi import APIRouter, Query
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import RedirectResponse, Response
 
+from cloudvision.mapstore.format import MapFormatError
 from cloudvision.mapstore.store import MAP_SUBDIR, MapConflict, MapNotFound
 
 from ..api.deps import MapId, RobotKey, ServicesDep
+from ..api.schemas import ErrorBody
 from ..core.errors import ApiError
+from ..services.redact import public_reason
 from .bev import MAX_POINTS_LIMIT, bev_of_map
 
 logger = logging.getLogger(__name__)
@@ -71,7 +74,8 @@ def _bev(services, map_id: str, max_points: int) -> dict:
     return doc
 
 
-@router.get("/api/maps/{map_id}/bev", summary="Bird's-eye view of a map (viewer)")
+@router.get("/api/maps/{map_id}/bev", summary="Bird's-eye view of a map (viewer)",
+            responses={s: {"model": ErrorBody} for s in (401, 403, 404, 409, 422, 503)})
 async def map_bev(
     principal: RobotKey, map_id: MapId, services: ServicesDep,
     max_points: Annotated[int, Query(ge=1, le=MAX_POINTS_LIMIT)] = 5000,
@@ -82,3 +86,6 @@ async def map_bev(
         raise ApiError(404, "map_not_found", f"map {map_id} not found") from None
     except MapConflict as exc:
         raise ApiError(409, "conflict", str(exc)) from None
+    except MapFormatError as exc:  # its stored files are damaged
+        raise ApiError(409, "map_unhealthy", f"map {map_id}: {public_reason(str(exc))}") \
+            from None

@@ -74,8 +74,6 @@ def spare_map(server, archive) -> str:
     return upload_ready(server.base_url, procs.KEYS["scout"], archive)
 
 
-@pytest.mark.xfail(strict=True, reason="bug (docs): docs/api.md's role table lacks "
-                   "GET /viewer/api/maps/{map_id}/bev (robot key and up)")
 def test_every_endpoint_is_in_the_role_table(server):
     table = role_table()
     missing = [op for op in operations(server.base_url)

@@ -34,8 +34,6 @@ def test_fuzz_api_answers_match_schema(fuzzed):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="bug: GET /viewer/api/maps/{map_id}/bev documents only "
-                   "200 and 422 but answers 401/403/404 (its route lacks the ErrorBody responses)")
 def test_fuzz_viewer_answers_match_schema(fuzzed):
     bad = [v for v in fuzzed.violations if _viewer(v[0])]
     assert not bad, bad[:5]
