@@ -104,9 +104,18 @@ def targets(doc: dict) -> list[tuple]:
                     verdict(best, TARGETS["throughput_rps"], higher_is_better=True)))
     rows = doc.get("scale", {}).get("rows", [])
     if len(rows) >= 2:
-        g = rows[-1]["total_ms"]["p50"] / rows[0]["total_ms"]["p50"] - 1
-        out.append((f"latency growth {rows[0]['num_images']} -> {rows[-1]['num_images']} images",
-                    100 * g, "<= +10 %", verdict(g, TARGETS["scale_latency_growth"])))
+        a, b = rows[0], rows[-1]
+        span = f"{a['num_images']} -> {b['num_images']} images"
+        g = b["total_ms"]["p50"] / a["total_ms"]["p50"] - 1
+        out.append((f"total latency growth {span} (%, whole queries: load noise)", 100 * g,
+                    "<= +10 %", verdict(g, TARGETS["scale_latency_growth"])))
+        # the calls whose work grows with the map, timed alone: retrieval once per query, the
+        # pose-based reference search once per hypothesis (at least once)
+        calls = ((b["retrieval_ms"]["p50"] - a["retrieval_ms"]["p50"])
+                 + (b["references_near_pose_ms"]["p50"] - a["references_near_pose_ms"]["p50"]))
+        gc = calls / a["total_ms"]["p50"]
+        out.append((f"growth of the map-size-dependent calls {span} (% of the small map's p50)",
+                    100 * gc, "<= +10 %", verdict(gc, TARGETS["scale_latency_growth"])))
         mb = rows[-1]["map_rss_mb"] / rows[-1]["num_images"]
         out.append((f"resident MB per image ({rows[-1]['num_images']}-image padded map)", mb, "<= 1 MB", verdict(mb, TARGETS["memory_per_image_mb"])))
     full = doc.get("scale", {}).get("full_density_mb_per_image")
