@@ -4,7 +4,9 @@
   ``cloudvision.mapstore.format.verify_map`` checks it and the content.
 - ``prepared/`` (the engine's artefacts, ``PreparedMap.save``) has no checksums of its own, so
   the ingest job writes ``prepared.sha256.json`` beside it (``write_prepared_checksums``)
-  after saving and before publishing; ``verify_published`` checks it.
+  after saving and before publishing; ``verify_published`` checks it. It also records
+  ``map/manifest.json``, so a damaged manifest is named as such (not as the file whose
+  listed checksum it no longer matches).
 
 A map ingested before the server wrote ``prepared.sha256.json`` still loads: its prepared files
 are then checked only by the engine's own loader (a warning is logged).
@@ -15,6 +17,7 @@ import hashlib
 import json
 import logging
 import os
+import re
 from pathlib import Path
 
 from cloudvision.mapstore.store import MAP_SUBDIR, PREPARED_SUBDIR
@@ -25,6 +28,8 @@ logger = logging.getLogger(__name__)
 
 PREPARED_CHECKSUMS = "prepared.sha256.json"  # in the published map folder, beside prepared/
 _FORMAT = "cloudvision-prepared-checksums"
+_MAP_MANIFEST = f"{MAP_SUBDIR}/manifest.json"
+_HEX64 = re.compile(r"\b([0-9a-f]{12})[0-9a-f]{52}\b")
 _VERSION = 1
 
 
@@ -46,13 +51,13 @@ def _files_below(folder: Path) -> list[Path]:
 
 def write_prepared_checksums(map_folder: Path) -> Path:
     """Write ``<map_folder>/prepared.sha256.json``: size + SHA-256 of every file below
-    ``<map_folder>/prepared/``. -> the file written."""
+    ``<map_folder>/prepared/`` and of ``map/manifest.json``. -> the file written."""
     map_folder = Path(map_folder)
     prepared = map_folder / PREPARED_SUBDIR
     if not prepared.is_dir():
         raise FileNotFoundError(f"{prepared}: no prepared folder to checksum")
     files = {}
-    for path in _files_below(prepared):
+    for path in [map_folder / MAP_SUBDIR / "manifest.json", *_files_below(prepared)]:
         if path.is_symlink():
             raise ValueError(f"{path}: prepared artefacts must be regular files, not links")
         rel = path.relative_to(map_folder).as_posix()
@@ -84,7 +89,8 @@ def _prepared_problems(map_folder: Path) -> list[str]:
     root = map_folder.resolve()
     for rel, (size, sha) in sorted(entries.items()):
         path = map_folder / rel
-        if not rel.startswith(PREPARED_SUBDIR + "/") or not path.resolve().is_relative_to(root):
+        if not (rel.startswith(PREPARED_SUBDIR + "/") or rel == _MAP_MANIFEST) \
+                or not path.resolve().is_relative_to(root):
             problems.append(f"{PREPARED_CHECKSUMS}: lists an unsafe path")
             continue
         if not path.is_file():
@@ -110,9 +116,11 @@ def verify_published(map_folder: Path) -> list[str]:
 
     map_folder = Path(map_folder)
     names = {map_folder / MAP_SUBDIR: MAP_SUBDIR, map_folder: "."}
-    problems = []
+    ours = _prepared_problems(map_folder)
+    theirs = []
     for problem in verify_map(map_folder / MAP_SUBDIR):
-        text = public_reason(problem, names)
-        problems.append(text if text.startswith(MAP_SUBDIR) else f"{MAP_SUBDIR}/{text}")
-    problems += _prepared_problems(map_folder)
-    return problems
+        text = _HEX64.sub(r"\1...", public_reason(problem, names))
+        theirs.append(text if text.startswith(MAP_SUBDIR) else f"{MAP_SUBDIR}/{text}")
+    # a damaged manifest.json comes first: it explains the mismatches verify_map reports
+    first = [p for p in ours if p.startswith(_MAP_MANIFEST + ":")]
+    return first + theirs + [p for p in ours if p not in first]

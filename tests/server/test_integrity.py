@@ -84,7 +84,20 @@ def test_verify_published_names_the_damaged_file(tmp_path, archive):
     (folder / PREPARED_CHECKSUMS).write_text("{not json")
     assert "prepared.sha256.json: unreadable (JSONDecodeError)" in verify_published(folder)
     shutil.rmtree(folder / "map")
-    assert verify_published(folder)[0].startswith("map: not a map folder")
+    assert any(p.startswith("map: not a map folder") for p in verify_published(folder))
+
+
+def test_damaged_manifest_is_named_first(tmp_path, archive):
+    folder = _published(LocalMapStore(tmp_path / "store"), archive)
+    manifest = folder / "map" / "manifest.json"
+    doc = json.loads(manifest.read_text())
+    entry = doc["files"]["points.npy"]
+    entry["sha256"] = ("0" if entry["sha256"][0] != "0" else "1") + entry["sha256"][1:]
+    manifest.write_text(json.dumps(doc))
+    problems = verify_published(folder)
+    assert problems[0].startswith("map/manifest.json: "), problems
+    assert problems[1].startswith("map/points.npy: checksum mismatch"), problems
+    assert len(problems[1]) < 120, problems[1]  # digests shortened
 
 
 def test_map_without_prepared_checksums_still_loads(tmp_path, archive):
