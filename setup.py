@@ -33,6 +33,6 @@ def find_packages() -> list[str]:
 setup(
     packages=find_packages(),
     package_dir=ROOTS,
-    package_data={"": ["*.onnx", "*.json", "*.html", "*.js", "*.css", "*.npz", "py.typed"]},
+    package_data={"": ["*.onnx", "weights/*.onnx", "*.json", "*.html", "*.js", "*.css", "*.npz", "py.typed"]},
     include_package_data=True,
 )
