@@ -67,13 +67,22 @@ def seven_scenes_dataset(folder: Path = DEFAULT_7SCENES, cache: Path = DEFAULT_C
     return Dataset("7scenes", maps_dir / "lidar", queries.queries, maps["lidar"].num_images)
 
 
-def load_datasets(names: list[str], cache: Path, seven_scenes: Path) -> list[Dataset]:
-    out = []
+def load_datasets(names: list[str], cache: Path, seven_scenes: Path,
+                  required: bool = False) -> tuple[list[Dataset], list[str]]:
+    """-> (datasets, reasons for those skipped). The 7-Scenes frames are optional unless
+    ``required`` (a checkout without ../shared still runs on the synthetic world)."""
+    out, skipped = [], []
     for name in names:
         if name == "world":
             out.append(world_dataset(cache))
         elif name == "7scenes":
+            if not Path(seven_scenes).is_dir() and not required:
+                skipped.append(f"7scenes: {seven_scenes} not found (pass --7scenes DIR)")
+                log.warning("%s", skipped[-1])
+                continue
             out.append(seven_scenes_dataset(seven_scenes, cache))
         else:
             raise ValueError(f"unknown dataset {name!r}; valid: world, 7scenes")
-    return out
+    if not out:
+        raise ValueError(f"no dataset to run: {'; '.join(skipped)}")
+    return out, skipped

@@ -61,7 +61,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     ap.add_argument("--datasets", default="world,7scenes", help="comma list of world, 7scenes")
     ap.add_argument("--sections", default=",".join(SECTIONS), help=f"comma list of {', '.join(SECTIONS)}")
     ap.add_argument("--cache", type=Path, default=DEFAULT_CACHE, help="worlds / maps cache folder")
-    ap.add_argument("--7scenes", dest="seven_scenes", type=Path, default=DEFAULT_7SCENES)
+    ap.add_argument("--7scenes", dest="seven_scenes", type=Path, default=None,
+                    help=f"7-Scenes frames (default {DEFAULT_7SCENES}; skipped if absent)")
     ap.add_argument("--max-queries", type=int, default=None, help="override the mode's query count")
     ap.add_argument("--clients", default="1,2,4,8", help="throughput client counts")
     ap.add_argument("--scale-sizes", default=None, help="comma list of map sizes (images)")
@@ -101,9 +102,15 @@ def main(argv=None) -> int:
 
     say = lambda s: print(s, file=sys.stderr, flush=True)  # noqa: E731 - progress lines
     say(f"[perf] mode {mode_name}, load average {common.loadavg():.1f}; preparing datasets")
-    datasets = [d.subset(mode["queries"]) for d in
-                load_datasets([s.strip() for s in args.datasets.split(",") if s.strip()],
-                              args.cache, args.seven_scenes)]
+    datasets, skipped = load_datasets([s.strip() for s in args.datasets.split(",") if s.strip()],
+                                      args.cache, args.seven_scenes or DEFAULT_7SCENES,
+                                      required=args.seven_scenes is not None)
+    datasets = [d.subset(mode["queries"]) for d in datasets]
+    doc["datasets"] = {d.name: {"map": str(d.map_dir), "queries": len(d.queries),
+                                "database_images": d.num_db_images} for d in datasets}
+    doc["skipped"] = skipped
+    for reason in skipped:
+        say(f"[perf] skipped {reason}")
 
     doc["_out"] = args.out
     if {"latency", "throughput", "ingest"} & set(sections):
@@ -245,9 +252,9 @@ def scale_section(doc, ds, pm, loc, mode, args, say) -> None:
     import scale
 
     sizes = ([int(s) for s in args.scale_sizes.split(",")] if args.scale_sizes else mode["scale"])
-    if any(n < pm.num_images for n in sizes):
-        say(f"[perf] scale: sizes below the real map's {pm.num_images} images skipped")
-        sizes = [n for n in sizes if n >= pm.num_images]
+    if any(n < pm.num_images for n in sizes):  # (the tiny mode's sizes on a bigger map)
+        say(f"[perf] scale: sizes below the real map's {pm.num_images} images are added to it")
+        sizes = [n if n >= pm.num_images else pm.num_images + n for n in sizes]
     work = args.cache / "scale-work"
     real = work / "real"
     shutil.rmtree(real, ignore_errors=True)
