@@ -5,7 +5,9 @@
 - ratio-test matching: brute force (as the engine) vs FLANN (KD-trees), and 4 x per-reference
   vs one pooled brute-force call;
 - the dense network through onnxruntime: intra-op threads 1 vs 2, input at 640 vs 320 px,
-  graph optimisation levels.
+  graph optimisation levels, thread spinning;
+- the pose-based reference search over 1k / 10k / 100k database poses, as the engine does it
+  and with the centres / axes precomputed.
 
     python bench/perf/micro.py [--images N] [--repeat R]   (JSON on stdout)
 
@@ -110,6 +112,33 @@ def onnx_dense(images: list[np.ndarray], repeat: int) -> dict:
     return out
 
 
+def reference_search(sizes=(1000, 10000, 100000), repeat: int = 5) -> dict:
+    """``retrieve.references_near_prior`` (stacks every database pose per call) against the
+    same ranking on centres / optical axes precomputed once as (M, 3) arrays."""
+    from cloudvision.geometry import Pose
+    from cloudvision.server.engine.retrieve import references_near_prior
+
+    rng = np.random.default_rng(0)
+    out = {}
+    for m in sizes:
+        poses = [Pose(np.eye(3), t) for t in rng.uniform(-50, 50, (m, 3))]
+        prior = poses[0]
+        centres = np.stack([T.t for T in poses])
+        axes = np.stack([T.R[:, 2] for T in poses])
+
+        def precomputed(_):
+            dist = np.linalg.norm(centres - prior.t, axis=1)
+            ang = np.degrees(np.arccos(np.clip(axes @ prior.R[:, 2], -1.0, 1.0)))
+            ids = np.flatnonzero((dist <= 5.0) & (ang <= 60.0))
+            return ids[np.argsort((dist + 0.02 * ang)[ids], kind="stable")][:4]
+
+        a = references_near_prior(poses, prior, 4, 5.0, 60.0)
+        assert np.array_equal(a, precomputed(0)), "the precomputed ranking must agree"
+        out[f"{m}_engine_ms"] = _median_ms(lambda _: references_near_prior(poses, prior, 4, 5.0, 60.0), [0], repeat)
+        out[f"{m}_precomputed_ms"] = _median_ms(precomputed, [0], repeat)
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--images", type=int, default=5)
@@ -124,6 +153,7 @@ def main(argv=None) -> int:
     doc = {"dataset": ds.name, "images": len(images), "loadavg_start": load0}
     doc["sift"] = sift_and_matching(images, args.repeat)
     doc["onnx"] = onnx_dense(images, args.repeat)
+    doc["reference_search"] = reference_search()
     doc["loadavg_end"] = os.getloadavg()[0]
     print(json.dumps(doc, indent=1))
     return 0

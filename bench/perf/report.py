@@ -136,7 +136,8 @@ def render(doc: dict) -> str:
     parts = [f"# CloudVision performance ({doc['mode']})", "",
              f"host {m['host']}, {m['cpus']} CPUs (affinity {m['affinity_cpus']}), Python {m['python']}, "
              f"load average at start {m['loadavg'][0]:.1f} / {m['loadavg'][1]:.1f} / {m['loadavg'][2]:.1f}, "
-             f"engine options {doc['engine_options'] or 'default'}, server settings {doc['server_settings']}", ""]
+             f"engine options {doc['engine_options'] or 'default'}, server settings {doc['server_settings']}, "
+             f"server processes {doc.get('replicas', 1)}", ""]
     sections = [
         ("1. HTTP localize latency (one client, ms; stages p50)", "latency", latency_table),
         ("1b. Cost of a request without the engine (memoising engine, ms)", "overhead", overhead_table),

@@ -73,6 +73,8 @@ def parse_args(argv=None) -> argparse.Namespace:
                     help="EngineConfig override for every section (server and in process)")
     ap.add_argument("--server-setting", action="append", default=[], metavar="KEY=VALUE",
                     help="server setting, e.g. localize_workers=1 (CLOUDVISION_<KEY>)")
+    ap.add_argument("--replicas", type=int, default=1,
+                    help="server processes sharing the socket and store (HTTP sections)")
     ap.add_argument("-v", "--verbose", action="store_true")
     return ap.parse_args(argv)
 
@@ -170,6 +172,10 @@ def http_sections(doc, datasets, sections, engine_options, server_settings, mode
             ing = http_bench.ingest(srv, ds)
             maps[ds.name] = ing["map_id"]
             doc.setdefault("ingest", {})[ds.name] = ing
+        for _ in range(args.replicas - 1):
+            say("[perf] starting a replica on the same socket")
+            doc.setdefault("replica_pids", []).append(srv.add_replica())
+        doc["replicas"] = args.replicas
         if "latency" in sections:
             for ds in datasets:
                 say(f"[perf] latency {ds.name}: {len(ds.queries)} queries")

@@ -60,13 +60,14 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("fd", type=int)
     ap.add_argument("--memo", action="store_true")
+    ap.add_argument("--log-level", default="warning")
     args = ap.parse_args()
     sock = socket.socket(fileno=args.fd)  # family and type detected from the descriptor
     if args.memo:
         app = create_app(Settings(), engine_factory=lambda s: MemoEngine(real_engine_factory(s)))
     else:
         app = create_app(Settings())
-    config = uvicorn.Config(app, log_level="warning", access_log=False, log_config=None)
+    config = uvicorn.Config(app, log_level=args.log_level, access_log=False)
     uvicorn.Server(config).run(sockets=[sock])
     return 0
 

@@ -33,6 +33,8 @@ class BenchServer:
         self.keys = {"admin": "bench-admin-" + secrets.token_hex(16),
                      "robot": "bench-robot-" + secrets.token_hex(16)}
         self.proc: subprocess.Popen | None = None
+        self.replicas: list = []
+        self.sock: socket.socket | None = None
         self.url = ""
         self.store = Path(tempfile.mkdtemp(prefix="cv-bench-store-"))
         self.log_path = self.store.parent / f"{self.store.name}.log"
@@ -64,14 +66,33 @@ class BenchServer:
                    CLOUDVISION_ENGINE=json.dumps(self.engine))
         env.update({f"CLOUDVISION_{k.upper()}": str(v) for k, v in self.settings.items()})
         env.setdefault("OMP_NUM_THREADS", "1")
+        self.sock, self.env = sock, env  # kept open for replicas on the same socket
+        self.proc = self._spawn(self.log_path, "warning")
+        self._wait_ready()
+
+    def _spawn(self, log_path: Path, log_level: str) -> subprocess.Popen:
         # not ``uvicorn --fd``: it loses TCP_NODELAY (+40 ms per request; see serve_app.py)
         cmd = [sys.executable, str(Path(__file__).resolve().parent / "serve_app.py"),
-               str(sock.fileno())] + (["--memo"] if self.memo else [])
-        with open(self.log_path, "ab") as logf:
-            self.proc = subprocess.Popen(cmd, env=env, stdout=logf, stderr=subprocess.STDOUT,
-                                         pass_fds=(sock.fileno(),), start_new_session=True)
-        sock.close()
-        self._wait_ready()
+               str(self.sock.fileno()), "--log-level", log_level] + (["--memo"] if self.memo else [])
+        with open(log_path, "ab") as logf:
+            return subprocess.Popen(cmd, env=self.env, stdout=logf, stderr=subprocess.STDOUT,
+                                    pass_fds=(self.sock.fileno(),), start_new_session=True)
+
+    def add_replica(self) -> int:
+        """Another server process on the same listening socket and store (the kernel spreads
+        new connections over the processes that accept, like ``uvicorn --workers``); it
+        loads the maps already ingested. -> its pid once it serves."""
+        log_path = self.store.parent / f"{self.store.name}.replica{len(self.replicas)}.log"
+        proc = self._spawn(log_path, "info")
+        self.replicas.append((proc, log_path))
+        deadline = time.monotonic() + self.timeout_s
+        while time.monotonic() < deadline:
+            if proc.poll() is not None:
+                raise RuntimeError(f"replica exited: {log_path.read_text(errors='replace')[-2000:]}")
+            if "Application startup complete" in log_path.read_text(errors="replace"):
+                return proc.pid
+            time.sleep(0.2)
+        raise RuntimeError(f"replica not ready after {self.timeout_s:g} s")
 
     def _wait_ready(self) -> None:
         import httpx
@@ -109,15 +130,19 @@ class BenchServer:
         return job.map_id, time.perf_counter() - t0
 
     def close(self) -> None:
-        if self.proc is not None and self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(15)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(5)
+        for proc in [self.proc] + [p for p, _ in self.replicas]:
+            if proc is not None and proc.poll() is None:
+                proc.terminate()
+                try:
+                    proc.wait(15)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    proc.wait(5)
+        if self.sock is not None:
+            self.sock.close()
         shutil.rmtree(self.store, ignore_errors=True)
-        try:
-            self.log_path.unlink()
-        except OSError:
-            pass
+        for path in [self.log_path] + [lp for _, lp in self.replicas]:
+            try:
+                path.unlink()
+            except OSError:
+                pass
