@@ -48,6 +48,9 @@ def test_harness_tiny_mode(tmp_path, shared_data):
     assert set(lat["stages_ms"]) == {"decode", "retrieval", "features", "alignment", "verdict"}
     assert all(lat["stages_ms"][s]["p50"] > 0 for s in ("decode", "features", "alignment"))
     assert lat["accuracy"]["n"] == 2 and math.isfinite(lat["loadavg_start"])
+    ovh = doc["overhead"]["7scenes"]
+    assert ovh["sdk_round_trip_ms"]["n"] == 3 * 2 and ovh["server_total_ms"]["p50"] > 0
+    assert doc["replicas"] == 1 and not doc.get("errors")
     runs = doc["throughput"]["runs"]
     assert [r["clients"] for r in runs] == [1, 2]
     assert all(r["requests"] >= 2 * r["clients"] and r["requests_per_s"] > 0 for r in runs)
