@@ -52,12 +52,12 @@ def code_version() -> dict:
     def git(*a):
         try:
             return subprocess.run(["git", *a], cwd=repo, capture_output=True, text=True,
-                                  timeout=10).stdout.strip()
+                                  timeout=10).stdout
         except (OSError, subprocess.SubprocessError):
             return ""
 
-    dirty = [line[3:] for line in git("status", "--porcelain", "--", "server").splitlines()]
-    return {"commit": git("rev-parse", "HEAD"), "modified_server_files": dirty}
+    dirty = [line[3:] for line in git("status", "--porcelain", "--", "server").splitlines() if line]
+    return {"commit": git("rev-parse", "HEAD").strip(), "modified_server_files": dirty}
 
 
 def loadavg() -> float:
