@@ -117,6 +117,10 @@ class LocalServer:
     def start(self) -> "LocalServer":
         sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        # uvicorn --fd treats the socket as a Unix socket and never sets TCP_NODELAY on the
+        # connections it accepts; accepted sockets inherit it from the listener (Linux), which
+        # saves Nagle's ~40 ms on every response.
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         sock.bind(("127.0.0.1", 0))
         sock.listen(128)
         self.url = f"http://127.0.0.1:{sock.getsockname()[1]}"
