@@ -57,7 +57,8 @@ class MapCache:
 
     def get(self, map_id: str) -> Any:
         """The prepared map (loading it on a miss; blocking: call from a worker thread).
-        Raises ``MapNotFound``, or ``MapConflict`` when the map is not ready."""
+        Raises ``MapNotFound``, ``MapUnhealthy`` when its files do not verify or load (the map
+        is then marked unhealthy), or ``MapConflict`` when the map is not ready."""
         with self._lock:
             hit = self._entries.get(map_id)
             if hit is not None:
@@ -156,7 +157,7 @@ class MapCache:
             try:
                 self.get(record.map_id)
                 count += 1
-            except (MapUnhealthy, MapConflict, MapNotFound) as exc:  # marked, or changed meanwhile
+            except (MapConflict, MapNotFound) as exc:  # unhealthy (marked), or changed meanwhile
                 logger.warning("not preloading map %s: %s", record.map_id, exc)
             except Exception:  # a broken store must not stop the service
                 logger.exception("could not load map %s", record.map_id)
