@@ -33,6 +33,9 @@ def register(cli) -> None:
     p.add_argument("--out", type=Path, default=Path("eval-results"), help="output folder")
     p.add_argument("--max-queries", type=int, default=None, help="evaluate at most N queries (evenly spread)")
     p.add_argument("--db-step", type=int, default=10, help="7-Scenes: database = every N-th frame")
+    p.add_argument("--map-depth", default="all", choices=("all", "database"),
+                   help="7-Scenes: map points from the depth of all frames, or of the database "
+                        "frames only")
     p.add_argument("--maps-dir", type=Path, default=None, help="where built maps go (default OUT/maps)")
     p.add_argument("--rebuild", action="store_true", help="rebuild maps even if --maps-dir has them")
     p.add_argument("--retriever", default="auto", choices=("auto", "engine", "onnx", "thumbnail"),
@@ -132,7 +135,7 @@ def _load(args, requested, maps_dir: Path, build_opts: dict):
         from .maps import seven_scenes_maps
 
         maps, queries = seven_scenes_maps(args.sevenscenes, maps_dir, kinds, args.db_step,
-                                          build_opts, args.rebuild)
+                                          build_opts, args.rebuild, map_depth=args.map_depth)
         return maps, queries, str(args.sevenscenes)
     from cloudvision.cli.main import CommandError
     from cloudvision.mapstore.format import MapFormatError, read_map

@@ -2,8 +2,10 @@
 
 - world folder: the LiDAR map and the raw-scan map from ``DIR/scout`` (KITTI layout), queries
   from ``DIR/robot``;
-- 7-Scenes folder: both maps from the DATABASE frames only (every ``step``-th frame; the
-  query frames' depth never enters a map), queries = the other frames.
+- 7-Scenes folder: database images = every ``step``-th frame, queries = the other frames;
+  the map points come from the depth of ALL frames (``map_depth="all"``, the protocol of the
+  issue: the scout's depth covers the whole sequence) or of the database frames only
+  (``map_depth="database"``: the query frames' depth never enters a map).
 
 Built maps are written to ``maps_dir/{lidar,raw}`` and read back from there on the next run
 (hloc's "skip work already on disk"); ``rebuild=True`` rebuilds them.
@@ -51,21 +53,33 @@ def world_maps(world: str | Path, maps_dir: str | Path, kinds=("lidar", "raw"),
     return maps, queries
 
 
+MAP_DEPTH = ("all", "database")
+
+
 def seven_scenes_maps(folder: str | Path, maps_dir: str | Path, kinds=("lidar", "raw"),
                       step: int = 10, build_options: dict | None = None,
-                      rebuild: bool = False) -> tuple[dict, QuerySet]:
+                      rebuild: bool = False, map_depth: str = "all") -> tuple[dict, QuerySet]:
     """-> ({"lidar": MapData, "raw": MapData}, the query split) for a 7-Scenes folder."""
     from cloudvision.mapstore.readers import read_recording
 
+    if map_depth not in MAP_DEPTH:
+        raise ValueError(f"map_depth must be one of {MAP_DEPTH}, got {map_depth!r}")
     numbers = [n for n, _ in seven_scenes_frames(folder)]
     db_numbers, _ = seven_scenes_split(numbers, step)
     rec = read_recording(folder, "7scenes")
-    db_idx = [i for i, f in enumerate(rec.frames) if _frame_number(f.name) in set(db_numbers)]
+    db_set = set(db_numbers)
+    db_idx = [i for i, f in enumerate(rec.frames) if _frame_number(f.name) in db_set]
     if len(db_idx) != len(db_numbers):
         raise ValueError(f"{folder}: the recording has {len(db_idx)} of the {len(db_numbers)} database frames")
-    rec = rec.subset(db_idx)
-    opts = {"every": 1, **(build_options or {})}
-    maps = {k: _build(rec, k, Path(maps_dir) / k, opts, rebuild) for k in kinds}
+    if map_depth == "database":
+        rec = rec.subset(db_idx)
+        opts = {"every": 1, **(build_options or {})}
+    else:  # all frames' depth, database images = the same every step-th frames
+        if db_idx != list(range(0, len(rec.frames), step)):
+            raise ValueError(f"{folder}: database frames are not every {step}-th frame of the recording")
+        opts = {"every": step, **(build_options or {})}
+    maps_dir = Path(maps_dir) / f"depth-{map_depth}"
+    maps = {k: _build(rec, k, maps_dir / k, opts, rebuild) for k in kinds}
     queries = read_7scenes_queries(folder, step, exclude_names={im.name for im in maps[kinds[0]].images})
     return maps, queries
 
