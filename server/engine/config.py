@@ -56,10 +56,18 @@ class EngineConfig:
     pnp_threshold_px: float = 4.0         # RANSAC reprojection threshold
     pnp_min_inliers: int = 12
     levels_from_pnp: int = 2              # finest levels aligned from a PnP start (all: coarse too)
+    pnp_spread_seeds: int = 2             # PnP also against map images spread around the best ...
+    pnp_spread_m: float = 3.0             # ... this many retrieved ones, within this radius ...
+    pnp_spread_step_m: float = 0.4        # ... at least this far from each other (aliasing corridors)
+    pnp_spread_max: int = 8               # ... at most this many (0: retrieved references only)
+    pnp_agree_m: float = 0.1              # PnP poses this close are one hypothesis ...
+    pnp_agree_deg: float = 2.0            # ... (the one with most inliers represents them)
     # --- hypotheses and verdict
     use_reference_hypotheses: bool = True # also start LM from the retrieved references' poses
     max_hypotheses: int = 8
-    early_accept_support: float = 0.5     # stop trying hypotheses once one has this support
+    early_accept_support: float = 0.5     # stop trying hypotheses once one has this support ...
+    min_hypotheses: int = 2               # ... and at least this many were aligned (when there are)
+    polish: bool = True                   # re-align the best on the references nearest to it
     inlier_threshold: float = 0.5         # squared feature residual norm counted as support
     min_support: float = 0.4              # fraction of points with low residual to accept
     min_confidence: float = 0.2           # below: not_localized
@@ -78,12 +86,13 @@ class EngineConfig:
         positive = (
             "num_threads", "num_references", "align_references", "max_points_per_image", "max_points",
             "lm_max_iterations", "min_points", "num_keypoints", "max_hypotheses", "levels_from_pnp",
-            "ivf_nlist", "pq_m",
+            "ivf_nlist", "pq_m", "min_hypotheses", "pnp_spread_seeds",
         )
         for key in positive:
             if int(getattr(self, key)) < 1:
                 raise ValueError(f"EngineConfig.{key} must be >= 1, got {getattr(self, key)!r}")
-        for key in ("loss_scale", "lm_lambda", "step_tol_m", "step_tol_deg", "pnp_threshold_px"):
+        for key in ("loss_scale", "lm_lambda", "step_tol_m", "step_tol_deg", "pnp_threshold_px",
+                    "pnp_spread_m", "pnp_spread_step_m", "pnp_agree_m", "pnp_agree_deg"):
             if not float(getattr(self, key)) > 0:
                 raise ValueError(f"EngineConfig.{key} must be > 0, got {getattr(self, key)!r}")
         if self.levels is not None:

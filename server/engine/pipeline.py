@@ -20,6 +20,7 @@ from cloudvision.geometry import Camera
 from . import lm, retrieve, select
 from .config import EngineConfig
 from .factory import Stages, build_stages, keypoint_initializer
+from .hypotheses import PnPCandidate, cluster_poses, spread_references
 from .ingest import prepare_map
 from .networks import DenseFeatureNet, GlobalDescriptorNet, check_image, resolve_model
 from .prepared import PreparedMap
@@ -98,21 +99,35 @@ class Localizer:
         with timer("extract"):
             dense = self.dense(image_rgb, camera)
         hyps, results, supports, n_points, used = [], [], [], [], []
-        for h in self._hypotheses(prepared, image_rgb, camera, refs, prior, st, timer):
-            hyps.append(h)  # LM from each hypothesis, stopping early at a well-supported one
+        for tier in self._hypotheses(prepared, image_rgb, camera, refs, prior, st, timer):
             with timer("select"):
-                sel, levels, h_refs = self._select(prepared, dense, camera, h, refs, st)
-            with timer("align"):
-                lv = levels if h.all_levels else levels[-st.levels_from_pnp:]
-                res = lm.align(sel.xyz, lv, h.T_cam_map, st.lm_options)
-            with timer("verify"):
-                sup = st.verifier.support(sel.xyz, levels[-1], st.lm_options, res)
-            results.append(res), supports.append(sup), n_points.append(len(sel))
-            used.append([prepared.names[i] for i in h_refs])
-            if sup >= st.early_accept_support:
+                inputs = [self._select(prepared, dense, camera, h, refs, st) for h in tier]
+            if len(tier) > 1 and not tier[0].all_levels:
+                with timer("verify"):  # PnP starts: most supported first (before any LM)
+                    pre = [st.verifier.prescore(sel.xyz, levels, st.lm_options, h.T_cam_map)
+                           for h, (sel, levels, _) in zip(tier, inputs)]
+                order = np.argsort(-np.asarray(pre), kind="stable")
+                tier, inputs = [tier[i] for i in order], [inputs[i] for i in order]
+            for h, (sel, levels, h_refs) in zip(tier, inputs):
+                if len(hyps) >= st.max_hypotheses:
+                    break
+                hyps.append(h)  # LM from each hypothesis, stopping early at a well-supported one
+                with timer("align"):
+                    lv = levels if h.all_levels else levels[-st.levels_from_pnp:]
+                    res = lm.align(sel.xyz, lv, h.T_cam_map, st.lm_options)
+                with timer("verify"):
+                    sup = st.verifier.support(sel.xyz, levels[-1], st.lm_options, res)
+                results.append(res), supports.append(sup), n_points.append(len(sel))
+                used.append([prepared.names[i] for i in h_refs])
+                if sup >= st.early_accept_support and len(hyps) >= st.min_hypotheses:
+                    break
+            if len(hyps) >= st.max_hypotheses or (
+                    supports and max(supports) >= st.early_accept_support and len(hyps) >= st.min_hypotheses):
                 break
         if not hyps:
             raise ValueError("map has no database images")
+        if st.polish:
+            self._polish(prepared, dense, camera, refs, st, timer, results, supports, used)
         with timer("verify"):
             verdict = st.verifier(hyps, results, supports)
         timer["total"] = 1e3 * (time.perf_counter() - t_start)
@@ -164,45 +179,60 @@ class Localizer:
 
     def _hypotheses(self, prepared: PreparedMap, image, camera: Camera, refs: list[int],
                     prior: Prior | None, st: Stages, timer: "_Timer"):
-        """Initial poses, lazily (the caller stops at the first well-supported one): the
-        prior, then PnP against each retrieved reference and their neighbours in the map
-        (keypoints detected once), then
-        the best reference's own pose (or all of them when nothing else exists)."""
+        """Initial poses in tiers, lazily (the caller stops at the first well-supported
+        one): the prior; then PnP against the retrieved references and map images spread
+        around them (keypoints detected once, agreeing poses merged); then the best
+        reference's own pose (or all of them when nothing else exists)."""
         n = 0
         if prior is not None:
             n += 1
-            yield Hypothesis("prior", prior.T_map_cam.inverse(), all_levels=True)
+            yield [Hypothesis("prior", prior.T_map_cam.inverse(), all_levels=True)]
         init = st.initializer
         if init is not None and refs:
             with timer("init"):
                 kps = init.detect(image)
-            for i in self._pnp_references(prepared, refs, st):
-                with timer("init"):
+                cands = []
+                for i in self._pnp_references(prepared, refs, st):
                     pnp = init.estimate(kps, camera, prepared.keypoints(i))
-                if pnp is not None and n < st.max_hypotheses:
-                    n += 1
-                    yield Hypothesis(f"pnp:{prepared.names[i]}:{pnp.num_inliers}", pnp.T_cam_map)
+                    if pnp is not None:
+                        cands.append(PnPCandidate(i, pnp.T_cam_map, pnp.num_inliers))
+                cands = cluster_poses(cands, st.pnp_agree_m, st.pnp_agree_deg)
+            if cands:
+                n += len(cands)
+                yield [Hypothesis(f"pnp:{prepared.names[c.reference]}:{c.num_inliers}:{c.votes}",
+                                  c.T_cam_map) for c in cands]
         if st.use_reference_hypotheses or n == 0:
-            for i in refs[: 1 if n else st.max_hypotheses]:
-                if n < st.max_hypotheses:
-                    n += 1
-                    yield Hypothesis(f"reference:{prepared.names[i]}",
-                                     prepared.T_map_cam[i].inverse(), all_levels=True)
+            yield [Hypothesis(f"reference:{prepared.names[i]}", prepared.T_map_cam[i].inverse(),
+                              all_levels=True) for i in refs[: 1 if n else st.max_hypotheses]]
 
-    def _pnp_references(self, prepared: PreparedMap, refs: list[int], st: Stages):
-        """The retrieved references, then the map neighbours (by pose) of the two best: the
-        image nearest to the query is often next to a retrieved one but not retrieved."""
-        seen = set()
-        for i in refs:
-            seen.add(i)
-            yield i
-        for i in refs[:2]:
-            for j in retrieve.references_near_prior(prepared.T_map_cam, prepared.T_map_cam[i],
-                                                    st.num_references, st.prior_max_distance_m,
-                                                    st.prior_max_angle_deg):
-                if int(j) not in seen:
-                    seen.add(int(j))
-                    yield int(j)
+    def _pnp_references(self, prepared: PreparedMap, refs: list[int], st: Stages) -> list[int]:
+        """The retrieved references, then map images spread around the best of them (see
+        ``hypotheses``): in a repetitive scene the image nearest to the query is often not
+        retrieved, and PnP against an image one period away is one period off."""
+        return list(refs) + spread_references(
+            prepared.T_map_cam, refs, st.pnp_spread_seeds, st.pnp_spread_m, st.prior_max_angle_deg,
+            st.pnp_spread_step_m, st.pnp_spread_max)
+
+    def _polish(self, prepared: PreparedMap, dense, camera: Camera, refs: list[int], st: Stages,
+                timer: "_Timer", results: list, supports: list, used: list) -> None:
+        """Align the best-supported result once more on the finest levels, with the points
+        of the references nearest to the *aligned* pose (those nearest to a rough or aliased
+        start can be a metre away); kept when its support is not lower (in place)."""
+        ok = [i for i, r in enumerate(results) if r.success]
+        if not ok:
+            return
+        b = max(ok, key=lambda i: (supports[i], -results[i].cost))
+        h = Hypothesis("polish", results[b].T_cam_map)
+        with timer("select"):
+            sel, levels, h_refs = self._select(prepared, dense, camera, h, refs, st)
+        if [prepared.names[i] for i in h_refs] == used[b]:
+            return
+        with timer("align"):
+            res = lm.align(sel.xyz, levels[-st.levels_from_pnp:], h.T_cam_map, st.lm_options)
+        with timer("verify"):
+            sup = st.verifier.support(sel.xyz, levels[-1], st.lm_options, res)
+        if res.success and sup >= supports[b]:
+            results[b], supports[b], used[b] = res, sup, [prepared.names[i] for i in h_refs]
 
     def _select(self, prepared: PreparedMap, dense, camera: Camera, h: Hypothesis,
                 retrieved: list[int], st: Stages):

@@ -1,0 +1,83 @@
+"""Initial poses from PnP against a spatially spread set of references, deduplicated.
+
+Repetitive scenes (a corridor whose doors, lights and panels repeat every metre) alias: a
+database image one period away from the query looks like the query, and PnP against it
+returns a pose one period off, with as many inliers as the truth. Retrieval cannot tell
+these images apart, so the retrieved references are widened with map images spread around
+the best of them (at least ``step_m`` apart, up to ``radius_m`` away): some of them see the
+query's place from near its pose and give the right PnP pose. The PnP poses are then
+clustered (poses that agree are one hypothesis, the one with most inliers speaks for it)
+and ranked by inliers; the dense alignment and its support decide among the few best.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from cloudvision.geometry import Pose
+
+from . import retrieve
+
+
+@dataclass(frozen=True)
+class PnPCandidate:
+    reference: int       # database image id the PnP ran against
+    T_cam_map: Pose
+    num_inliers: int
+    votes: int = 1       # references whose PnP agreed with this pose
+
+
+def spread_references(T_map_cam_db: list[Pose], retrieved: list[int], seeds: int, radius_m: float,
+                      max_angle_deg: float, step_m: float, limit: int) -> list[int]:
+    """Map images near up to ``seeds`` retrieved ones at distinct places (each seed more than
+    ``radius_m`` from the earlier seeds: where the retrieval is split between look-alike
+    places, every place gets neighbours), centre within ``radius_m`` and axis within
+    ``max_angle_deg`` of a seed, greedily chosen at least ``step_m`` from each other and from
+    every retrieved image, nearest first; at most ``limit`` ids, none of ``retrieved``."""
+    if not T_map_cam_db or limit <= 0 or not retrieved:
+        return []
+    centres = np.stack([T.t for T in T_map_cam_db])
+    seed_ids: list[int] = []
+    for i in retrieved:
+        if len(seed_ids) >= seeds:
+            break
+        if all(np.linalg.norm(centres[i] - centres[j]) > radius_m for j in seed_ids):
+            seed_ids.append(int(i))
+    per_seed = -(-limit // len(seed_ids))
+    chosen = [centres[i] for i in retrieved]
+    taken = set(int(i) for i in retrieved)
+    out: list[int] = []
+    for s in seed_ids:
+        near = retrieve.references_near_prior(T_map_cam_db, T_map_cam_db[s], len(T_map_cam_db),
+                                              radius_m, max_angle_deg)
+        added = 0
+        for j in (int(x) for x in near):
+            if j in taken:
+                continue
+            if np.min(np.linalg.norm(np.stack(chosen) - centres[j], axis=1)) < step_m:
+                continue
+            taken.add(j)
+            chosen.append(centres[j])
+            out.append(j)
+            added += 1
+            if added >= per_seed or len(out) >= limit:
+                break
+    return out
+
+
+def cluster_poses(cands: list[PnPCandidate], agree_m: float, agree_deg: float) -> list[PnPCandidate]:
+    """Merge candidates whose poses agree within (``agree_m``, ``agree_deg``): the one with
+    most inliers represents its cluster, ``votes`` counts the members. Ranked by votes, then
+    inliers, best first."""
+    reps: list[PnPCandidate] = []
+    for c in sorted(cands, key=lambda c: -c.num_inliers):
+        T = c.T_cam_map.inverse()
+        for k, r in enumerate(reps):
+            dt, dr = r.T_cam_map.inverse().distance(T)
+            if dt <= agree_m and dr <= agree_deg:
+                reps[k] = PnPCandidate(r.reference, r.T_cam_map, r.num_inliers, r.votes + 1)
+                break
+        else:
+            reps.append(c)
+    return sorted(reps, key=lambda r: (-r.num_inliers, -r.votes))
