@@ -66,10 +66,10 @@ class EngineConfig:
     use_reference_hypotheses: bool = True # also start LM from the retrieved references' poses
     max_hypotheses: int = 8
     early_accept_support: float = 0.5     # stop trying hypotheses once one has this support ...
-    min_hypotheses: int = 2               # ... and at least this many were aligned (when there are)
+    min_hypotheses: int = 2               # ... and at least this many of its tier (PnP) were aligned
     polish: bool = True                   # re-align the best on the references nearest to it
     inlier_threshold: float = 0.5         # squared feature residual norm counted as support
-    min_support: float = 0.4              # fraction of points with low residual to accept
+    min_support: float = 0.3              # fraction of points with low residual to accept
     min_confidence: float = 0.2           # below: not_localized
     seed: int = 0                         # for point subsampling
 

@@ -108,7 +108,7 @@ class Localizer:
                            for h, (sel, levels, _) in zip(tier, inputs)]
                 order = np.argsort(-np.asarray(pre), kind="stable")
                 tier, inputs = [tier[i] for i in order], [inputs[i] for i in order]
-            for h, (sel, levels, h_refs) in zip(tier, inputs):
+            for k, (h, (sel, levels, h_refs)) in enumerate(zip(tier, inputs)):
                 if len(hyps) >= st.max_hypotheses:
                     break
                 hyps.append(h)  # LM from each hypothesis, stopping early at a well-supported one
@@ -119,10 +119,9 @@ class Localizer:
                     sup = st.verifier.support(sel.xyz, levels[-1], st.lm_options, res)
                 results.append(res), supports.append(sup), n_points.append(len(sel))
                 used.append([prepared.names[i] for i in h_refs])
-                if sup >= st.early_accept_support and len(hyps) >= st.min_hypotheses:
+                if max(supports) >= st.early_accept_support and k + 1 >= st.min_hypotheses:
                     break
-            if len(hyps) >= st.max_hypotheses or (
-                    supports and max(supports) >= st.early_accept_support and len(hyps) >= st.min_hypotheses):
+            if len(hyps) >= st.max_hypotheses or (supports and max(supports) >= st.early_accept_support):
                 break
         if not hyps:
             raise ValueError("map has no database images")
