@@ -21,20 +21,60 @@ def _settings(args: argparse.Namespace, **overrides):
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
+    import os
+
     import uvicorn
 
-    from .app import create_app
+    from cloudvision.cli.main import CommandError
 
     overrides = {}
     if args.host:
         overrides["host"] = args.host
     if args.port:
         overrides["port"] = args.port
+    if args.workers is not None:
+        overrides["workers"] = args.workers
     settings = _settings(args, **overrides)
-    app = create_app(settings)
-    uvicorn.run(app, host=settings.host, port=settings.port, log_config=None,
-                proxy_headers=False, server_header=False)
+    common = dict(host=settings.host, port=settings.port, proxy_headers=False,
+                  server_header=False)
+    if settings.workers == 1 and args.app == DEFAULT_APP:
+        from .app import create_app
+
+        uvicorn.run(create_app(settings), log_config=None, **common)
+        return 0
+    # worker processes (spawned) build their own app from the environment: hand them the
+    # command-line overrides there, and this process's logging set-up
+    for key, value in (("STORE_DIR", args.store), ("HOST", args.host), ("PORT", args.port),
+                       ("WORKERS", args.workers)):
+        if value:
+            os.environ[f"CLOUDVISION_{key}"] = str(value)
+    if ":" not in args.app:
+        raise CommandError(f"--app {args.app!r}: expected module:factory")
+    uvicorn.run(args.app, factory=True, workers=settings.workers,
+                log_config=_child_log_config(), **common)
     return 0
+
+
+DEFAULT_APP = "cloudvision.server.app:create_app"
+
+
+def _child_log_config() -> dict:
+    """A ``logging.config.dictConfig`` of this process's root level and format, applied in
+    every worker process by uvicorn."""
+    import logging
+
+    root = logging.getLogger()
+    fmt = "%(asctime)s %(levelname)s %(name)s: %(message)s"
+    if root.handlers and root.handlers[0].formatter is not None:
+        fmt = root.handlers[0].formatter._fmt or fmt
+    fmt = fmt.replace("%(name)s", "%(name)s[%(process)d]", 1)
+    return {
+        "version": 1, "disable_existing_loggers": False,
+        "formatters": {"default": {"format": fmt}},
+        "handlers": {"stderr": {"class": "logging.StreamHandler", "formatter": "default",
+                                "stream": "ext://sys.stderr"}},
+        "root": {"level": logging.getLevelName(root.level), "handlers": ["stderr"]},
+    }
 
 
 def cmd_store_check(args: argparse.Namespace) -> int:
@@ -68,6 +108,12 @@ def register(cli) -> None:
     p.add_argument("--port", type=int, default=None, help="port (default: CLOUDVISION_PORT "
                                                           "or 8000)")
     p.add_argument("--store", default=None, help="store folder (default: CLOUDVISION_STORE_DIR)")
+    p.add_argument("--workers", type=int, default=None,
+                   help="server processes sharing the port (default: CLOUDVISION_WORKERS or 1); "
+                        "with the embedded store one of them runs the ingest jobs")
+    p.add_argument("--app", default=DEFAULT_APP, metavar="MODULE:FACTORY",
+                   help="import string of the app factory the processes call (advanced: e.g. "
+                        "an app with another engine); default %(default)s")
     p = cli.command("check", cmd_store_check, group="store", group_help="the map store",
                     help="find orphan or partial map folders and temp files; --fix removes them")
     p.add_argument("--store", default=None, help="store folder (default: CLOUDVISION_STORE_DIR)")

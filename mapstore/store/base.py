@@ -185,6 +185,12 @@ class MapStore(abc.ABC):
         """Find orphan or partial map folders, leftover temp files and maps whose files are
         missing; with ``fix`` remove the leftovers and mark broken maps ``unhealthy``."""
 
+    def leader_lock_path(self) -> Path | None:
+        """A local file whose exclusive ``flock`` elects the one process that runs this store's
+        jobs and start-up recovery (``cloudvision.server.services.leader``); ``None`` when jobs
+        are coordinated by leases instead, so every process runs the jobs it accepts."""
+        return None
+
     def close(self) -> None:
         """Release connections (optional)."""
 

@@ -102,8 +102,9 @@ class CloudMapStore(MapStore):
         self.tmp_dir = self.cache_dir / "tmp"
         for d in (self.maps_dir, self.staging_dir, self.uploads_dir, self.tmp_dir):
             d.mkdir(parents=True, exist_ok=True)
-        for leftover in self.tmp_dir.iterdir():  # downloads of an earlier process
-            shutil.rmtree(leftover, ignore_errors=True)
+        for leftover in self.tmp_dir.iterdir():  # downloads of processes that are gone
+            if not _pid_alive(_tmp_owner(leftover.name)):  # (serve --workers share the cache)
+                shutil.rmtree(leftover, ignore_errors=True)
         self.owner = f"{socket.gethostname()}/{os.getpid()}/{secrets.token_hex(4)}"
         self.lease_s = float(config.job_lease_s)
         self.db = Database(config.database_url, pool_size=config.db_pool_size)
@@ -150,7 +151,7 @@ class CloudMapStore(MapStore):
         for folder in list(self.staging_dir.glob(f"{map_id}.*")):
             if folder.name.split(".", 1)[0] != map_id:
                 continue
-            trash = self.tmp_dir / f"staging-{secrets.token_hex(6)}"
+            trash = self.tmp_dir / f"staging-{secrets.token_hex(6)}.{os.getpid()}"
             try:
                 os.replace(folder, trash)
             except FileNotFoundError:
@@ -282,7 +283,7 @@ class CloudMapStore(MapStore):
             return
         for gen in folder.iterdir():
             if gen.name != keep:
-                trash = self.tmp_dir / f"drop-{secrets.token_hex(6)}"
+                trash = self.tmp_dir / f"drop-{secrets.token_hex(6)}.{os.getpid()}"
                 try:
                     os.replace(gen, trash)
                 except OSError:
@@ -315,7 +316,7 @@ class CloudMapStore(MapStore):
         from cloudvision.mapstore.format import MapFormatError, read_map_metadata
 
         t0 = time.monotonic()
-        tmp = self.tmp_dir / f"{map_id}.{secrets.token_hex(6)}"
+        tmp = self.tmp_dir / f"{map_id}.{secrets.token_hex(6)}.{os.getpid()}"
         try:
             self.blobs.download_folder(prefix, manifest, tmp)
             try:  # the map format's own checksums must agree with what was published
@@ -330,7 +331,14 @@ class CloudMapStore(MapStore):
                         f"map {map_id}: {MAP_SUBDIR}/{rel} does not match the map's "
                         "manifest.json checksum")
             local.parent.mkdir(parents=True, exist_ok=True)
-            os.replace(tmp, local)
+            try:
+                os.replace(tmp, local)
+            except OSError:
+                if not local.is_dir():
+                    raise
+                # another process of this cache (serve --workers) placed the same generation
+                logger.info("map %s: generation %s already downloaded by another process",
+                            map_id, local.name)
         finally:
             shutil.rmtree(tmp, ignore_errors=True)
         self._drop_cache(map_id, keep=local.name)
@@ -523,6 +531,24 @@ class CloudMapStore(MapStore):
 
 def _generation(prefix: str) -> str:
     return prefix.rstrip("/").rsplit("/", 1)[-1]
+
+
+def _tmp_owner(name: str) -> int | None:
+    """The PID a temp entry's name ends with (``<what>.<pid>``), or None (older names)."""
+    tail = name.rsplit(".", 1)[-1]
+    return int(tail) if "." in name and tail.isdigit() else None
+
+
+def _pid_alive(pid: int | None) -> bool:
+    if pid is None or pid == os.getpid():
+        return False  # an unknown owner, or an earlier life of this PID: a leftover
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
 def _check_id(value: str) -> None:

@@ -2,7 +2,8 @@
 
 Layout of the store folder::
 
-    cloudvision.sqlite          maps and jobs tables
+    cloudvision.sqlite          maps and jobs tables (WAL: several processes may share it)
+    leader.lock                 flock'ed by the one process that runs jobs (serve --workers)
     maps/<map_id>/              published maps: map/ (format v1) and prepared/ (engine)
     staging/<map_id>.<token>/   maps being assembled by an ingest job
     uploads/<token>.part        uploaded archives waiting for (or used by) their job
@@ -44,6 +45,7 @@ from .base import (
 logger = logging.getLogger(__name__)
 
 DB_NAME = "cloudvision.sqlite"
+LEADER_LOCK_NAME = "leader.lock"  # flock'ed by the process that runs the jobs
 SCHEMA_VERSION = 1
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS maps (
@@ -134,6 +136,9 @@ class LocalMapStore(MapStore):
     def close(self) -> None:
         with self._lock:
             self._db.close()
+
+    def leader_lock_path(self) -> Path:
+        return self.root / LEADER_LOCK_NAME
 
     # ---------------------------------------------------------------- scratch space
     def new_upload_path(self) -> Path:

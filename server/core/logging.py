@@ -2,12 +2,14 @@
 
 ``RequestIdMiddleware`` (pure ASGI, so it also covers streamed bodies) takes a well-formed
 incoming ``X-Request-ID`` or makes one, stores it in ``request.state.request_id`` and adds it
-to every response. The access log line names method, path, status and duration, never headers
+to every response, with ``X-Worker`` (the PID of the server process that answered, useful
+with ``serve --workers N``). The access log line names method, path, status and duration, never headers
 (so never API keys).
 """
 from __future__ import annotations
 
 import logging
+import os
 import re
 import time
 import uuid
@@ -23,6 +25,7 @@ def new_request_id() -> str:
 class RequestIdMiddleware:
     def __init__(self, app):
         self.app = app
+        self.worker = str(os.getpid()).encode()
 
     async def __call__(self, scope, receive, send):
         if scope["type"] != "http":
@@ -44,6 +47,7 @@ class RequestIdMiddleware:
                 headers = [(k, v) for k, v in message.get("headers", ())
                            if k.lower() != b"x-request-id"]
                 headers.append((b"x-request-id", rid.encode("latin-1")))
+                headers.append((b"x-worker", self.worker))
                 message = {**message, "headers": headers}
             await send(message)
 

@@ -37,6 +37,9 @@ class Settings(BaseSettings):
     max_inflight: int = Field(8, ge=1, description="localize requests in flight; then 503")
     localize_workers: int = Field(2, ge=1, description="threads running decode + localize")
     ingest_workers: int = Field(1, ge=1, description="threads running ingest jobs")
+    workers: int = Field(1, ge=1, description="server processes on one socket (serve --workers)")
+    job_poll_s: float = Field(0.5, gt=0, description="how often the embedded store's leader "
+                                                     "looks for jobs queued by other processes")
     map_cache_bytes: int = Field(4 * 2**30, gt=0, description="memory budget of loaded maps")
     preload_maps: bool = Field(True, description="load ready maps at start (readyz waits)")
     retry_after_s: int = Field(1, ge=1, description="Retry-After of 503 overloaded")

@@ -12,6 +12,7 @@ from ..core.metrics import Metrics
 from ..core.settings import Settings
 from .engine import Engine, EngineFactory
 from .ingest import IngestService
+from .leader import JobCoordinator, LeaderLock
 from .maps import MapCache
 
 logger = logging.getLogger(__name__)
@@ -51,6 +52,7 @@ class Services:
     ingest: IngestService | None = None
     limiter: InflightLimiter | None = None
     localize_pool: ThreadPoolExecutor | None = None
+    coordinator: JobCoordinator | None = None  # embedded store: which process runs jobs
     ready: bool = False
     not_ready_reason: str = "starting"
     extra: dict = field(default_factory=dict)
@@ -64,13 +66,19 @@ class Services:
         self.not_ready_reason = "loading models"
         self.engine = engine_factory(s)
         self.cache = MapCache(self.store, self.engine, s.map_cache_bytes, self.metrics)
-        self.ingest = IngestService(self.store, self.engine, s.ingest_workers,
-                                    max_unpacked_bytes=4 * s.max_upload_bytes,
-                                    metrics=self.metrics)
+        lock_path = self.store.leader_lock_path()
+        self.ingest = IngestService(
+            self.store, self.engine, s.ingest_workers, max_unpacked_bytes=4 * s.max_upload_bytes,
+            metrics=self.metrics, runs_jobs=None if lock_path is None else self.is_job_leader)
         self.limiter = InflightLimiter(s.max_inflight, self.metrics)
         self.localize_pool = ThreadPoolExecutor(max_workers=s.localize_workers,
                                                 thread_name_prefix="localize")
-        self.ingest.resume_unfinished()
+        if lock_path is None:  # jobs coordinate by leases: every process runs its own
+            self.ingest.resume_unfinished()
+        else:  # one process of the store runs jobs and the recovery (services.leader)
+            self.coordinator = JobCoordinator(LeaderLock(lock_path), self.ingest.resume_unfinished,
+                                              self.ingest.pick_up_queued, s.job_poll_s)
+            self.coordinator.start()
         if s.preload_maps:
             self.not_ready_reason = "loading maps"
             n = self.cache.preload()
@@ -78,11 +86,26 @@ class Services:
         self.ready = True
         self.not_ready_reason = ""
 
+    def is_job_leader(self) -> bool:
+        return self.coordinator is not None and self.coordinator.is_leader
+
+    @property
+    def role(self) -> str:
+        """``leader`` (runs the store's jobs), ``follower`` (records them for the leader) or
+        ``replica`` (lease-coordinated store: runs the jobs it accepts)."""
+        if self.coordinator is None:
+            return "replica"
+        return "leader" if self.coordinator.is_leader else "follower"
+
     def stop(self) -> None:
         self.ready = False
         self.not_ready_reason = "stopping"
+        if self.coordinator is not None:
+            self.coordinator.stop()  # no new jobs; the lead is kept until the pool drained
         if self.ingest is not None:
             self.ingest.shutdown(wait=True)
+        if self.coordinator is not None:
+            self.coordinator.resign()
         if self.localize_pool is not None:
             self.localize_pool.shutdown(wait=True)
         if self.store is not None:

@@ -21,6 +21,7 @@ import time
 import uuid
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -49,13 +50,17 @@ def new_id() -> str:
 
 class IngestService:
     def __init__(self, store: MapStore, engine: Engine, workers: int, max_unpacked_bytes: int,
-                 metrics=None):
+                 metrics=None, runs_jobs: Callable[[], bool] | None = None):
         self.store = store
+        # False in a process that only records jobs: the leader of the store runs them
+        # (services.leader); None: this process runs every job it accepts
+        self.runs_jobs = runs_jobs
         self.engine = engine
         self.max_unpacked_bytes = int(max_unpacked_bytes)
         self.metrics = metrics
         self._pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="ingest")
         self._futures: dict[str, Future] = {}
+        self._taken: set[str] = set()  # ids of the jobs queued in this process
         self._lock = threading.Lock()
 
     # ---------------------------------------------------------------- submitting
@@ -67,12 +72,28 @@ class IngestService:
                         progress=0.0, message="queued", created_at=now, updated_at=now,
                         source=str(upload))
         self.store.create_map(map_id, name, job)
-        self._queue(job)
+        if self.runs_jobs is None or self.runs_jobs():
+            self._queue(job)
         return self.store.get_job(job.job_id)
 
-    def _queue(self, job: JobRecord) -> None:
+    def _queue(self, job: JobRecord) -> bool:
+        """Queue ``job`` here unless this process already took it -> True when queued now (a
+        poll's stale 'queued' row of a job that just ended here must not run it again)."""
         with self._lock:
+            if job.job_id in self._taken:
+                return False
+            self._taken.add(job.job_id)
             self._futures[job.job_id] = self._pool.submit(self._run, job)
+            return True
+
+    def pick_up_queued(self) -> int:
+        """Queue the store's ``queued`` jobs this process does not run yet (accepted by other
+        processes of the same store) -> how many. Only the store's leader calls it."""
+        count = 0
+        for job in self.store.list_jobs(("queued",)):
+            if self._queue(job):
+                count += 1
+        return count
 
     def resume_unfinished(self) -> None:
         """Resume (or end) the jobs this server may take over after a restart, then fail the

@@ -1,5 +1,8 @@
-"""Probes: liveness, readiness, Prometheus metrics (open, no key)."""
+"""Probes: liveness, readiness, Prometheus metrics (open, no key). With ``serve --workers N``
+each answers for the process that got the connection (``pid`` and ``role`` in /readyz)."""
 from __future__ import annotations
+
+import os
 
 from fastapi import APIRouter, Request, Response
 
@@ -22,7 +25,8 @@ async def readyz(request: Request) -> dict:
     if not services.ready:
         raise ApiError(503, "not_ready", f"not ready: {services.not_ready_reason}",
                        {"Retry-After": "5"})
-    return {"status": "ready", "loaded_maps": len(services.cache.loaded_ids)}
+    return {"status": "ready", "loaded_maps": len(services.cache.loaded_ids),
+            "pid": os.getpid(), "role": services.role}
 
 
 @router.get("/metrics", summary="Prometheus metrics", response_class=Response,
