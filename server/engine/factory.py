@@ -25,6 +25,7 @@ class Stages:
     levels_from_pnp: int
     min_hypotheses: int
     polish: bool
+    spread_below_support: float
     pnp_spread_seeds: int
     pnp_spread_m: float
     pnp_spread_step_m: float
@@ -57,7 +58,7 @@ def build_stages(config: EngineConfig) -> Stages:
         lm_options=lm_options, initializer=initializer,
         use_reference_hypotheses=c.use_reference_hypotheses, max_hypotheses=c.max_hypotheses,
         early_accept_support=c.early_accept_support, levels_from_pnp=c.levels_from_pnp,
-        min_hypotheses=c.min_hypotheses, polish=c.polish, pnp_spread_seeds=c.pnp_spread_seeds,
+        min_hypotheses=c.min_hypotheses, polish=c.polish, spread_below_support=c.spread_below_support, pnp_spread_seeds=c.pnp_spread_seeds,
         pnp_spread_m=c.pnp_spread_m, pnp_spread_step_m=c.pnp_spread_step_m,
         pnp_spread_max=c.pnp_spread_max, pnp_agree_m=c.pnp_agree_m, pnp_agree_deg=c.pnp_agree_deg,
         verifier=verifier, seed=c.seed,

@@ -99,7 +99,7 @@ class Localizer:
         with timer("extract"):
             dense = self.dense(image_rgb, camera)
         hyps, results, supports, n_points, used = [], [], [], [], []
-        for tier in self._hypotheses(prepared, image_rgb, camera, refs, prior, st, timer):
+        for tier in self._hypotheses(prepared, image_rgb, camera, refs, prior, st, timer, supports):
             with timer("select"):
                 inputs = [self._select(prepared, dense, camera, h, refs, st) for h in tier]
             if len(tier) > 1 and not tier[0].all_levels:
@@ -121,7 +121,7 @@ class Localizer:
                 used.append([prepared.names[i] for i in h_refs])
                 if max(supports) >= st.early_accept_support and k + 1 >= st.min_hypotheses:
                     break
-            if len(hyps) >= st.max_hypotheses or (supports and max(supports) >= st.early_accept_support):
+            if len(hyps) >= st.max_hypotheses:
                 break
         if not hyps:
             raise ValueError("map has no database images")
@@ -177,40 +177,69 @@ class Localizer:
         return [int(i) for i in ids]
 
     def _hypotheses(self, prepared: PreparedMap, image, camera: Camera, refs: list[int],
-                    prior: Prior | None, st: Stages, timer: "_Timer"):
-        """Initial poses in tiers, lazily (the caller stops at the first well-supported
-        one): the prior; then PnP against the retrieved references and map images spread
-        around them (keypoints detected once, agreeing poses merged); then the best
-        reference's own pose (or all of them when nothing else exists)."""
+                    prior: Prior | None, st: Stages, timer: "_Timer", supports: list[float]):
+        """Initial poses in tiers, lazily: each tier is made only while the best support so
+        far (``supports``, the caller's list) asks for it. The prior; PnP against the
+        retrieved references (keypoints detected once, agreeing poses merged); PnP against
+        map images spread around them while the best support is below
+        ``spread_below_support`` (aliasing: see ``hypotheses``); the best reference's own
+        pose (or all of them when nothing else exists)."""
+        def best() -> float:
+            return max(supports, default=0.0)
+
         n = 0
         if prior is not None:
             n += 1
             yield [Hypothesis("prior", prior.T_map_cam.inverse(), all_levels=True)]
         init = st.initializer
-        if init is not None and refs:
+        if init is not None and refs and best() < st.early_accept_support:
             with timer("init"):
                 kps = init.detect(image)
-                cands = []
-                for i in self._pnp_references(prepared, refs, st):
-                    pnp = init.estimate(kps, camera, prepared.keypoints(i))
-                    if pnp is not None:
-                        cands.append(PnPCandidate(i, pnp.T_cam_map, pnp.num_inliers))
-                cands = cluster_poses(cands, st.pnp_agree_m, st.pnp_agree_deg)
-            if cands:
-                n += len(cands)
-                yield [Hypothesis(f"pnp:{prepared.names[c.reference]}:{c.num_inliers}:{c.votes}",
-                                  c.T_cam_map) for c in cands]
-        if st.use_reference_hypotheses or n == 0:
+            tier: list[Hypothesis] = []
+            confirmed = False  # a second reference's PnP agreed with an aligned hypothesis
+            for i in refs:
+                if best() >= st.early_accept_support and (confirmed or len(tier) >= st.min_hypotheses):
+                    break
+                with timer("init"):
+                    new, agreeing = self._pnp(prepared, init, kps, camera, [i], tier, st)
+                    confirmed = confirmed or agreeing > 0
+                if new:
+                    tier += new
+                    n += 1
+                    yield new
+            if best() < st.spread_below_support:
+                with timer("init"):
+                    spread = spread_references(prepared.T_map_cam, refs, st.pnp_spread_seeds,
+                                               st.pnp_spread_m, st.prior_max_angle_deg,
+                                               st.pnp_spread_step_m, st.pnp_spread_max)
+                    more, _ = self._pnp(prepared, init, kps, camera, spread, tier, st)
+                n += len(more)
+                if more:
+                    yield more
+        if (st.use_reference_hypotheses or n == 0) and best() < st.early_accept_support:
             yield [Hypothesis(f"reference:{prepared.names[i]}", prepared.T_map_cam[i].inverse(),
                               all_levels=True) for i in refs[: 1 if n else st.max_hypotheses]]
 
-    def _pnp_references(self, prepared: PreparedMap, refs: list[int], st: Stages) -> list[int]:
-        """The retrieved references, then map images spread around the best of them (see
-        ``hypotheses``): in a repetitive scene the image nearest to the query is often not
-        retrieved, and PnP against an image one period away is one period off."""
-        return list(refs) + spread_references(
-            prepared.T_map_cam, refs, st.pnp_spread_seeds, st.pnp_spread_m, st.prior_max_angle_deg,
-            st.pnp_spread_step_m, st.pnp_spread_max)
+    def _pnp(self, prepared: PreparedMap, init, kps, camera: Camera, ids: list[int],
+             known: list[Hypothesis], st: Stages) -> tuple[list[Hypothesis], int]:
+        """PnP against each of ``ids``, agreeing poses merged; those agreeing with a
+        ``known`` hypothesis are counted, not returned -> (new hypotheses, most inliers
+        first; number of poses that agreed with a known one)."""
+        cands = []
+        for i in ids:
+            pnp = init.estimate(kps, camera, prepared.keypoints(i))
+            if pnp is not None:
+                cands.append(PnPCandidate(i, pnp.T_cam_map, pnp.num_inliers))
+        out, agreeing = [], 0
+        for c in cluster_poses(cands, st.pnp_agree_m, st.pnp_agree_deg):
+            T = c.T_cam_map.inverse()
+            if any((lambda d: d[0] <= st.pnp_agree_m and d[1] <= st.pnp_agree_deg)(
+                    h.T_cam_map.inverse().distance(T)) for h in known):
+                agreeing += c.votes
+                continue
+            out.append(Hypothesis(f"pnp:{prepared.names[c.reference]}:{c.num_inliers}:{c.votes}",
+                                  c.T_cam_map))
+        return out, agreeing
 
     def _polish(self, prepared: PreparedMap, dense, camera: Camera, refs: list[int], st: Stages,
                 timer: "_Timer", results: list, supports: list, used: list) -> None:
