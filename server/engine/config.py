@@ -64,7 +64,10 @@ class EngineConfig:
     pnp_agree_m: float = 0.1              # PnP poses this close are one hypothesis ...
     pnp_agree_deg: float = 2.0            # ... (the one with most inliers represents them)
     # --- hypotheses and verdict
-    use_reference_hypotheses: bool = True # also start LM from the retrieved references' poses
+    use_reference_hypotheses: bool = True # also start LM from the retrieved references' poses ...
+    reference_pan_deg: float = 7.5        # ... and from them turned about their y axis up to this ...
+    reference_pan_step_deg: float = 7.5   # ... in these steps (0: no pan); pre-scored on the
+    reference_tries: int = 3              # coarsest level, this many of them aligned
     max_hypotheses: int = 8
     early_accept_support: float = 0.5     # stop trying hypotheses once one has this support ...
     min_hypotheses: int = 2               # ... and at least this many of its tier (PnP) were aligned
@@ -87,7 +90,7 @@ class EngineConfig:
         positive = (
             "num_threads", "num_references", "align_references", "max_points_per_image", "max_points",
             "lm_max_iterations", "min_points", "num_keypoints", "max_hypotheses", "levels_from_pnp",
-            "ivf_nlist", "pq_m", "min_hypotheses", "pnp_spread_seeds",
+            "ivf_nlist", "pq_m", "min_hypotheses", "pnp_spread_seeds", "reference_tries",
         )
         for key in positive:
             if int(getattr(self, key)) < 1:

@@ -25,6 +25,9 @@ class Stages:
     levels_from_pnp: int
     min_hypotheses: int
     polish: bool
+    reference_pan_deg: float
+    reference_pan_step_deg: float
+    reference_tries: int
     spread_below_support: float
     pnp_spread_seeds: int
     pnp_spread_m: float
@@ -58,7 +61,8 @@ def build_stages(config: EngineConfig) -> Stages:
         lm_options=lm_options, initializer=initializer,
         use_reference_hypotheses=c.use_reference_hypotheses, max_hypotheses=c.max_hypotheses,
         early_accept_support=c.early_accept_support, levels_from_pnp=c.levels_from_pnp,
-        min_hypotheses=c.min_hypotheses, polish=c.polish, spread_below_support=c.spread_below_support, pnp_spread_seeds=c.pnp_spread_seeds,
+        min_hypotheses=c.min_hypotheses, polish=c.polish, reference_pan_deg=c.reference_pan_deg,
+        reference_pan_step_deg=c.reference_pan_step_deg, reference_tries=c.reference_tries, spread_below_support=c.spread_below_support, pnp_spread_seeds=c.pnp_spread_seeds,
         pnp_spread_m=c.pnp_spread_m, pnp_spread_step_m=c.pnp_spread_step_m,
         pnp_spread_max=c.pnp_spread_max, pnp_agree_m=c.pnp_agree_m, pnp_agree_deg=c.pnp_agree_deg,
         verifier=verifier, seed=c.seed,

@@ -15,7 +15,7 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
-from cloudvision.geometry import Camera
+from cloudvision.geometry import Camera, Pose
 
 from . import lm, retrieve, select
 from .config import EngineConfig
@@ -49,6 +49,20 @@ class _Timer(dict):
         finally:
             self[name] = self.get(name, 0.0) + 1e3 * (time.perf_counter() - t0)
             self.cpu[name] = self.cpu.get(name, 0.0) + 1e3 * (time.process_time() - c0)
+
+
+def _pan_angles(max_deg: float, step_deg: float) -> list[float]:
+    """0, then +-step, +-2 step, ... up to +-max_deg (degrees)."""
+    k = int(max_deg // step_deg) if max_deg > 0 and step_deg > 0 else 0
+    return [0.0] + [sgn * j * step_deg for j in range(1, k + 1) for sgn in (1, -1)]
+
+
+def _panned(T_map_cam: Pose, yaw_deg: float) -> Pose:
+    """``T_cam_map`` of a camera at ``T_map_cam`` turned by ``yaw_deg`` about its own y axis
+    (image down: a pan for an upright camera)."""
+    a = np.radians(yaw_deg)
+    R = np.array([[np.cos(a), 0.0, np.sin(a)], [0.0, 1.0, 0.0], [-np.sin(a), 0.0, np.cos(a)]])
+    return (T_map_cam @ Pose(R, np.zeros(3))).inverse()
 
 
 class Localizer:
@@ -102,14 +116,15 @@ class Localizer:
         for tier in self._hypotheses(prepared, image_rgb, camera, refs, prior, st, timer, supports):
             with timer("select"):
                 inputs = [self._select(prepared, dense, camera, h, refs, st) for h in tier]
-            if len(tier) > 1 and not tier[0].all_levels:
-                with timer("verify"):  # PnP starts: most supported first (before any LM)
-                    pre = [st.verifier.prescore(sel.xyz, levels, st.lm_options, h.T_cam_map)
-                           for h, (sel, levels, _) in zip(tier, inputs)]
+            rough = tier[0].all_levels
+            if len(tier) > 1:
+                with timer("verify"):  # most supported first (before any LM); rough starts
+                    pre = [st.verifier.prescore(sel.xyz, levels, st.lm_options, h.T_cam_map, rough)
+                           for h, (sel, levels, _) in zip(tier, inputs)]  # on the coarsest level
                 order = np.argsort(-np.asarray(pre), kind="stable")
                 tier, inputs = [tier[i] for i in order], [inputs[i] for i in order]
             for k, (h, (sel, levels, h_refs)) in enumerate(zip(tier, inputs)):
-                if len(hyps) >= st.max_hypotheses:
+                if len(hyps) >= st.max_hypotheses or (rough and k >= st.reference_tries):
                     break
                 hyps.append(h)  # LM from each hypothesis, stopping early at a well-supported one
                 with timer("align"):
@@ -217,8 +232,9 @@ class Localizer:
                 if more:
                     yield more
         if (st.use_reference_hypotheses or n == 0) and best() < st.early_accept_support:
-            yield [Hypothesis(f"reference:{prepared.names[i]}", prepared.T_map_cam[i].inverse(),
-                              all_levels=True) for i in refs[: 1 if n else st.max_hypotheses]]
+            yield [Hypothesis(f"reference:{prepared.names[i]}:{yaw:+.0f}", _panned(prepared.T_map_cam[i], yaw),
+                              all_levels=True) for i in refs[: 1 if n else st.max_hypotheses]
+                   for yaw in _pan_angles(st.reference_pan_deg, st.reference_pan_step_deg)]
 
     def _pnp(self, prepared: PreparedMap, init, kps, camera: Camera, ids: list[int],
              known: list[Hypothesis], st: Stages) -> tuple[list[Hypothesis], int]:

@@ -88,11 +88,11 @@ class Verifier:
         return support_fraction(points, finest, result.T_cam_map, opts, self.inlier_threshold)
 
     def prescore(self, points: np.ndarray, levels: list[lm.Level], opts: lm.LMOptions,
-                 T_cam_map: Pose) -> float:
+                 T_cam_map: Pose, rough: bool = False) -> float:
         """Support of an unrefined start on the second-finest level (its wider basin
-        tolerates the few centimetres a PnP pose is off): orders the PnP hypotheses before
-        any alignment runs."""
-        level = levels[-2] if len(levels) > 1 else levels[-1]
+        tolerates the few centimetres a PnP pose is off), on the coarsest for a ``rough``
+        start: orders the hypotheses before any alignment runs."""
+        level = levels[0] if rough else (levels[-2] if len(levels) > 1 else levels[-1])
         return support_fraction(points, level, T_cam_map, opts, self.inlier_threshold)
 
     def __call__(self, hypotheses: list[Hypothesis], results: list[lm.AlignResult],

@@ -43,3 +43,16 @@ def test_cluster_poses_merges_agreeing_and_ranks_by_inliers():
     out = cluster_poses(cands, agree_m=0.1, agree_deg=2.0)
     assert [c.reference for c in out] == [1, 2]
     assert [c.votes for c in out] == [2, 1] and out[0].num_inliers == 40
+
+
+def test_pan_angles_and_panned_pose():
+    from cloudvision.server.engine.pipeline import _pan_angles, _panned
+
+    assert _pan_angles(15.0, 7.5) == [0.0, 7.5, -7.5, 15.0, -15.0]
+    assert _pan_angles(0.0, 7.5) == [0.0]
+    T_map_cam = _corridor(1, 1.0)[0]
+    assert np.allclose(_panned(T_map_cam, 0.0).inverse().matrix(), T_map_cam.matrix())
+    turned = _panned(T_map_cam, 90.0).inverse()         # T_map_cam of the turned camera
+    assert np.allclose(turned.t, T_map_cam.t)
+    assert np.allclose(turned.R[:, 2], T_map_cam.R[:, 0], atol=1e-12)   # axis -> old x (right)
+    assert np.allclose(turned.R[:, 1], T_map_cam.R[:, 1], atol=1e-12)   # about its own y
