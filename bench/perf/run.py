@@ -28,7 +28,8 @@ from data import DEFAULT_7SCENES, DEFAULT_CACHE, load_datasets  # noqa: E402
 
 log = logging.getLogger("bench.perf")
 
-SECTIONS = ("latency", "throughput", "ingest", "overhead", "side_by_side", "profile", "variants", "scale")
+SECTIONS = ("latency", "throughput", "ingest", "overhead", "side_by_side", "profile", "variants", "scale",
+            "workers")
 MODES = {  # queries per dataset, throughput seconds per client count, scale sizes, variants
     "full": {"queries": None, "tp_seconds": 20.0, "scale": [1000, 10000, 100000], "variants": "all",
              "profile_queries": 10, "scale_queries": 10},
@@ -59,7 +60,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     mode.add_argument("--tiny", action="store_true", help="smoke-test mode (seconds)")
     ap.add_argument("--out", type=Path, default=HERE / "results", help="output folder")
     ap.add_argument("--datasets", default="world,7scenes", help="comma list of world, 7scenes")
-    ap.add_argument("--sections", default=",".join(SECTIONS), help=f"comma list of {', '.join(SECTIONS)}")
+    ap.add_argument("--sections", default=",".join(s for s in SECTIONS if s != "workers"),
+                    help=f"comma list of {', '.join(SECTIONS)} (default: all but workers)")
     ap.add_argument("--cache", type=Path, default=DEFAULT_CACHE, help="worlds / maps cache folder")
     ap.add_argument("--7scenes", dest="seven_scenes", type=Path, default=None,
                     help=f"7-Scenes frames (default {DEFAULT_7SCENES}; skipped if absent)")
@@ -75,6 +77,8 @@ def parse_args(argv=None) -> argparse.Namespace:
                     help="server setting, e.g. localize_workers=1 (CLOUDVISION_<KEY>)")
     ap.add_argument("--replicas", type=int, default=1,
                     help="server processes sharing the socket and store (HTTP sections)")
+    ap.add_argument("--workers-configs", default="1x2,1x1,2x1,2x2", metavar="WxT,...",
+                    help="section workers: serve --workers W with engine num_threads T")
     ap.add_argument("-v", "--verbose", action="store_true")
     return ap.parse_args(argv)
 
@@ -118,6 +122,17 @@ def main(argv=None) -> int:
     if {"latency", "throughput", "ingest"} & set(sections):
         guarded(doc, "http", say, http_sections, doc, datasets, sections, engine_options,
                 server_settings, mode, args, say)
+    if "workers" in sections:
+        import workers
+
+        def workers_section():
+            doc["workers"] = workers.compare(
+                datasets[0], workers.parse_configs(args.workers_configs),
+                [int(c) for c in args.clients.split(",") if c.strip()], mode["tp_seconds"],
+                {k: v for k, v in engine_options.items() if k != "num_threads"},
+                server_settings, say)
+            say("[perf] workers:\n" + workers.table(doc["workers"]))
+        guarded(doc, "workers", say, workers_section)
     if "overhead" in sections:
         guarded(doc, "overhead", say, overhead_section, doc, datasets, engine_options,
                 server_settings, say)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
 from collections import OrderedDict
 from typing import Any
 
@@ -20,6 +21,9 @@ from .redact import public_reason
 
 logger = logging.getLogger(__name__)
 _MAX_REASONS = 3
+# a loaded map's store record is read again at most this often: a map deleted or marked
+# unhealthy by another process of the store (serve --workers, replicas) stops serving here
+REVALIDATE_S = 1.0
 
 
 class MapUnhealthy(MapConflict):
@@ -44,6 +48,7 @@ class MapCache:
         self._entries: OrderedDict[str, tuple[Any, int]] = OrderedDict()
         self._lock = threading.Lock()
         self._loading: dict[str, threading.Lock] = {}
+        self._checked: dict[str, float] = {}  # map id -> monotonic time its record was read
 
     @property
     def loaded_ids(self) -> list[str]:
@@ -63,8 +68,13 @@ class MapCache:
             hit = self._entries.get(map_id)
             if hit is not None:
                 self._entries.move_to_end(map_id)
-                return hit[0]
-            load_lock = self._loading.setdefault(map_id, threading.Lock())
+                fresh = time.monotonic() - self._checked.get(map_id, 0.0) < REVALIDATE_S
+            else:
+                load_lock = self._loading.setdefault(map_id, threading.Lock())
+        if hit is not None:
+            if not fresh:
+                self._revalidate(map_id)
+            return hit[0]
         with load_lock:  # one load per map at a time; others wait for it
             with self._lock:
                 hit = self._entries.get(map_id)
@@ -83,11 +93,28 @@ class MapCache:
             prepared, nbytes = self._load(map_id)
             with self._lock:
                 self._entries[map_id] = (prepared, nbytes)
+                self._checked[map_id] = time.monotonic()
                 self._evict_locked(keep=map_id)
                 self._loading.pop(map_id, None)
             logger.info("loaded map %s (%.1f MB)", map_id, nbytes / 1e6)
             self._update_metrics()
             return prepared
+
+    def _revalidate(self, map_id: str) -> None:
+        """Read a loaded map's record again; evict it and raise when it is gone or no longer
+        ready (changed by another process of the store)."""
+        try:
+            record = self.store.get_map(map_id)
+        except MapNotFound:
+            self.evict(map_id)
+            raise
+        if record.state != "ready":
+            self.evict(map_id)
+            if record.state == "unhealthy":
+                raise MapUnhealthy(map_id, record.message or "see the server log")
+            raise MapConflict(f"map {map_id!r} is {record.state}, not ready")
+        with self._lock:
+            self._checked[map_id] = time.monotonic()
 
     def _load(self, map_id: str) -> tuple[Any, int]:
         """Fetch (remote stores), verify and load one ready map -> (prepared, nbytes); marks it
@@ -141,6 +168,7 @@ class MapCache:
     def evict(self, map_id: str) -> None:
         with self._lock:
             self._entries.pop(map_id, None)
+            self._checked.pop(map_id, None)
         self._update_metrics()
 
     def preload(self) -> int:

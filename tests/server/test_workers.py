@@ -34,7 +34,10 @@ def test_leader_lock_is_exclusive_and_released(tmp_path):
     b.release()
 
 
-def test_follower_records_jobs_and_the_leader_runs_them(settings, archive):
+def test_follower_records_jobs_and_the_leader_runs_them(settings, archive, monkeypatch):
+    from cloudvision.server.services import maps as maps_service
+
+    monkeypatch.setattr(maps_service, "REVALIDATE_S", 0.05)
     settings = settings.model_copy(update={"job_poll_s": 0.05})
     first, second = FakeEngine(), FakeEngine()
     app1 = create_app(settings, engine_factory=lambda s: first)
@@ -52,6 +55,13 @@ def test_follower_records_jobs_and_the_leader_runs_them(settings, archive):
                     data={"request": json.dumps({"camera": CAMERA.to_dict()})})
         assert r.status_code == 200 and r.json()["status"] == "localized", r.text
         assert r.headers["X-Worker"] == str(os.getpid())
+        # deleted through the other process: this one stops serving it (record re-read)
+        assert c1.delete(f"/v1/maps/{created['map_id']}", headers=auth("admin")).status_code == 204
+        time.sleep(0.1)
+        r = c2.post(f"/v1/maps/{created['map_id']}/localize", headers=auth("robot"),
+                    files={"image": ("q.png", query_image(), "image/png")},
+                    data={"request": json.dumps({"camera": CAMERA.to_dict()})})
+        assert r.status_code == 404 and r.json()["error"]["code"] == "map_not_found", r.text
     # the leader stopped first: a new app on the store leads at once
     with TestClient(create_app(settings, engine_factory=lambda s: FakeEngine())) as c3:
         assert c3.get("/readyz").json()["role"] == "leader"
