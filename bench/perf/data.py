@@ -56,7 +56,7 @@ def world_dataset(cache: Path = DEFAULT_CACHE, preset: str = "small", seed: int 
 def seven_scenes_dataset(folder: Path = DEFAULT_7SCENES, cache: Path = DEFAULT_CACHE,
                          step: int = 10) -> Dataset:
     """The 7-Scenes split of ``folder`` (map built once into the cache folder)."""
-    from cloudvision.evaluation.maps import seven_scenes_maps
+    from cloudvision.evaluation.maps import seven_scenes_maps, seven_scenes_maps_dir
 
     folder = Path(folder)
     if not folder.is_dir():
@@ -64,7 +64,8 @@ def seven_scenes_dataset(folder: Path = DEFAULT_7SCENES, cache: Path = DEFAULT_C
                                 "--datasets world)")
     maps_dir = Path(cache) / f"7scenes-{folder.name}-step{step}"
     maps, queries = seven_scenes_maps(folder, maps_dir, kinds=("lidar",), step=step)
-    return Dataset("7scenes", maps_dir / "lidar", queries.queries, maps["lidar"].num_images)
+    return Dataset("7scenes", seven_scenes_maps_dir(maps_dir) / "lidar", queries.queries,
+                   maps["lidar"].num_images)
 
 
 def load_datasets(names: list[str], cache: Path, seven_scenes: Path,

@@ -56,6 +56,11 @@ def world_maps(world: str | Path, maps_dir: str | Path, kinds=("lidar", "raw"),
 MAP_DEPTH = ("all", "database")
 
 
+def seven_scenes_maps_dir(maps_dir: str | Path, map_depth: str = "all") -> Path:
+    """Where ``seven_scenes_maps`` keeps its maps (``<that>/lidar``, ``<that>/raw``)."""
+    return Path(maps_dir) / f"depth-{map_depth}"
+
+
 def seven_scenes_maps(folder: str | Path, maps_dir: str | Path, kinds=("lidar", "raw"),
                       step: int = 10, build_options: dict | None = None,
                       rebuild: bool = False, map_depth: str = "all") -> tuple[dict, QuerySet]:
@@ -78,7 +83,7 @@ def seven_scenes_maps(folder: str | Path, maps_dir: str | Path, kinds=("lidar", 
         if db_idx != list(range(0, len(rec.frames), step)):
             raise ValueError(f"{folder}: database frames are not every {step}-th frame of the recording")
         opts = {"every": step, **(build_options or {})}
-    maps_dir = Path(maps_dir) / f"depth-{map_depth}"
+    maps_dir = seven_scenes_maps_dir(maps_dir, map_depth)
     maps = {k: _build(rec, k, maps_dir / k, opts, rebuild) for k in kinds}
     queries = read_7scenes_queries(folder, step, exclude_names={im.name for im in maps[kinds[0]].images})
     return maps, queries
