@@ -24,7 +24,7 @@ class EngineConfig:
     dense_max_side: int | None = 480      # resize images so max(W, H) <= this before the dense net
     retrieval_max_side: int | None = 320  # same for the global descriptor net
     # --- retrieval
-    num_references: int = 6               # top-k database images per query (PnP candidates)
+    num_references: int = 15              # top-k database images per query (PnP candidates, lazily)
     align_references: int = 2             # database images nearest a hypothesis whose points align
     index_type: str = "flat"              # "flat" (exact inner product) or "ivfpq" (large maps)
     ivf_nlist: int = 64                   # IVF cells (ivfpq only)
