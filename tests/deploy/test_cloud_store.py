@@ -123,7 +123,10 @@ def test_reaper_fails_jobs_of_a_dead_replica_and_their_maps(cloud_env, tmp_path)
             time.sleep(0.1)
         assert "lease ran out" in a.get_job("j4").message
         assert a.get_map("m4").state == "failed"
-        assert a.blobs.list_keys("m4/") == []
+        # metadata first, then objects: the reaper deletes them right after its transaction
+        while a.blobs.list_keys("m4/"):
+            assert time.monotonic() - t0 < 10, "the dead replica's objects were not removed"
+            time.sleep(0.1)
     finally:
         a.close()
         b.close()
