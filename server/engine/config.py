@@ -20,7 +20,7 @@ class EngineConfig:
     # --- models (registry name or path to an .onnx file) and runtime
     dense_features: str = "default"       # dense feature model (kind "dense_features")
     global_descriptor: str = "default"    # retrieval model (kind "global_descriptor")
-    num_threads: int = 2                  # onnxruntime intra-op threads per session
+    num_threads: int = 1                  # onnxruntime intra-op threads per session (1 measured faster on 2 cores)
     dense_max_side: int | None = 480      # resize images so max(W, H) <= this before the dense net
     retrieval_max_side: int | None = 320  # same for the global descriptor net
     # --- retrieval
