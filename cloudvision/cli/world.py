@@ -58,7 +58,7 @@ def register(cli) -> None:
     p.add_argument("--seed", type=int, default=0, help="random seed (same seed -> identical files)")
     p.add_argument("--scout-frames", type=int, default=None,
                    help="scout frames at 10 Hz, at most 1.5 m/s: one loop when that suffices "
-                        "(default: office 520 = the whole 77 m loop, small 40)")
+                        "(default: office 520 = the whole 77 m loop, small 72 = its whole loop)")
     p.add_argument("--robot-frames", type=int, default=None,
                    help="robot query frames at 5 Hz, at most 1.3 m/s (default: office 300 = one "
                         "loop, small 24)")

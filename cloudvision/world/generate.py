@@ -28,7 +28,7 @@ from .trajectory import LoopPath, arc_positions, base_poses, clear_lateral, rot_
 from .writers import KittiWriter, RobotWriter, SevenScenesWriter
 
 log = logging.getLogger(__name__)
-GENERATOR_VERSION = "1.1"
+GENERATOR_VERSION = "1.2"
 # random streams (the second element of every Generator seed)
 RNG_LAYOUT, RNG_ATLAS, RNG_MESH, RNG_SCOUT, RNG_ROBOT, RNG_SCOUT_NOISE, RNG_ROBOT_NOISE, RNG_CHANGE = range(1, 9)
 
@@ -45,7 +45,7 @@ class ScenarioSpec:
 SCENARIOS: dict[str, ScenarioSpec] = {
     "office": ScenarioSpec(layouts.office_layout, 520, 300, False,
                            "six rooms around a corridor ring (77 m loop), doors, furniture"),
-    "small": ScenarioSpec(layouts.small_layout, 40, 24, False, "one furnished room (fast tests)"),
+    "small": ScenarioSpec(layouts.small_layout, 72, 24, False, "one furnished room (fast tests)"),
     "office-changed": ScenarioSpec(layouts.office_layout, 520, 300, True,
                                    "office; the robot runs under other lighting/exposure with objects moved"),
 }
