@@ -28,16 +28,18 @@ class PnPCandidate:
     votes: int = 1       # references whose PnP agreed with this pose
 
 
-def spread_references(T_map_cam_db: list[Pose], retrieved: list[int], seeds: int, radius_m: float,
+def spread_references(T_map_cam_db: "retrieve.CameraCentres | list[Pose]", retrieved: list[int],
+                      seeds: int, radius_m: float,
                       max_angle_deg: float, step_m: float, limit: int) -> list[int]:
     """Map images near up to ``seeds`` retrieved ones at distinct places (each seed more than
     ``radius_m`` from the earlier seeds: where the retrieval is split between look-alike
     places, every place gets neighbours), centre within ``radius_m`` and axis within
     ``max_angle_deg`` of a seed, greedily chosen at least ``step_m`` from each other and from
     every retrieved image, nearest first; at most ``limit`` ids, none of ``retrieved``."""
-    if not T_map_cam_db or limit <= 0 or not retrieved:
+    db = retrieve.as_camera_centres(T_map_cam_db)
+    if not len(db) or limit <= 0 or not retrieved:
         return []
-    centres = np.stack([T.t for T in T_map_cam_db])
+    centres = db.centres
     seed_ids: list[int] = []
     for i in retrieved:
         if len(seed_ids) >= seeds:
@@ -49,8 +51,8 @@ def spread_references(T_map_cam_db: list[Pose], retrieved: list[int], seeds: int
     taken = set(int(i) for i in retrieved)
     out: list[int] = []
     for s in seed_ids:
-        near = retrieve.references_near_prior(T_map_cam_db, T_map_cam_db[s], len(T_map_cam_db),
-                                              radius_m, max_angle_deg)
+        near = retrieve.references_near(db, centres[s], db.axes[s], len(db), radius_m,
+                                        max_angle_deg)
         added = 0
         for j in (int(x) for x in near):
             if j in taken:

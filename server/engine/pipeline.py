@@ -182,7 +182,7 @@ class Localizer:
         if prior is not None:
             # a loose prior widens the search: 3 sigma, at least the configured radius
             ids = retrieve.references_near_prior(
-                prepared.T_map_cam, prior.T_map_cam, st.num_references,
+                prepared.camera_centres, prior.T_map_cam, st.num_references,
                 max(st.prior_max_distance_m, 3.0 * prior.sigma_t_m),
                 min(max(st.prior_max_angle_deg, 3.0 * prior.sigma_r_deg), 180.0))
             if len(ids):
@@ -224,7 +224,7 @@ class Localizer:
                     yield new
             if best() < st.spread_below_support:
                 with timer("init"):
-                    spread = spread_references(prepared.T_map_cam, refs, st.pnp_spread_seeds,
+                    spread = spread_references(prepared.camera_centres, refs, st.pnp_spread_seeds,
                                                st.pnp_spread_m, st.prior_max_angle_deg,
                                                st.pnp_spread_step_m, st.pnp_spread_max)
                     more, _ = self._pnp(prepared, init, kps, camera, spread, tier, st)
@@ -282,7 +282,7 @@ class Localizer:
                 retrieved: list[int], st: Stages):
         """Points and levels for one hypothesis: the references nearest to its pose (their
         features resemble the query's most), else the retrieved ones."""
-        near = retrieve.references_near_prior(prepared.T_map_cam, h.T_cam_map.inverse(),
+        near = retrieve.references_near_prior(prepared.camera_centres, h.T_cam_map.inverse(),
                                               st.align_references, st.prior_max_distance_m,
                                               st.prior_max_angle_deg)
         refs = [int(i) for i in near] if len(near) else retrieved[: st.align_references]

@@ -28,7 +28,7 @@ import numpy as np
 from cloudvision.geometry import Camera, Pose
 
 from .init import Keypoints3D
-from .retrieve import read_index, write_index
+from .retrieve import CameraCentres, read_index, write_index
 
 VERSION = 1
 MANIFEST = "prepared.json"
@@ -51,6 +51,11 @@ class PreparedMap:
     kp_xyz: np.ndarray
     kp_desc: np.ndarray
     info: dict = field(default_factory=dict)
+    #: camera centres and axes of ``T_map_cam`` as arrays (pose-based reference search)
+    camera_centres: CameraCentres = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        self.camera_centres = CameraCentres.from_poses(self.T_map_cam)
 
     @property
     def num_images(self) -> int:

@@ -8,6 +8,8 @@ whose camera centres are near the prior and whose viewing directions agree with 
 from __future__ import annotations
 
 import logging
+from dataclasses import dataclass
+from typing import Sequence
 
 import numpy as np
 
@@ -77,18 +79,50 @@ def search(index, descriptor: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarra
     return ids[0][keep].astype(np.int64), sims[0][keep]
 
 
+@dataclass(frozen=True)
+class CameraCentres:
+    """Database camera centres (M, 3) float64 and optical axes (M, 3) float64 (the z axis of
+    each ``T_map_cam``), computed once per map: pose-based reference search is then one
+    vectorised pass, independent of Python-level work per database image."""
+
+    centres: np.ndarray
+    axes: np.ndarray
+
+    @classmethod
+    def from_poses(cls, T_map_cam: Sequence[Pose]) -> "CameraCentres":
+        if not len(T_map_cam):
+            return cls(np.zeros((0, 3)), np.zeros((0, 3)))
+        return cls(np.stack([T.t for T in T_map_cam]), np.stack([T.R[:, 2] for T in T_map_cam]))
+
+    def __len__(self) -> int:
+        return len(self.centres)
+
+
+def as_camera_centres(db: "CameraCentres | Sequence[Pose]") -> CameraCentres:
+    return db if isinstance(db, CameraCentres) else CameraCentres.from_poses(db)
+
+
 def references_near_prior(
-    T_map_cam_db: list[Pose], prior: Pose, k: int, max_distance_m: float, max_angle_deg: float
+    db: "CameraCentres | Sequence[Pose]", prior: Pose, k: int, max_distance_m: float,
+    max_angle_deg: float,
 ) -> np.ndarray:
     """Database images near a prior ``T_map_cam``: camera centre within ``max_distance_m``
     and optical axis within ``max_angle_deg``, ranked by distance + 2 cm per degree of
-    viewing angle -> ids (k',) int64 (may be empty)."""
-    if not T_map_cam_db:
+    viewing angle -> ids (k',) int64 (may be empty). ``db``: the map's ``CameraCentres``
+    (``PreparedMap.camera_centres``) or its ``T_map_cam`` list."""
+    return references_near(db, prior.t, prior.R[:, 2], k, max_distance_m, max_angle_deg)
+
+
+def references_near(
+    db: "CameraCentres | Sequence[Pose]", centre: np.ndarray, axis: np.ndarray, k: int,
+    max_distance_m: float, max_angle_deg: float,
+) -> np.ndarray:
+    """``references_near_prior`` for a camera centre (3,) and optical axis (3,)."""
+    db = as_camera_centres(db)
+    if not len(db):
         return np.zeros(0, dtype=np.int64)
-    centres = np.stack([T.t for T in T_map_cam_db])
-    axes = np.stack([T.R[:, 2] for T in T_map_cam_db])
-    dist = np.linalg.norm(centres - prior.t, axis=1)
-    ang = np.degrees(np.arccos(np.clip(axes @ prior.R[:, 2], -1.0, 1.0)))
+    dist = np.linalg.norm(db.centres - centre, axis=1)
+    ang = np.degrees(np.arccos(np.clip(db.axes @ axis, -1.0, 1.0)))
     ok = (dist <= max_distance_m) & (ang <= max_angle_deg)
     score = dist + 0.02 * ang
     ids = np.flatnonzero(ok)
