@@ -166,7 +166,7 @@ def _child(folder: str, qfile: str, options: str) -> int:
 
     qdesc = loc.global_net(images[0])
     search_ms = [_ms(lambda: retrieve.search(pm.index, qdesc, 4)) for _ in range(20)]
-    near_ms = [_ms(lambda: retrieve.references_near_prior(pm.T_map_cam, pm.T_map_cam[0], 4, 5.0, 60.0))
+    near_ms = [_ms(lambda: retrieve.references_near_prior(pm.camera_centres, pm.T_map_cam[0], 4, 5.0, 60.0))
                for _ in range(5)]
     from common import accuracy
 
