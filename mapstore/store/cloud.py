@@ -49,6 +49,8 @@ from .base import (
     StoreError,
     is_valid_id,
 )
+from .scratch import LocalScratch
+from .scratch import check_id as _check_id
 from .pg import NOW, Database
 from .s3 import BlobIntegrityError, BlobStore, folder_manifest
 
@@ -82,7 +84,7 @@ class CloudStoreConfig:
         self.db_pool_size = int(self.db_pool_size)
 
 
-class CloudMapStore(MapStore):
+class CloudMapStore(LocalScratch, MapStore):
     """``MapStore`` over S3 + PostgreSQL with a local cache folder (see the module docstring).
 
     Local cache layout (``config.cache_dir``)::
@@ -136,31 +138,9 @@ class CloudMapStore(MapStore):
         self.db.close()
 
     # ---------------------------------------------------------------- scratch space
-    def new_upload_path(self) -> Path:
-        return self.uploads_dir / f"{secrets.token_hex(12)}.part"
-
-    def new_staging_dir(self, map_id: str) -> Path:
-        _check_id(map_id)
-        path = self.staging_dir / f"{map_id}.{secrets.token_hex(6)}"
-        path.mkdir()
-        return path
-
-    def clear_staging(self, map_id: str) -> int:
-        _check_id(map_id)
-        removed = 0
-        for folder in list(self.staging_dir.glob(f"{map_id}.*")):
-            if folder.name.split(".", 1)[0] != map_id:
-                continue
-            trash = self.tmp_dir / f"staging-{secrets.token_hex(6)}.{os.getpid()}"
-            try:
-                os.replace(folder, trash)
-            except FileNotFoundError:
-                continue
-            shutil.rmtree(trash, ignore_errors=True)
-            removed += 1
-        if removed:
-            logger.info("removed %d leftover staging folder(s) of map %s", removed, map_id)
-        return removed
+    def _trash_path(self, name: str) -> Path:
+        # the pid lets a starting process remove only the leftovers of processes that are gone
+        return self.tmp_dir / f"staging-{secrets.token_hex(6)}.{os.getpid()}"
 
     # ---------------------------------------------------------------- maps
     def create_map(self, map_id: str, name: str, job: JobRecord) -> MapRecord:
@@ -549,11 +529,6 @@ def _pid_alive(pid: int | None) -> bool:
     except PermissionError:
         return True
     return True
-
-
-def _check_id(value: str) -> None:
-    if not is_valid_id(value):
-        raise ValueError(f"invalid id {value!r}: must match [A-Za-z0-9][A-Za-z0-9_-]{{0,63}}")
 
 
 def _map_from_row(row: dict) -> MapRecord:

@@ -41,6 +41,8 @@ from .base import (
     StoreError,
     is_valid_id,
 )
+from .scratch import LocalScratch
+from .scratch import check_id as _check_id
 
 logger = logging.getLogger(__name__)
 
@@ -89,7 +91,7 @@ def _fsync_dir(path: Path) -> None:
         os.close(fd)
 
 
-class LocalMapStore(MapStore):
+class LocalMapStore(LocalScratch, MapStore):
     """``MapStore`` in a local folder (created if missing) with SQLite metadata."""
 
     def __init__(self, root: str | os.PathLike):
@@ -141,31 +143,8 @@ class LocalMapStore(MapStore):
         return self.root / LEADER_LOCK_NAME
 
     # ---------------------------------------------------------------- scratch space
-    def new_upload_path(self) -> Path:
-        return self.uploads_dir / f"{secrets.token_hex(12)}.part"
-
-    def new_staging_dir(self, map_id: str) -> Path:
-        _check_id(map_id)
-        path = self.staging_dir / f"{map_id}.{secrets.token_hex(6)}"
-        path.mkdir()
-        return path
-
-    def clear_staging(self, map_id: str) -> int:
-        _check_id(map_id)
-        removed = 0
-        for folder in list(self.staging_dir.glob(f"{map_id}.*")):
-            if folder.name.split(".", 1)[0] != map_id:
-                continue
-            trash = self.trash_dir / f"{folder.name}.{secrets.token_hex(6)}"
-            try:
-                os.replace(folder, trash)
-            except FileNotFoundError:
-                continue
-            shutil.rmtree(trash, ignore_errors=True)
-            removed += 1
-        if removed:
-            logger.info("removed %d leftover staging folder(s) of map %s", removed, map_id)
-        return removed
+    def _trash_path(self, name: str) -> Path:
+        return self.trash_dir / f"{name}.{secrets.token_hex(6)}"
 
     # ---------------------------------------------------------------- maps
     def create_map(self, map_id: str, name: str, job: JobRecord) -> MapRecord:
@@ -326,11 +305,6 @@ class LocalMapStore(MapStore):
         from .check import check_local_store
 
         return check_local_store(self, fix=fix)
-
-
-def _check_id(value: str) -> None:
-    if not is_valid_id(value):
-        raise ValueError(f"invalid id {value!r}: must match [A-Za-z0-9][A-Za-z0-9_-]{{0,63}}")
 
 
 def _map_from_row(row: sqlite3.Row) -> MapRecord:
