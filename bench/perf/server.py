@@ -18,6 +18,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from cloudvision.demo import log_tail, stop_process, wait_ready
+
 log = logging.getLogger(__name__)
 
 
@@ -95,25 +97,10 @@ class BenchServer:
         raise RuntimeError(f"replica not ready after {self.timeout_s:g} s")
 
     def _wait_ready(self) -> None:
-        import httpx
-
-        deadline = time.monotonic() + self.timeout_s
-        while time.monotonic() < deadline:
-            if self.proc.poll() is not None:
-                raise RuntimeError(f"server exited with code {self.proc.returncode}:\n{self.log_tail()}")
-            try:
-                if httpx.get(f"{self.url}/readyz", timeout=2.0).status_code == 200:
-                    return
-            except httpx.HTTPError:
-                pass
-            time.sleep(0.2)
-        raise RuntimeError(f"server not ready after {self.timeout_s:g} s:\n{self.log_tail()}")
+        wait_ready(self.proc, self.url, self.timeout_s, self.log_tail)
 
     def log_tail(self, lines: int = 30) -> str:
-        try:
-            return "\n".join(self.log_path.read_text(errors="replace").splitlines()[-lines:])
-        except OSError:
-            return "(no server log)"
+        return log_tail(self.log_path, lines)
 
     def client(self, role: str = "robot", timeout: float = 120.0):
         from cloudvision.client import Client
@@ -131,13 +118,7 @@ class BenchServer:
 
     def close(self) -> None:
         for proc in [self.proc] + [p for p, _ in self.replicas]:
-            if proc is not None and proc.poll() is None:
-                proc.terminate()
-                try:
-                    proc.wait(15)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
-                    proc.wait(5)
+            stop_process(proc)
         if self.sock is not None:
             self.sock.close()
         shutil.rmtree(self.store, ignore_errors=True)
