@@ -61,6 +61,13 @@ class EngineConfig:
     pnp_spread_step_m: float = 0.4        # ... at least this far from each other (aliasing corridors)
     pnp_spread_max: int = 8               # ... at most this many (0: retrieved references only) ...
     spread_below_support: float = 0.9     # ... while the best support is below this (1.01: always)
+    pnp_pool_size: int = 8                # wide baseline: matches of this many images of one place pooled (1: off) ...
+    pnp_pool_seeds: int = 3               # ... for this many distinct retrieved places ...
+    pnp_pool_m: float = 1.5               # ... (seeds this far apart; the images within this of a seed ...
+    pnp_pool_angle_deg: float = 45.0      # ... and this angle of its axis ...
+    pnp_pool_step_m: float = 0.2          # ... at least this far from each other), while support < early_accept
+    deep_references: int = 60             # retrieval ranks down to this are pooled too when nothing is supported ...
+    deep_places: int = 12                 # ... at most this many places of them (deep_references <= num_references: off)
     pnp_agree_m: float = 0.1              # PnP poses this close are one hypothesis ...
     pnp_agree_deg: float = 2.0            # ... (the one with most inliers represents them)
     # --- hypotheses and verdict
@@ -75,6 +82,10 @@ class EngineConfig:
     inlier_threshold: float = 0.5         # squared feature residual norm counted as support
     min_support: float = 0.3              # fraction of points with low residual to accept
     min_confidence: float = 0.2           # below: not_localized
+    sparse_fraction: float = 0.3          # results with fewer keypoint inliers than this x the most are out ...
+    sparse_min_inliers: int = 8           # ... when the most is at least this
+    sparse_accept: int = 20               # keypoint inliers that accept a pose below min_support ...
+    sparse_min_support: float = 0.1       # ... if its support is at least this (wide baselines)
     seed: int = 0                         # for point subsampling
 
     def __post_init__(self) -> None:
@@ -91,14 +102,19 @@ class EngineConfig:
             "num_threads", "num_references", "align_references", "max_points_per_image", "max_points",
             "lm_max_iterations", "min_points", "num_keypoints", "max_hypotheses", "levels_from_pnp",
             "ivf_nlist", "pq_m", "min_hypotheses", "pnp_spread_seeds", "reference_tries",
+            "pnp_pool_size", "pnp_pool_seeds", "deep_places",
         )
         for key in positive:
             if int(getattr(self, key)) < 1:
                 raise ValueError(f"EngineConfig.{key} must be >= 1, got {getattr(self, key)!r}")
         for key in ("loss_scale", "lm_lambda", "step_tol_m", "step_tol_deg", "pnp_threshold_px",
-                    "pnp_spread_m", "pnp_spread_step_m", "pnp_agree_m", "pnp_agree_deg"):
+                    "pnp_spread_m", "pnp_spread_step_m", "pnp_agree_m", "pnp_agree_deg",
+                    "pnp_pool_m", "pnp_pool_angle_deg", "pnp_pool_step_m"):
             if not float(getattr(self, key)) > 0:
                 raise ValueError(f"EngineConfig.{key} must be > 0, got {getattr(self, key)!r}")
+        for key in ("deep_references", "sparse_min_inliers", "sparse_accept"):
+            if int(getattr(self, key)) < 0:
+                raise ValueError(f"EngineConfig.{key} must be >= 0, got {getattr(self, key)!r}")
         if self.levels is not None:
             object.__setattr__(self, "levels", tuple(int(x) for x in self.levels))
 

@@ -35,6 +35,13 @@ class Stages:
     pnp_spread_max: int
     pnp_agree_m: float
     pnp_agree_deg: float
+    pnp_pool_size: int
+    pnp_pool_seeds: int
+    pnp_pool_m: float
+    pnp_pool_angle_deg: float
+    pnp_pool_step_m: float
+    deep_references: int
+    deep_places: int
     verifier: Verifier
     seed: int
 
@@ -53,7 +60,9 @@ def build_stages(config: EngineConfig) -> Stages:
         max_side=c.keypoint_max_side,
     ) if c.use_sparse_init else None
     verifier = Verifier(inlier_threshold=c.inlier_threshold, min_support=c.min_support,
-                        min_confidence=c.min_confidence)
+                        min_confidence=c.min_confidence, sparse_fraction=c.sparse_fraction,
+                        sparse_min_inliers=c.sparse_min_inliers, sparse_accept=c.sparse_accept,
+                        sparse_min_support=c.sparse_min_support)
     return Stages(
         num_references=c.num_references, align_references=c.align_references,
         prior_max_distance_m=c.prior_max_distance_m,
@@ -65,6 +74,9 @@ def build_stages(config: EngineConfig) -> Stages:
         reference_pan_step_deg=c.reference_pan_step_deg, reference_tries=c.reference_tries, spread_below_support=c.spread_below_support, pnp_spread_seeds=c.pnp_spread_seeds,
         pnp_spread_m=c.pnp_spread_m, pnp_spread_step_m=c.pnp_spread_step_m,
         pnp_spread_max=c.pnp_spread_max, pnp_agree_m=c.pnp_agree_m, pnp_agree_deg=c.pnp_agree_deg,
+        pnp_pool_size=c.pnp_pool_size, pnp_pool_seeds=c.pnp_pool_seeds, pnp_pool_m=c.pnp_pool_m,
+        pnp_pool_angle_deg=c.pnp_pool_angle_deg, pnp_pool_step_m=c.pnp_pool_step_m,
+        deep_references=c.deep_references, deep_places=c.deep_places,
         verifier=verifier, seed=c.seed,
     )
 

@@ -40,12 +40,7 @@ def spread_references(T_map_cam_db: "retrieve.CameraCentres | list[Pose]", retri
     if not len(db) or limit <= 0 or not retrieved:
         return []
     centres = db.centres
-    seed_ids: list[int] = []
-    for i in retrieved:
-        if len(seed_ids) >= seeds:
-            break
-        if all(np.linalg.norm(centres[i] - centres[j]) > radius_m for j in seed_ids):
-            seed_ids.append(int(i))
+    seed_ids = distinct_places(db, retrieved, radius_m, seeds)
     per_seed = -(-limit // len(seed_ids))
     chosen = [centres[i] for i in retrieved]
     taken = set(int(i) for i in retrieved)
@@ -83,3 +78,34 @@ def cluster_poses(cands: list[PnPCandidate], agree_m: float, agree_deg: float) -
         else:
             reps.append(c)
     return sorted(reps, key=lambda r: (-r.num_inliers, -r.votes))
+
+
+def distinct_places(T_map_cam_db: "retrieve.CameraCentres | list[Pose]", ids: list[int],
+                    min_apart_m: float, limit: int) -> list[int]:
+    """Of ``ids`` (rank order), those more than ``min_apart_m`` from every earlier one kept,
+    at most ``limit``: one seed per retrieved place."""
+    db = retrieve.as_camera_centres(T_map_cam_db)
+    seeds: list[int] = []
+    for i in ids:
+        if len(seeds) >= limit:
+            break
+        if all(np.linalg.norm(db.centres[i] - db.centres[j]) > min_apart_m for j in seeds):
+            seeds.append(int(i))
+    return seeds
+
+
+def place_group(T_map_cam_db: "retrieve.CameraCentres | list[Pose]", centre: np.ndarray,
+                axis: np.ndarray, radius_m: float, max_angle_deg: float, step_m: float,
+                size: int) -> list[int]:
+    """Up to ``size`` map images around a camera centre (3,) / optical axis (3,): within
+    ``radius_m`` and ``max_angle_deg``, nearest first, each at least ``step_m`` from the
+    others. Their keypoint matches are pooled into one PnP: a view 25 deg and 0.5 m off every
+    database image has a handful of inliers against each, enough against all together."""
+    db = retrieve.as_camera_centres(T_map_cam_db)
+    out: list[int] = []
+    for j in retrieve.references_near(db, centre, axis, len(db), radius_m, max_angle_deg):
+        if all(np.linalg.norm(db.centres[j] - db.centres[o]) >= step_m for o in out):
+            out.append(int(j))
+            if len(out) >= size:
+                break
+    return out

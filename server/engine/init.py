@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cloudvision.geometry import Camera, Pose, so3_exp
+from cloudvision.geometry import Camera, Pose, so3_exp, so3_log
 
 from .networks import resize_for
 
@@ -143,6 +143,11 @@ class SparseInitializer:
         m = self.match(desc, np.asarray(ref.descriptors))
         return self._pnp(np.asarray(ref.xyz)[m[:, 1]], uv[m[:, 0]], camera)
 
+    def pnp(self, obj: np.ndarray, img: np.ndarray, camera: Camera) -> PnPResult | None:
+        """PnP-RANSAC of map points ``obj`` (M, 3) seen at pixels ``img`` (M, 2) of the
+        (possibly distorted) ``camera``; None when too few matches or inliers (logged)."""
+        return self._pnp(obj, img, camera)
+
     def _pnp(self, obj: np.ndarray, img: np.ndarray, camera: Camera) -> PnPResult | None:
         cv2 = _cv2()
         n = len(obj)
@@ -171,3 +176,93 @@ class SparseInitializer:
         if not (np.all(np.isfinite(rvec)) and np.all(np.isfinite(tvec))):
             return None
         return PnPResult(Pose(so3_exp(rvec), tvec), n_in, n)
+
+
+class QueryMatches:
+    """One query's keypoints and its matches to database images, each computed once per
+    query: the per-reference and the pooled PnP reuse them."""
+
+    def __init__(self, init: SparseInitializer, image: np.ndarray, keypoints_of):
+        self.init = init
+        self._image = image                    # keypoints detected on first use
+        self._kq: tuple[np.ndarray, np.ndarray] | None = None
+        self._keypoints_of = keypoints_of      # database image id -> Keypoints3D
+        self._cache: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+
+    @property
+    def keypoints(self) -> tuple[np.ndarray, np.ndarray]:
+        """The query's (pixels (K, 2), descriptors (K, B))."""
+        if self._kq is None:
+            self._kq = self.init.detect(self._image)
+        return self._kq
+
+    def matches(self, i: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(map points (M, 3), query pixels (M, 2), query keypoint indices (M,)) of the
+        ratio-test matches to database image ``i``."""
+        if i not in self._cache:
+            uv, desc = self.keypoints
+            ref = self._keypoints_of(i)
+            m = self.init.match(desc, np.asarray(ref.descriptors))
+            self._cache[i] = (np.asarray(ref.xyz, np.float64)[m[:, 1]], uv[m[:, 0]], m[:, 0])
+        return self._cache[i]
+
+    def correspondences(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        """(map points (M, 3), query pixels (M, 2)) of the ratio-test matches to image ``i``."""
+        return self.matches(i)[:2]
+
+    def _consistent(self, camera: Camera, T_cam_map: Pose, threshold_px: float, ids=None):
+        """(map points, query pixels, query keypoint ids) of the matches reprojecting within
+        ``threshold_px`` at ``T_cam_map``, each query keypoint once."""
+        objs, pix, seen = [], [], set()
+        for i in (list(self._cache) if ids is None else ids):
+            xyz, uv, kq = self.matches(int(i))
+            if not len(xyz):
+                continue
+            proj, ok = camera.project(T_cam_map.transform(xyz))
+            ok &= np.linalg.norm(proj - uv, axis=1) < threshold_px
+            for j in np.flatnonzero(ok):
+                if int(kq[j]) not in seen:
+                    seen.add(int(kq[j]))
+                    objs.append(xyz[j])
+                    pix.append(uv[j])
+        return np.array(objs).reshape(-1, 3), np.array(pix).reshape(-1, 2), seen
+
+    def refine(self, camera: Camera, T_cam_map: Pose, threshold_px: float,
+               rounds: int = 2) -> tuple[Pose, int]:
+        """Reprojection-error refinement (OpenCV LM) of ``T_cam_map`` on the keypoint
+        matches consistent with it -> (pose, their number); the pose unchanged when fewer
+        than 6 are."""
+        cv2 = _cv2()
+        T, n = T_cam_map, 0
+        for _ in range(rounds):
+            obj, img, _ = self._consistent(camera, T, threshold_px)
+            n = len(obj)
+            if n < 6:
+                break
+            K = camera.K
+            rays = camera.unproject(img)
+            img_u = rays[:, :2] * [K[0, 0], K[1, 1]] + K[:2, 2]
+            rvec, tvec = so3_log(T.R).reshape(3, 1), T.t.reshape(3, 1).astype(np.float64)
+            rvec, tvec = cv2.solvePnPRefineLM(obj, img_u, K, None, rvec.copy(), tvec.copy())
+            rvec, tvec = np.asarray(rvec, np.float64).ravel(), np.asarray(tvec, np.float64).ravel()
+            if not (np.all(np.isfinite(rvec)) and np.all(np.isfinite(tvec))):
+                break
+            T = Pose(so3_exp(rvec), tvec)
+        return T, n
+
+    def inliers(self, camera: Camera, T_cam_map: Pose, threshold_px: float, ids=None) -> int:
+        """Query keypoints matched in any of the images ``ids`` (None: every image matched so
+        far, the same evidence for every pose compared) whose map point projects within
+        ``threshold_px`` of it at ``T_cam_map`` (each keypoint counted once): the sparse
+        evidence for a pose, independent of the dense features."""
+        return len(self._consistent(camera, T_cam_map, threshold_px, ids)[2])
+
+    def pnp(self, ids, camera: Camera) -> PnPResult | None:
+        """PnP-RANSAC on the matches to the images ``ids`` pooled (one image: ``estimate``).
+        Pool only images of one place: pooled matches of look-alike places can agree on a
+        wrong pose."""
+        pairs = [self.correspondences(int(i)) for i in ids]
+        if not pairs:
+            return None
+        return self.init.pnp(np.concatenate([p[0] for p in pairs]),
+                             np.concatenate([p[1] for p in pairs]), camera)

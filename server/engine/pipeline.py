@@ -20,8 +20,9 @@ from cloudvision.geometry import Camera, Pose
 from . import lm, retrieve, select
 from .config import EngineConfig
 from .factory import Stages, build_stages, keypoint_initializer
-from .hypotheses import PnPCandidate, cluster_poses, spread_references
+from .hypotheses import PnPCandidate, cluster_poses, distinct_places, place_group, spread_references
 from .ingest import prepare_map
+from .init import QueryMatches
 from .networks import DenseFeatureNet, GlobalDescriptorNet, check_image, resolve_model
 from .prepared import PreparedMap
 from .results import LOCALIZED, NOT_LOCALIZED, LocalizationResult, Prior
@@ -108,12 +109,14 @@ class Localizer:
         timer.cpu = dict.fromkeys(timer, 0.0)
         c_start = time.process_time()
         with timer("retrieve"):
-            refs = self._references(prepared, image_rgb, prior, st)
+            refs, deeper = self._references(prepared, image_rgb, prior, st)
         names = [prepared.names[i] for i in refs]
         with timer("extract"):
             dense = self.dense(image_rgb, camera)
         hyps, results, supports, n_points, used = [], [], [], [], []
-        for tier in self._hypotheses(prepared, image_rgb, camera, refs, prior, st, timer, supports):
+        qm = QueryMatches(st.initializer, image_rgb, prepared.keypoints) if st.initializer else None
+        for tier in self._hypotheses(prepared, qm, camera, refs, deeper, prior, st, timer,
+                                     supports):
             with timer("select"):
                 inputs = [self._select(prepared, dense, camera, h, refs, st) for h in tier]
             rough = tier[0].all_levels
@@ -143,11 +146,13 @@ class Localizer:
         if st.polish:
             self._polish(prepared, dense, camera, refs, st, timer, results, supports, used)
         with timer("verify"):
-            verdict = st.verifier(hyps, results, supports)
+            sparse = [self._sparse_support(prepared, qm, camera, r, st) for r in results]
+        with timer("verify"):
+            verdict = st.verifier(hyps, results, supports, sparse if qm is not None else None)
         timer["total"] = 1e3 * (time.perf_counter() - t_start)
         timer.cpu["total"] = 1e3 * (time.process_time() - c_start)
         details = {"cpu_ms": dict(timer.cpu), "hypotheses": [h.source for h in hyps], "supports": supports,
-                   "support": verdict.support, "best": verdict.best,
+                   "support": verdict.support, "best": verdict.best, "sparse": sparse,
                    "lm": [(r.status, r.iterations, r.cost) for r in results]}
         if not verdict.localized:
             return LocalizationResult(NOT_LOCALIZED, None, None, verdict.confidence, names,
@@ -178,7 +183,11 @@ class Localizer:
                              + ", ".join(f"{k} {a!r} vs {b!r}" for k, (a, b) in bad.items())
                              + "; prepare the map again")
 
-    def _references(self, prepared: PreparedMap, image, prior: Prior | None, st: Stages) -> list[int]:
+    def _references(self, prepared: PreparedMap, image, prior: Prior | None, st: Stages
+                    ) -> tuple[list[int], list[int]]:
+        """(references, deeper ones): near the prior, else the top ``num_references`` of the
+        retrieval and its next ranks up to ``deep_references`` (a fallback when none of the
+        top ones gives a supported pose)."""
         if prior is not None:
             # a loose prior widens the search: 3 sigma, at least the configured radius
             ids = retrieve.references_near_prior(
@@ -186,13 +195,15 @@ class Localizer:
                 max(st.prior_max_distance_m, 3.0 * prior.sigma_t_m),
                 min(max(st.prior_max_angle_deg, 3.0 * prior.sigma_r_deg), 180.0))
             if len(ids):
-                return [int(i) for i in ids]
+                return [int(i) for i in ids], []
             log.info("no database image near the prior: falling back to retrieval")
-        ids, _ = retrieve.search(prepared.index, self.global_net(image), st.num_references)
-        return [int(i) for i in ids]
+        ids, _ = retrieve.search(prepared.index, self.global_net(image),
+                                 max(st.num_references, st.deep_references))
+        ids = [int(i) for i in ids]
+        return ids[: st.num_references], ids[st.num_references:]
 
-    def _hypotheses(self, prepared: PreparedMap, image, camera: Camera, refs: list[int],
-                    prior: Prior | None, st: Stages, timer: "_Timer", supports: list[float]):
+    def _hypotheses(self, prepared: PreparedMap, qm: QueryMatches | None, camera: Camera, refs: list[int],
+                    deeper: list[int], prior: Prior | None, st: Stages, timer: "_Timer", supports: list[float]):
         """Initial poses in tiers, lazily: each tier is made only while the best support so
         far (``supports``, the caller's list) asks for it. The prior; PnP against the
         retrieved references (keypoints detected once, agreeing poses merged); PnP against
@@ -206,28 +217,42 @@ class Localizer:
         if prior is not None:
             n += 1
             yield [Hypothesis("prior", prior.T_map_cam.inverse(), all_levels=True)]
-        init = st.initializer
-        if init is not None and refs and best() < st.early_accept_support:
-            with timer("init"):
-                kps = init.detect(image)
+        if qm is not None and refs and best() < st.early_accept_support:
             tier: list[Hypothesis] = []
             confirmed = False  # a second reference's PnP agreed with an aligned hypothesis
             for i in refs:
                 if best() >= st.early_accept_support and (confirmed or len(tier) >= st.min_hypotheses):
                     break
                 with timer("init"):
-                    new, agreeing = self._pnp(prepared, init, kps, camera, [i], tier, st)
+                    new, agreeing = self._pnp(prepared, qm, camera, [[i]], tier, st)
                     confirmed = confirmed or agreeing > 0
                 if new:
                     tier += new
                     n += 1
                     yield new
+            if best() < st.early_accept_support and st.pnp_pool_size > 1:
+                with timer("init"):  # wide baseline: matches of one place's images pooled
+                    more, _ = self._pnp(prepared, qm, camera, self._groups(prepared, refs, st),
+                                        tier, st)
+                tier += more
+                n += len(more)
+                if more:
+                    yield more
             if best() < st.spread_below_support:
                 with timer("init"):
                     spread = spread_references(prepared.camera_centres, refs, st.pnp_spread_seeds,
                                                st.pnp_spread_m, st.prior_max_angle_deg,
                                                st.pnp_spread_step_m, st.pnp_spread_max)
-                    more, _ = self._pnp(prepared, init, kps, camera, spread, tier, st)
+                    more, _ = self._pnp(prepared, qm, camera, [[i] for i in spread], tier, st)
+                tier += more
+                n += len(more)
+                if more:
+                    yield more
+            if best() < st.early_accept_support and len(deeper) and st.pnp_pool_size > 1:
+                with timer("init"):  # retrieval missed: places further down its ranking
+                    more, _ = self._pnp(prepared, qm, camera,
+                                        self._groups(prepared, deeper, st, st.deep_places),
+                                        tier, st)
                 n += len(more)
                 if more:
                     yield more
@@ -236,16 +261,37 @@ class Localizer:
                               all_levels=True) for i in refs[: 1 if n else st.max_hypotheses]
                    for yaw in _pan_angles(st.reference_pan_deg, st.reference_pan_step_deg)]
 
-    def _pnp(self, prepared: PreparedMap, init, kps, camera: Camera, ids: list[int],
-             known: list[Hypothesis], st: Stages) -> tuple[list[Hypothesis], int]:
-        """PnP against each of ``ids``, agreeing poses merged; those agreeing with a
-        ``known`` hypothesis are counted, not returned -> (new hypotheses, most inliers
-        first; number of poses that agreed with a known one)."""
-        cands = []
-        for i in ids:
-            pnp = init.estimate(kps, camera, prepared.keypoints(i))
+    def _sparse_support(self, prepared: PreparedMap, qm: QueryMatches | None, camera: Camera,
+                        res: lm.AlignResult, st: Stages) -> int:
+        """Query keypoints consistent with an aligned pose: matched in any map image the
+        query was matched with and reprojecting within the PnP threshold (0 without
+        keypoints)."""
+        if qm is None or not res.success:
+            return 0
+        return qm.inliers(camera, res.T_cam_map, st.initializer.threshold_px)
+
+    def _groups(self, prepared: PreparedMap, ids: list[int], st: Stages,
+                limit: int | None = None) -> list[list[int]]:
+        """One group of map images per distinct place among ``ids`` (rank order): the
+        images around its best-ranked member, for a pooled PnP."""
+        db = prepared.camera_centres
+        seeds = distinct_places(db, ids, st.pnp_pool_m, limit or st.pnp_pool_seeds)
+        return [place_group(db, db.centres[s], db.axes[s], st.pnp_pool_m, st.pnp_pool_angle_deg,
+                            st.pnp_pool_step_m, st.pnp_pool_size) for s in seeds]
+
+    def _pnp(self, prepared: PreparedMap, qm: QueryMatches, camera: Camera,
+             groups: list[list[int]], known: list[Hypothesis], st: Stages
+             ) -> tuple[list[Hypothesis], int]:
+        """PnP against each group of database images (a group of one: that image's matches;
+        more: their matches pooled), agreeing poses merged; those agreeing with a ``known``
+        hypothesis are counted, not returned -> (new hypotheses, most inliers first; number
+        of poses that agreed with a known one)."""
+        cands, size = [], {}
+        for g in groups:
+            pnp = qm.pnp(g, camera) if g else None
             if pnp is not None:
-                cands.append(PnPCandidate(i, pnp.T_cam_map, pnp.num_inliers))
+                cands.append(PnPCandidate(g[0], pnp.T_cam_map, pnp.num_inliers))
+                size[g[0]] = len(g)
         out, agreeing = [], 0
         for c in cluster_poses(cands, st.pnp_agree_m, st.pnp_agree_deg):
             T = c.T_cam_map.inverse()
@@ -253,7 +299,8 @@ class Localizer:
                     h.T_cam_map.inverse().distance(T)) for h in known):
                 agreeing += c.votes
                 continue
-            out.append(Hypothesis(f"pnp:{prepared.names[c.reference]}:{c.num_inliers}:{c.votes}",
+            kind = "pnp" if size[c.reference] == 1 else f"pool{size[c.reference]}"
+            out.append(Hypothesis(f"{kind}:{prepared.names[c.reference]}:{c.num_inliers}:{c.votes}",
                                   c.T_cam_map))
         return out, agreeing
 

@@ -74,11 +74,15 @@ class Verifier:
     """Chooses among aligned hypotheses and decides whether to trust the result."""
 
     def __init__(self, inlier_threshold: float = 0.5, min_support: float = 0.25,
-                 min_confidence: float = 0.2, agree_m: float = 0.05, agree_deg: float = 2.0):
+                 min_confidence: float = 0.2, agree_m: float = 0.05, agree_deg: float = 2.0,
+                 sparse_fraction: float = 0.3, sparse_min_inliers: int = 8,
+                 sparse_accept: int = 20, sparse_min_support: float = 0.1):
         self.inlier_threshold = float(inlier_threshold)
         self.min_support = float(min_support)
         self.min_confidence = float(min_confidence)
         self.agree_m, self.agree_deg = float(agree_m), float(agree_deg)
+        self.sparse_fraction, self.sparse_min_inliers = float(sparse_fraction), int(sparse_min_inliers)
+        self.sparse_accept, self.sparse_min_support = int(sparse_accept), float(sparse_min_support)
 
     def support(self, points: np.ndarray, finest: lm.Level, opts: lm.LMOptions,
                 result: lm.AlignResult) -> float:
@@ -96,13 +100,19 @@ class Verifier:
         return support_fraction(points, level, T_cam_map, opts, self.inlier_threshold)
 
     def __call__(self, hypotheses: list[Hypothesis], results: list[lm.AlignResult],
-                 supports: list[float]) -> Verdict:
+                 supports: list[float], sparse: list[int] | None = None) -> Verdict:
+        """``sparse``: per result, the query keypoints whose matched map points reproject
+        onto them at its pose (``QueryMatches.inliers``; None: no keypoints)."""
         ok = [i for i, r in enumerate(results) if r.success]
         if not ok:
             why = "; ".join(f"{h.source}: {r.status} ({r.message})" for h, r in zip(hypotheses, results))
             return Verdict(False, None, None, None, 0.0, 0.0, f"alignment failed: {why or 'no hypotheses'}")
+        sparse = list(sparse) if sparse is not None else [0] * len(results)
+        most = max(sparse[i] for i in ok)
+        if most >= self.sparse_min_inliers:  # a pose the keypoints contradict is out
+            ok = [i for i in ok if sparse[i] >= self.sparse_fraction * most]
         best = max(ok, key=lambda i: (supports[i], -results[i].cost))
-        res, sup = results[best], supports[best]
+        res, sup, sp = results[best], supports[best], sparse[best]
         T_map_cam = res.T_cam_map.inverse()
         agree = sum(
             1 for i in ok if i != best
@@ -113,14 +123,20 @@ class Verifier:
         conf = float(np.clip((sup - 0.5 * ms) / (1.5 * ms), 0.0, 1.0))
         if len(ok) > 1:
             conf = float(np.clip(conf * (0.8 + 0.2 * agree / (len(ok) - 1)) + 0.1 * (agree > 0), 0, 1))
+        # wide baselines: dense features that differ between the views, keypoints agree
+        sparse_ok = sp >= self.sparse_accept and sup >= self.sparse_min_support
+        if sparse_ok:
+            conf = max(conf, float(np.clip((sp - 0.5 * self.sparse_accept) / (1.5 * self.sparse_accept), 0, 1)))
         cov = covariance_map_cam(res.H, res.sigma2, res.T_cam_map)
         src = hypotheses[best].source
-        if sup < self.min_support:
+        if sup < self.min_support and not sparse_ok:
             return Verdict(False, best, None, None, conf, sup,
-                           f"support {sup:.2f} below {self.min_support:.2f} (best: {src})")
+                           f"support {sup:.2f} below {self.min_support:.2f}, {sp} keypoint inliers "
+                           f"(best: {src})")
         if conf < self.min_confidence:
             return Verdict(False, best, None, None, conf, sup, f"confidence {conf:.2f} too low")
         if cov is None:
             return Verdict(False, best, None, None, conf, sup, "degenerate geometry (singular Hessian)")
         return Verdict(True, best, T_map_cam, cov, conf, sup,
-                       f"from {src}: {res.status}, support {sup:.2f}, {agree} agreeing")
+                       f"from {src}: {res.status}, support {sup:.2f}, {sp} keypoint inliers, "
+                       f"{agree} agreeing")
