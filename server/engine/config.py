@@ -26,6 +26,9 @@ class EngineConfig:
     # --- retrieval
     num_references: int = 15              # top-k database images per query (PnP candidates, lazily)
     align_references: int = 2             # database images nearest a hypothesis whose points align
+    bow_size: int = 1024                  # keypoint vocabulary trained at ingest (0: none) ...
+    bow_shortlist: int = 100              # ... re-ranks this many of the global descriptor's best (0: off) ...
+    bow_references: bool = False          # ... for the references too (False: only the deeper fallback ranks)
     index_type: str = "flat"              # "flat" (exact inner product) or "ivfpq" (large maps)
     ivf_nlist: int = 64                   # IVF cells (ivfpq only)
     pq_m: int = 16                        # PQ sub-quantisers (ivfpq only)
@@ -112,9 +115,11 @@ class EngineConfig:
                     "pnp_pool_m", "pnp_pool_angle_deg", "pnp_pool_step_m"):
             if not float(getattr(self, key)) > 0:
                 raise ValueError(f"EngineConfig.{key} must be > 0, got {getattr(self, key)!r}")
-        for key in ("deep_references", "sparse_min_inliers", "sparse_accept"):
+        for key in ("deep_references", "sparse_min_inliers", "sparse_accept", "bow_size", "bow_shortlist"):
             if int(getattr(self, key)) < 0:
                 raise ValueError(f"EngineConfig.{key} must be >= 0, got {getattr(self, key)!r}")
+        if 0 < int(self.bow_size) < 16:
+            raise ValueError(f"EngineConfig.bow_size must be 0 (none) or >= 16, got {self.bow_size!r}")
         if self.levels is not None:
             object.__setattr__(self, "levels", tuple(int(x) for x in self.levels))
 

@@ -41,6 +41,8 @@ class Stages:
     pnp_pool_angle_deg: float
     pnp_pool_step_m: float
     deep_references: int
+    bow_shortlist: int
+    bow_references: bool
     deep_places: int
     verifier: Verifier
     seed: int
@@ -76,7 +78,8 @@ def build_stages(config: EngineConfig) -> Stages:
         pnp_spread_max=c.pnp_spread_max, pnp_agree_m=c.pnp_agree_m, pnp_agree_deg=c.pnp_agree_deg,
         pnp_pool_size=c.pnp_pool_size, pnp_pool_seeds=c.pnp_pool_seeds, pnp_pool_m=c.pnp_pool_m,
         pnp_pool_angle_deg=c.pnp_pool_angle_deg, pnp_pool_step_m=c.pnp_pool_step_m,
-        deep_references=c.deep_references, deep_places=c.deep_places,
+        deep_references=c.deep_references, deep_places=c.deep_places, bow_shortlist=c.bow_shortlist,
+        bow_references=c.bow_references,
         verifier=verifier, seed=c.seed,
     )
 

@@ -17,7 +17,7 @@ import numpy as np
 
 from cloudvision.geometry import Camera, Pose
 
-from . import lm, retrieve, select
+from . import bow, lm, retrieve, select
 from .config import EngineConfig
 from .factory import Stages, build_stages, keypoint_initializer
 from .hypotheses import PnPCandidate, cluster_poses, distinct_places, place_group, spread_references
@@ -31,7 +31,7 @@ from .verify import Hypothesis
 log = logging.getLogger(__name__)
 
 FIXED_KEYS = ("dense_features", "global_descriptor", "num_threads", "dense_max_side",
-              "retrieval_max_side", "keypoints", "num_keypoints", "keypoint_max_side",
+              "retrieval_max_side", "keypoints", "num_keypoints", "keypoint_max_side", "bow_size",
               "max_points_per_image",
               "index_type", "ivf_nlist", "pq_m")
 
@@ -92,7 +92,7 @@ class Localizer:
                 "retrieval_max_side": c.retrieval_max_side}
         return prepare_map(map_data, self.dense, self.global_net, keypoint_initializer(c),
                            c.index_type, c.ivf_nlist, c.pq_m, c.max_points_per_image, c.seed,
-                           progress, info)
+                           progress, info, c.bow_size)
 
     # ------------------------------------------------------------------ query
     def localize(self, prepared: PreparedMap, image_rgb: np.ndarray, camera: Camera,
@@ -108,13 +108,16 @@ class Localizer:
         timer = _Timer.fromkeys(("retrieve", "extract", "init", "select", "align", "verify"), 0.0)
         timer.cpu = dict.fromkeys(timer, 0.0)
         c_start = time.process_time()
+        qm = QueryMatches(st.initializer, image_rgb, prepared.keypoints) if st.initializer else None
+        if qm is not None and prior is None and prepared.vocabulary is not None and st.bow_shortlist > 1:
+            with timer("init"):  # detected once: the bag of words, then the PnP
+                qm.keypoints
         with timer("retrieve"):
-            refs, deeper = self._references(prepared, image_rgb, prior, st)
+            refs, deeper = self._references(prepared, image_rgb, prior, st, qm)
         names = [prepared.names[i] for i in refs]
         with timer("extract"):
             dense = self.dense(image_rgb, camera)
         hyps, results, supports, n_points, used = [], [], [], [], []
-        qm = QueryMatches(st.initializer, image_rgb, prepared.keypoints) if st.initializer else None
         for tier in self._hypotheses(prepared, qm, camera, refs, deeper, prior, st, timer,
                                      supports):
             with timer("select"):
@@ -183,11 +186,12 @@ class Localizer:
                              + ", ".join(f"{k} {a!r} vs {b!r}" for k, (a, b) in bad.items())
                              + "; prepare the map again")
 
-    def _references(self, prepared: PreparedMap, image, prior: Prior | None, st: Stages
-                    ) -> tuple[list[int], list[int]]:
+    def _references(self, prepared: PreparedMap, image, prior: Prior | None, st: Stages,
+                    qm: QueryMatches | None) -> tuple[list[int], list[int]]:
         """(references, deeper ones): near the prior, else the top ``num_references`` of the
         retrieval and its next ranks up to ``deep_references`` (a fallback when none of the
-        top ones gives a supported pose)."""
+        top ones gives a supported pose). With a bag of words in the map, the global
+        descriptor's best ``bow_shortlist`` are re-ranked by the keypoints' words too."""
         if prior is not None:
             # a loose prior widens the search: 3 sigma, at least the configured radius
             ids = retrieve.references_near_prior(
@@ -198,9 +202,20 @@ class Localizer:
                 return [int(i) for i in ids], []
             log.info("no database image near the prior: falling back to retrieval")
         ids, _ = retrieve.search(prepared.index, self.global_net(image),
-                                 max(st.num_references, st.deep_references))
-        ids = [int(i) for i in ids]
-        return ids[: st.num_references], ids[st.num_references:]
+                                 max(st.num_references, st.deep_references, st.bow_shortlist))
+        refs = [int(i) for i in ids[: st.num_references]]
+        if prepared.vocabulary is not None and qm is not None and st.bow_shortlist > 1:
+            desc = qm.keypoints[1]
+            if len(desc):
+                voc = prepared.vocabulary
+                short = ids[: st.bow_shortlist]
+                sim = prepared.bags.similarity(short, voc.bag(voc.assign(desc)), voc.size)
+                ids = np.concatenate([bow.fuse_rankings(short, sim), ids[st.bow_shortlist:]])
+                if st.bow_references:
+                    refs = [int(i) for i in ids[: st.num_references]]
+        taken = set(refs)
+        deeper = [int(i) for i in ids[: max(st.num_references, st.deep_references)] if int(i) not in taken]
+        return refs, deeper[: max(st.deep_references - st.num_references, 0)]
 
     def _hypotheses(self, prepared: PreparedMap, qm: QueryMatches | None, camera: Camera, refs: list[int],
                     deeper: list[int], prior: Prior | None, st: Stages, timer: "_Timer", supports: list[float]):

@@ -13,6 +13,11 @@ Folder layout (arrays as ``.npy``, memory-mapped on load):
     kp_indptr.npy          (M + 1,) int64 CSR over images of the lifted keypoints
     kp_xyz.npy             (K, 3) float32
     kp_desc.npy            (K, B) uint8 (ORB) or float32 (SIFT)
+    bow_words.npy          (V, B) float32 visual words (optional: SIFT keypoints only)
+    bow_idf.npy            (V,) float32
+    bow_indptr.npy         (M + 1,) int64 CSR over images of their tf-idf vectors
+    bow_ids.npy            (n,) int32 word ids
+    bow_weights.npy        (n,) float32
 """
 from __future__ import annotations
 
@@ -27,6 +32,7 @@ import numpy as np
 
 from cloudvision.geometry import Camera, Pose
 
+from .bow import ImageBags, Vocabulary
 from .init import Keypoints3D
 from .retrieve import CameraCentres, read_index, write_index
 
@@ -51,6 +57,8 @@ class PreparedMap:
     kp_xyz: np.ndarray
     kp_desc: np.ndarray
     info: dict = field(default_factory=dict)
+    vocabulary: Vocabulary | None = None   # keypoint bag of words (None: retrieval by the
+    bags: ImageBags | None = None          # global descriptor alone)
     #: camera centres and axes of ``T_map_cam`` as arrays (pose-based reference search)
     camera_centres: CameraCentres = field(init=False, repr=False, compare=False)
 
@@ -88,6 +96,19 @@ class PreparedMap:
         k = int(self.kp_indptr[-1]) if m else 0
         if len(self.kp_xyz) != k or len(self.kp_desc) != k:
             raise ValueError(f"PreparedMap: kp_xyz/kp_desc must have {k} rows")
+        if (self.vocabulary is None) != (self.bags is None):
+            raise ValueError("PreparedMap: vocabulary and bags go together")
+        if self.bags is not None:
+            b = self.bags
+            if len(b.indptr) != m + 1 or len(b.words) != int(b.indptr[-1]) or len(b.weights) != len(b.words):
+                raise ValueError("PreparedMap.bags: indptr must have M + 1 rows, words/weights its last value")
+            if len(b.indptr) and (int(b.indptr[0]) != 0 or np.any(np.diff(b.indptr) < 0)):
+                raise ValueError("PreparedMap.bags: indptr must start at 0 and not decrease")
+            if np.ndim(self.kp_desc) == 2 and self.vocabulary.words.shape[1] != np.shape(self.kp_desc)[1]:
+                raise ValueError(f"PreparedMap.vocabulary: {self.vocabulary.words.shape[1]}-D words for "
+                                 f"{np.shape(self.kp_desc)[1]}-D keypoint descriptors")
+            if len(b.words) and (int(np.max(b.words)) >= self.vocabulary.size or int(np.min(b.words)) < 0):
+                raise ValueError("PreparedMap.bags: word ids outside the vocabulary")
 
     # ------------------------------------------------------------------ persistence
     def save(self, folder: str | os.PathLike, overwrite: bool = False) -> Path:
@@ -111,6 +132,12 @@ class PreparedMap:
             }
             for lvl, f in enumerate(self.ref_features):
                 arrays[f"ref_features_{lvl}"] = np.asarray(f, np.float16)
+            if self.vocabulary is not None:
+                arrays.update(bow_words=np.asarray(self.vocabulary.words, np.float32),
+                              bow_idf=np.asarray(self.vocabulary.idf, np.float32),
+                              bow_indptr=np.asarray(self.bags.indptr, np.int64),
+                              bow_ids=np.asarray(self.bags.words, np.int32),
+                              bow_weights=np.asarray(self.bags.weights, np.float32))
             for key, arr in arrays.items():
                 np.save(tmp / f"{key}.npy", arr)
             write_index(self.index, tmp / "index.faiss")
@@ -153,6 +180,13 @@ class PreparedMap:
                 raise ValueError(f"{path}: cannot read ({exc})") from None
 
         strides = tuple(int(s) for s in doc["strides"])
+        vocabulary = bags = None
+        if (root / "bow_words.npy").is_file():  # maps prepared before the bag of words lack it
+            try:
+                vocabulary = Vocabulary(np.asarray(arr("bow_words")), np.asarray(arr("bow_idf")))
+                bags = ImageBags(np.asarray(arr("bow_indptr")), arr("bow_ids"), arr("bow_weights"))
+            except ValueError as exc:
+                raise ValueError(f"{root}: bag of words: {exc}") from None
         pm = cls(
             names=list(doc["names"]),
             cameras=[Camera.from_dict(c) for c in doc["cameras"]],
@@ -169,6 +203,8 @@ class PreparedMap:
             kp_xyz=arr("kp_xyz"),
             kp_desc=arr("kp_desc"),
             info=dict(doc.get("info", {})),
+            vocabulary=vocabulary,
+            bags=bags,
         )
         pm.check()
         return pm
