@@ -1,8 +1,9 @@
 """``cloudvision models build``: regenerate the shipped default models deterministically.
 
-* dense_features/default: the fixed filter bank of :mod:`.filterbank` (no data, no training);
-* dense_features/cnn (``--train``): the UNet-lite CNN of :mod:`.unet_lite` trained from scratch
-  by :mod:`.train` on rendered view pairs of synthetic worlds (seeded, one thread);
+* dense_features/filterbank: the fixed filter bank of :mod:`.filterbank` (no data, no training);
+* dense_features/default = dense_features/cnn (``--train``): the UNet-lite CNN of
+  :mod:`.unet_lite` trained from scratch by :mod:`.train` on rendered view pairs of synthetic
+  worlds (seeded, one thread);
 * global_descriptor/default: NetVLAD over filter-bank features at stride 8; centroids by k-means
   and PCA-whitening fitted on augmented crops of scikit-image's bundled pictures (offline,
   determined by the seed).
@@ -37,7 +38,7 @@ class GlobalBuildConfig:
 
 
 def build_dense(out_dir: Path) -> Path:
-    """Export the default dense filter bank to ``out_dir``; returns the file path."""
+    """Export the dense filter bank to ``out_dir``; returns the file path."""
     from .export import dense_output_names, export_onnx
     from .filterbank import DenseFilterBank, FilterBankConfig
 
@@ -54,7 +55,7 @@ def build_dense(out_dir: Path) -> Path:
         "source": "cloudvision models build (fixed filters, no training)",
         "config": repr(asdict(conf)),
     }
-    return export_onnx(model, out_dir / MODELS["dense_features"]["default"],
+    return export_onnx(model, out_dir / MODELS["dense_features"]["filterbank"],
                        dense_output_names(len(conf.strides)), metadata)
 
 

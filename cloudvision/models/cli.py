@@ -78,7 +78,7 @@ def cmd_feature_metrics(args: argparse.Namespace) -> int:
     from .featmetrics import MetricsConfig, feature_metrics, held_out_pairs, rgbd_pairs
     from .registry import MODELS, get_model_path
 
-    specs = args.model or list(MODELS["dense_features"])
+    specs = args.model or [n for n in MODELS["dense_features"] if n != "default"]  # default = cnn
     try:
         paths = [Path(s) if s.endswith(".onnx") else get_model_path("dense_features", s)
                  for s in specs]

@@ -14,8 +14,11 @@ WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 # kind -> name -> file name inside WEIGHTS_DIR. Add a model here and in build.py.
 MODELS: dict[str, dict[str, str]] = {
     "dense_features": {
-        "default": "dense_filterbank_v1.onnx",
+        # the CNN: measured more accurate than the filter bank on wide baselines and on
+        # 7-Scenes (docs/MODELS.md, "Engine accuracy, second round")
+        "default": "dense_unet_lite_v1.onnx",
         "cnn": "dense_unet_lite_v1.onnx",
+        "filterbank": "dense_filterbank_v1.onnx",
     },
     "global_descriptor": {
         "default": "netvlad_filterbank_v1.onnx",

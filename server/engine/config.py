@@ -12,7 +12,7 @@ from typing import Any, Mapping
 LOSSES = ("squared", "cauchy", "barron0", "huber")
 INDEX_TYPES = ("flat", "ivfpq")
 KEYPOINTS = ("orb", "sift")
-PNP_METHODS = ("magsac", "usac_default", "ransac")
+PNP_METHODS = ("usac_fast", "magsac", "usac_default", "ransac")
 
 
 @dataclass(frozen=True)
@@ -55,7 +55,7 @@ class EngineConfig:
     num_keypoints: int = 1000             # per image
     keypoint_max_side: int | None = 320   # detect on the image resized to this max side
     match_ratio: float = 0.85             # Lowe ratio test
-    pnp_method: str = "magsac"            # "magsac", "usac_default" or "ransac"
+    pnp_method: str = "magsac"            # "magsac" (4.5 ms for 80 matches), "usac_fast" (2.2 ms, measured 1-2 % less accurate), "usac_default", "ransac"
     pnp_threshold_px: float = 4.0         # RANSAC reprojection threshold
     pnp_min_inliers: int = 12
     levels_from_pnp: int = 2              # finest levels aligned from a PnP start (all: coarse too)

@@ -6,7 +6,7 @@ be 30 cm / 25 deg from the nearest database image. At ingest each database image
 co-visible points (nearest point per cell, holes filled from the 3 x 3 neighbourhood) and the
 keypoint's ray is scaled by it. At query time the query's keypoints are matched to each
 reference (ratio test), undistorted through the camera model and fed to
-``cv2.solvePnPRansac`` (USAC MAGSAC++ by default; "ransac" is classic RANSAC with SQPnP). Its pose then starts the dense LM.
+``cv2.solvePnPRansac`` (USAC MAGSAC++ by default; USAC_FAST, USAC_DEFAULT or classic RANSAC with SQPnP on request). Its pose then starts the dense LM.
 """
 from __future__ import annotations
 
@@ -72,8 +72,8 @@ class SparseInitializer:
                  max_side: int | None = None):
         if kind not in ("orb", "sift"):
             raise ValueError(f"unknown keypoints {kind!r}; valid: ['orb', 'sift']")
-        if pnp_method not in ("magsac", "usac_default", "ransac"):
-            raise ValueError(f"unknown pnp_method {pnp_method!r}; valid: magsac, usac_default, ransac")
+        if pnp_method not in ("usac_fast", "magsac", "usac_default", "ransac"):
+            raise ValueError(f"unknown pnp_method {pnp_method!r}; valid: usac_fast, magsac, usac_default, ransac")
         self.kind, self.num_keypoints, self.ratio = kind, int(num_keypoints), float(ratio)
         self.pnp_method, self.threshold_px = pnp_method, float(threshold_px)
         self.min_inliers = int(min_inliers)
@@ -159,7 +159,7 @@ class SparseInitializer:
         K = camera.K
         rays = camera.unproject(img)
         img_u = rays[:, :2] * [K[0, 0], K[1, 1]] + K[:2, 2]
-        flags = {"magsac": cv2.USAC_MAGSAC, "usac_default": cv2.USAC_DEFAULT,
+        flags = {"usac_fast": cv2.USAC_FAST, "magsac": cv2.USAC_MAGSAC, "usac_default": cv2.USAC_DEFAULT,
                  "ransac": cv2.SOLVEPNP_SQPNP}[self.pnp_method]
         try:
             ok, rvec, tvec, inliers = cv2.solvePnPRansac(

@@ -109,7 +109,7 @@ class Localizer:
         timer.cpu = dict.fromkeys(timer, 0.0)
         c_start = time.process_time()
         qm = QueryMatches(st.initializer, image_rgb, prepared.keypoints) if st.initializer else None
-        if qm is not None and prior is None and prepared.vocabulary is not None and st.bow_shortlist > 1:
+        if qm is not None and prior is None and st.bow_references and prepared.vocabulary is not None:
             with timer("init"):  # detected once: the bag of words, then the PnP
                 qm.keypoints
         with timer("retrieve"):
@@ -187,11 +187,13 @@ class Localizer:
                              + "; prepare the map again")
 
     def _references(self, prepared: PreparedMap, image, prior: Prior | None, st: Stages,
-                    qm: QueryMatches | None) -> tuple[list[int], list[int]]:
-        """(references, deeper ones): near the prior, else the top ``num_references`` of the
-        retrieval and its next ranks up to ``deep_references`` (a fallback when none of the
-        top ones gives a supported pose). With a bag of words in the map, the global
-        descriptor's best ``bow_shortlist`` are re-ranked by the keypoints' words too."""
+                    qm: QueryMatches | None) -> tuple[list[int], Callable[[], list[int]]]:
+        """(references, deeper ones on demand): near the prior, else the top
+        ``num_references`` of the retrieval and, when asked for (a fallback when none of the
+        top ones gives a supported pose), its next ranks up to ``deep_references``. With a
+        bag of words in the map, the global descriptor's best ``bow_shortlist`` are re-ranked
+        by the keypoints' words for the deeper ones (for the references too with
+        ``bow_references``)."""
         if prior is not None:
             # a loose prior widens the search: 3 sigma, at least the configured radius
             ids = retrieve.references_near_prior(
@@ -199,26 +201,39 @@ class Localizer:
                 max(st.prior_max_distance_m, 3.0 * prior.sigma_t_m),
                 min(max(st.prior_max_angle_deg, 3.0 * prior.sigma_r_deg), 180.0))
             if len(ids):
-                return [int(i) for i in ids], []
+                return [int(i) for i in ids], list
             log.info("no database image near the prior: falling back to retrieval")
         ids, _ = retrieve.search(prepared.index, self.global_net(image),
                                  max(st.num_references, st.deep_references, st.bow_shortlist))
+        if st.bow_references:
+            ids = self._fused(prepared, qm, ids, st)
         refs = [int(i) for i in ids[: st.num_references]]
-        if prepared.vocabulary is not None and qm is not None and st.bow_shortlist > 1:
-            desc = qm.keypoints[1]
-            if len(desc):
-                voc = prepared.vocabulary
-                short = ids[: st.bow_shortlist]
-                sim = prepared.bags.similarity(short, voc.bag(voc.assign(desc)), voc.size)
-                ids = np.concatenate([bow.fuse_rankings(short, sim), ids[st.bow_shortlist:]])
-                if st.bow_references:
-                    refs = [int(i) for i in ids[: st.num_references]]
-        taken = set(refs)
-        deeper = [int(i) for i in ids[: max(st.num_references, st.deep_references)] if int(i) not in taken]
-        return refs, deeper[: max(st.deep_references - st.num_references, 0)]
+
+        def deeper() -> list[int]:
+            ranked = ids if st.bow_references else self._fused(prepared, qm, ids, st)
+            taken = set(refs)
+            out = [int(i) for i in ranked[: max(st.num_references, st.deep_references)]
+                   if int(i) not in taken]
+            return out[: max(st.deep_references - st.num_references, 0)]
+
+        return refs, deeper
+
+    def _fused(self, prepared: PreparedMap, qm: QueryMatches | None, ids: np.ndarray,
+               st: Stages) -> np.ndarray:
+        """``ids`` (the global descriptor's order) with its best ``bow_shortlist`` re-ranked
+        by reciprocal-rank fusion with the keypoints' bag of words (unchanged without one)."""
+        if prepared.vocabulary is None or qm is None or st.bow_shortlist < 2:
+            return ids
+        desc = qm.keypoints[1]
+        if not len(desc):
+            return ids
+        voc = prepared.vocabulary
+        short = ids[: st.bow_shortlist]
+        sim = prepared.bags.similarity(short, voc.bag(voc.assign(desc)), voc.size)
+        return np.concatenate([bow.fuse_rankings(short, sim), ids[st.bow_shortlist:]])
 
     def _hypotheses(self, prepared: PreparedMap, qm: QueryMatches | None, camera: Camera, refs: list[int],
-                    deeper: list[int], prior: Prior | None, st: Stages, timer: "_Timer", supports: list[float]):
+                    deeper: Callable[[], list[int]], prior: Prior | None, st: Stages, timer: "_Timer", supports: list[float]):
         """Initial poses in tiers, lazily: each tier is made only while the best support so
         far (``supports``, the caller's list) asks for it. The prior; PnP against the
         retrieved references (keypoints detected once, agreeing poses merged); PnP against
@@ -263,11 +278,13 @@ class Localizer:
                 n += len(more)
                 if more:
                     yield more
-            if best() < st.early_accept_support and len(deeper) and st.pnp_pool_size > 1:
+            if best() < st.early_accept_support and st.pnp_pool_size > 1:
+                with timer("retrieve"):
+                    deep = deeper()
                 with timer("init"):  # retrieval missed: places further down its ranking
                     more, _ = self._pnp(prepared, qm, camera,
-                                        self._groups(prepared, deeper, st, st.deep_places),
-                                        tier, st)
+                                        self._groups(prepared, deep, st, st.deep_places),
+                                        tier, st) if deep else ([], 0)
                 n += len(more)
                 if more:
                     yield more

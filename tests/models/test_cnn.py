@@ -40,9 +40,11 @@ def test_cnn_is_small_and_records_its_seed_and_command(cnn_path):
     assert "num_pairs" in info["config"] and "widths" in info["model_config"]
 
 
-def test_cnn_is_not_the_default():
-    assert registry.get_model_path("dense_features") != registry.get_model_path(
+def test_cnn_is_the_default_and_the_filter_bank_stays_available():
+    assert registry.get_model_path("dense_features") == registry.get_model_path(
         "dense_features", "cnn")
+    fb = registry.get_model_path("dense_features", "filterbank")
+    assert fb != registry.get_model_path("dense_features") and fb.is_file()
 
 
 def test_correspondences_of_a_sideways_move_in_front_of_a_wall():

@@ -11,7 +11,7 @@ from cloudvision.models.export import onnx_session, run_onnx
 
 @pytest.fixture(scope="module")
 def dense():
-    return onnx_session(registry.get_model_path("dense_features"))
+    return onnx_session(registry.get_model_path("dense_features", "filterbank"))
 
 
 @pytest.fixture(scope="module")
@@ -33,7 +33,7 @@ def check_dense_contract(outputs: dict, strides: list[int], channels: list[int],
 
 @pytest.mark.parametrize("hw", [(96, 128), (75, 101)])
 def test_dense_contract(dense, hw):
-    info = registry.read_model_info(registry.get_model_path("dense_features"))
+    info = registry.read_model_info(registry.get_model_path("dense_features", "filterbank"))
     out = run_onnx(dense, textured_image(*hw))
     assert set(out) == {f"{p}_{i}" for p in ("features", "confidence") for i in range(3)}
     check_dense_contract(out, info["strides"], info["channels"], hw)
