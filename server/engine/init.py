@@ -210,7 +210,7 @@ class QueryMatches:
         """(map points (M, 3), query pixels (M, 2)) of the ratio-test matches to image ``i``."""
         return self.matches(i)[:2]
 
-    def _consistent(self, camera: Camera, T_cam_map: Pose, threshold_px: float, ids=None):
+    def consistent(self, camera: Camera, T_cam_map: Pose, threshold_px: float, ids=None):
         """(map points, query pixels, query keypoint ids) of the matches reprojecting within
         ``threshold_px`` at ``T_cam_map``, each query keypoint once."""
         objs, pix, seen = [], [], set()
@@ -235,7 +235,7 @@ class QueryMatches:
         cv2 = _cv2()
         T, n = T_cam_map, 0
         for _ in range(rounds):
-            obj, img, _ = self._consistent(camera, T, threshold_px)
+            obj, img, _ = self.consistent(camera, T, threshold_px)
             n = len(obj)
             if n < 6:
                 break
@@ -255,7 +255,7 @@ class QueryMatches:
         far, the same evidence for every pose compared) whose map point projects within
         ``threshold_px`` of it at ``T_cam_map`` (each keypoint counted once): the sparse
         evidence for a pose, independent of the dense features."""
-        return len(self._consistent(camera, T_cam_map, threshold_px, ids)[2])
+        return len(self.consistent(camera, T_cam_map, threshold_px, ids)[2])
 
     def pnp(self, ids, camera: Camera) -> PnPResult | None:
         """PnP-RANSAC on the matches to the images ``ids`` pooled (one image: ``estimate``).

@@ -100,6 +100,49 @@ class Level:
 
 
 @dataclass(frozen=True)
+class Anchors:
+    """Sparse keypoint observations added to the dense cost: map points (M, 3) float64 seen
+    at pixels (M, 2) of ``camera`` (the full-resolution query camera). Each costs
+    ``weight * s^2 * log(1 + |e|^2 / s^2)`` for a reprojection error ``e`` (px), Cauchy with
+    ``s = scale_px``, so a wrong match cannot pull far. They hold the pose where the dense
+    features are flat or mislead (wide baselines), the dense term refines where they agree."""
+
+    points: np.ndarray
+    uv: np.ndarray
+    camera: Camera
+    weight: float = 0.1
+    scale_px: float = 2.0
+
+    def __post_init__(self) -> None:
+        p, uv = np.asarray(self.points, np.float64), np.asarray(self.uv, np.float64)
+        if p.ndim != 2 or p.shape[1] != 3 or uv.shape != (len(p), 2):
+            raise ValueError(f"Anchors: points (M, 3) and uv (M, 2) expected, got {p.shape}, {uv.shape}")
+        if not (self.weight >= 0 and self.scale_px > 0):
+            raise ValueError(f"Anchors: weight >= 0 and scale_px > 0 expected, got {self.weight}, {self.scale_px}")
+        object.__setattr__(self, "points", p)
+        object.__setattr__(self, "uv", uv)
+
+    def terms(self, T_cam_map: Pose, jacobians: bool):
+        """-> cost, and with ``jacobians`` also g (6,), H (6, 6) over the left perturbation."""
+        p_cam = T_cam_map.transform(self.points)
+        s2 = self.scale_px ** 2
+        if not len(p_cam):
+            return (0.0, np.zeros(6), np.zeros((6, 6))) if jacobians else (0.0, None, None)
+        uv, in_front, J_uv = self.camera.project_with_jacobian(p_cam)
+        e = uv - self.uv
+        sq = np.where(in_front, np.einsum("nc,nc->n", e, e), 1e4 * s2)
+        cost = float(self.weight * s2 * np.sum(np.log1p(sq / s2)))
+        if not jacobians:
+            return cost, None, None
+        m = in_front
+        w = self.weight / (1.0 + sq[m] / s2)
+        J = np.concatenate([J_uv[m], -J_uv[m] @ skew(p_cam[m])], axis=2)   # (m, 2, 6)
+        g = np.einsum("n,nci,nc->i", w, J, e[m])
+        H = np.einsum("n,nci,ncj->ij", w, J, J)
+        return cost, g, H
+
+
+@dataclass(frozen=True)
 class LMOptions:
     loss: str = "barron0"
     loss_scale: float = 0.1
@@ -246,13 +289,23 @@ def _shift(T_a: Pose, T_b: Pose) -> tuple[float, float]:
     return T_a.inverse().distance(T_b.inverse())
 
 
+def _with_anchors(ev: Evaluation, anchors: Anchors | None, T: Pose, jacobians: bool):
+    """The evaluation's cost plus the anchors' (and their g, H when ``jacobians``)."""
+    if anchors is None:
+        return ev.cost, None, None
+    c, g, H = anchors.terms(T, jacobians)
+    return ev.cost + c, g, H
+
+
 def solve_level(points: np.ndarray, level: Level, T_init: Pose, opts: LMOptions,
-                T_origin: Pose | None = None) -> AlignResult:
-    """Levenberg-Marquardt on one level from ``T_init`` (T_cam_map)."""
+                T_origin: Pose | None = None, anchors: Anchors | None = None) -> AlignResult:
+    """Levenberg-Marquardt on one level from ``T_init`` (T_cam_map); ``anchors`` add sparse
+    reprojection terms to the dense cost."""
     T_origin = T_origin or T_init
     T, lam = T_init, opts.lambda_init
     ev = evaluate(points, level, T, opts, jacobians=True)
-    history = [ev.cost]
+    cost, g_a, H_a = _with_anchors(ev, anchors, T, True)
+    history = [cost]
     status, message, it = "max_iterations", "reached the iteration limit", 0
     g = H = None
     sigma2 = float("nan")
@@ -262,6 +315,8 @@ def solve_level(points: np.ndarray, level: Level, T_init: Pose, opts: LMOptions,
             status, message = "too_few_points", f"{n_valid} valid points (< {opts.min_points})"
             break
         g, H, sigma2 = normal_equations(ev, opts)
+        if g_a is not None:
+            g, H = g + g_a, H + H_a
         if not (np.all(np.isfinite(g)) and np.all(np.isfinite(H))):
             status, message = "nan", "non-finite gradient or Hessian"
             break
@@ -269,7 +324,8 @@ def solve_level(points: np.ndarray, level: Level, T_init: Pose, opts: LMOptions,
             delta = optimizer_step(g, H, lam)
             T_new = Pose.exp(delta) @ T
             trial = evaluate(points, level, T_new, opts, jacobians=False)
-            if np.isfinite(trial.cost) and trial.cost <= ev.cost:
+            trial_cost = _with_anchors(trial, anchors, T_new, False)[0]
+            if np.isfinite(trial_cost) and trial_cost <= cost:
                 lam = max(lam / 10.0, opts.lambda_min)
                 break
             lam *= 10.0
@@ -280,7 +336,8 @@ def solve_level(points: np.ndarray, level: Level, T_init: Pose, opts: LMOptions,
             break
         T = T_new
         ev = evaluate(points, level, T, opts, jacobians=True)
-        history.append(ev.cost)
+        cost, g_a, H_a = _with_anchors(ev, anchors, T, True)
+        history.append(cost)
         dt, dr = np.linalg.norm(delta[:3]), np.degrees(np.linalg.norm(delta[3:]))
         sm, sd = _shift(T_origin, T)
         if sm > opts.max_shift_m or sd > opts.max_shift_deg:
@@ -297,10 +354,11 @@ def solve_level(points: np.ndarray, level: Level, T_init: Pose, opts: LMOptions,
             g, H, sigma2 = normal_equations(ev, opts)
     if H is None:
         H = np.zeros((6, 6))
-    return AlignResult(T, status, message, ev.cost, it, n_valid, H, sigma2, tuple(history))
+    return AlignResult(T, status, message, cost, it, n_valid, H, sigma2, tuple(history))
 
 
-def align(points: np.ndarray, levels: list[Level], T_init: Pose, opts: LMOptions) -> AlignResult:
+def align(points: np.ndarray, levels: list[Level], T_init: Pose, opts: LMOptions,
+          anchors: Anchors | None = None) -> AlignResult:
     """Coarse to fine: ``levels`` ordered as they are run (coarsest first).
 
     points (N, 3) float64 map frame; T_init: initial T_cam_map. A level with too few valid
@@ -316,7 +374,9 @@ def align(points: np.ndarray, levels: list[Level], T_init: Pose, opts: LMOptions
     for i, level in enumerate(levels):
         if len(level.ref_features) != len(pts):
             raise ValueError(f"level {i}: {len(level.ref_features)} features for {len(pts)} points")
-        result = solve_level(pts, level, T, opts, T_origin=T_init)
+        last = i == len(levels) - 1  # the finest level alone: the dense term is the precise one
+        result = solve_level(pts, level, T, opts, T_origin=T_init,
+                             anchors=None if last and len(levels) > 1 else anchors)
         total_it += result.iterations
         log.debug("level %d: %s (%s), cost %.4g, %d its", i, result.status, result.message,
                   result.cost, result.iterations)

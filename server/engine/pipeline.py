@@ -135,7 +135,8 @@ class Localizer:
                 hyps.append(h)  # LM from each hypothesis, stopping early at a well-supported one
                 with timer("align"):
                     lv = levels if h.all_levels else levels[-st.levels_from_pnp:]
-                    res = lm.align(sel.xyz, lv, h.T_cam_map, st.lm_options)
+                    res = lm.align(sel.xyz, lv, h.T_cam_map, st.lm_options,
+                                   None if h.all_levels else self._anchors(qm, camera, h.T_cam_map, st))
                 with timer("verify"):
                     sup = st.verifier.support(sel.xyz, levels[-1], st.lm_options, res)
                 results.append(res), supports.append(sup), n_points.append(len(sel))
@@ -147,7 +148,7 @@ class Localizer:
         if not hyps:
             raise ValueError("map has no database images")
         if st.polish:
-            self._polish(prepared, dense, camera, refs, st, timer, results, supports, used)
+            self._polish(prepared, dense, camera, refs, st, timer, results, supports, used, qm)
         with timer("verify"):
             sparse = [self._sparse_support(prepared, qm, camera, r, st) for r in results]
         with timer("verify"):
@@ -293,6 +294,17 @@ class Localizer:
                               all_levels=True) for i in refs[: 1 if n else st.max_hypotheses]
                    for yaw in _pan_angles(st.reference_pan_deg, st.reference_pan_step_deg)]
 
+    def _anchors(self, qm: QueryMatches | None, camera: Camera, T_cam_map: Pose,
+                 st: Stages) -> lm.Anchors | None:
+        """The keypoint matches consistent with a (PnP) start, as sparse terms of its
+        alignment; None when ``anchor_weight`` is 0 or too few are consistent."""
+        if qm is None or st.anchor_weight <= 0:
+            return None
+        obj, img, _ = qm.consistent(camera, T_cam_map, st.anchor_threshold_px)
+        if len(obj) < 6:
+            return None
+        return lm.Anchors(obj, img, camera, st.anchor_weight, st.anchor_scale_px)
+
     def _sparse_support(self, prepared: PreparedMap, qm: QueryMatches | None, camera: Camera,
                         res: lm.AlignResult, st: Stages) -> int:
         """Query keypoints consistent with an aligned pose: matched in any map image the
@@ -337,7 +349,8 @@ class Localizer:
         return out, agreeing
 
     def _polish(self, prepared: PreparedMap, dense, camera: Camera, refs: list[int], st: Stages,
-                timer: "_Timer", results: list, supports: list, used: list) -> None:
+                timer: "_Timer", results: list, supports: list, used: list,
+                qm: QueryMatches | None = None) -> None:
         """Align the best-supported result once more on the finest levels, with the points
         of the references nearest to the *aligned* pose (those nearest to a rough or aliased
         start can be a metre away); kept when its support is not lower (in place)."""
@@ -351,7 +364,8 @@ class Localizer:
         if [prepared.names[i] for i in h_refs] == used[b]:
             return
         with timer("align"):
-            res = lm.align(sel.xyz, levels[-st.levels_from_pnp:], h.T_cam_map, st.lm_options)
+            res = lm.align(sel.xyz, levels[-st.levels_from_pnp:], h.T_cam_map, st.lm_options,
+                           self._anchors(qm, camera, h.T_cam_map, st))
         with timer("verify"):
             sup = st.verifier.support(sel.xyz, levels[-1], st.lm_options, res)
         if res.success and sup >= supports[b]:
