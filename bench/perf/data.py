@@ -76,6 +76,8 @@ def load_datasets(names: list[str], cache: Path, seven_scenes: Path,
     for name in names:
         if name == "world":
             out.append(world_dataset(cache))
+        elif name == "office":  # the synthetic world: 520 database images, 300 queries
+            out.append(world_dataset(cache, "office"))
         elif name == "7scenes":
             if not Path(seven_scenes).is_dir() and not required:
                 skipped.append(f"7scenes: {seven_scenes} not found (pass --7scenes DIR)")
@@ -83,7 +85,7 @@ def load_datasets(names: list[str], cache: Path, seven_scenes: Path,
                 continue
             out.append(seven_scenes_dataset(seven_scenes, cache))
         else:
-            raise ValueError(f"unknown dataset {name!r}; valid: world, 7scenes")
+            raise ValueError(f"unknown dataset {name!r}; valid: world, office, 7scenes")
     if not out:
         raise ValueError(f"no dataset to run: {'; '.join(skipped)}")
     return out, skipped

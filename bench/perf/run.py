@@ -59,7 +59,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     mode.add_argument("--quick", action="store_true", help="fewer queries / sizes / settings")
     mode.add_argument("--tiny", action="store_true", help="smoke-test mode (seconds)")
     ap.add_argument("--out", type=Path, default=HERE / "results", help="output folder")
-    ap.add_argument("--datasets", default="world,7scenes", help="comma list of world, 7scenes")
+    ap.add_argument("--datasets", default="world,7scenes", help="comma list of world (small), office (generated on first use, ~5 min), 7scenes")
     ap.add_argument("--sections", default=",".join(s for s in SECTIONS if s != "workers"),
                     help=f"comma list of {', '.join(SECTIONS)} (default: all but workers)")
     ap.add_argument("--cache", type=Path, default=DEFAULT_CACHE, help="worlds / maps cache folder")

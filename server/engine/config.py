@@ -20,7 +20,7 @@ class EngineConfig:
     # --- models (registry name or path to an .onnx file) and runtime
     dense_features: str = "default"       # dense feature model (kind "dense_features")
     global_descriptor: str = "default"    # retrieval model (kind "global_descriptor")
-    num_threads: int = 1                  # onnxruntime intra-op threads per session (1 measured faster on 2 cores)
+    num_threads: int = 2                  # onnxruntime intra-op threads per session (CNN: 27 vs 44 ms on 2 free cores)
     dense_max_side: int | None = 480      # resize images so max(W, H) <= this before the dense net
     retrieval_max_side: int | None = 320  # same for the global descriptor net
     # --- retrieval
@@ -66,7 +66,9 @@ class EngineConfig:
     pnp_spread_m: float = 3.0             # ... this many retrieved ones, within this radius ...
     pnp_spread_step_m: float = 0.4        # ... at least this far from each other (aliasing corridors)
     pnp_spread_max: int = 8               # ... at most this many (0: retrieved references only) ...
-    spread_below_support: float = 0.9     # ... while the best support is below this (1.01: always)
+    spread_below_support: float = 0.9     # ... while the best support is below this (1.01: always) and
+    spread_check: int = 5                 # ... these best references lie at more than one place (0: any case),
+                                          #     or whenever the support is below early_accept_support
     pnp_pool_size: int = 8                # wide baseline: matches of this many images of one place pooled (1: off) ...
     pnp_pool_seeds: int = 3               # ... for this many distinct retrieved places ...
     pnp_pool_m: float = 1.5               # ... (seeds this far apart; the images within this of a seed ...
@@ -118,7 +120,8 @@ class EngineConfig:
                     "pnp_pool_m", "pnp_pool_angle_deg", "pnp_pool_step_m"):
             if not float(getattr(self, key)) > 0:
                 raise ValueError(f"EngineConfig.{key} must be > 0, got {getattr(self, key)!r}")
-        for key in ("deep_references", "sparse_min_inliers", "sparse_accept", "bow_size", "bow_shortlist"):
+        for key in ("deep_references", "sparse_min_inliers", "sparse_accept", "bow_size", "bow_shortlist",
+                    "spread_check"):
             if int(getattr(self, key)) < 0:
                 raise ValueError(f"EngineConfig.{key} must be >= 0, got {getattr(self, key)!r}")
         if 0 < int(self.bow_size) < 16:

@@ -44,6 +44,7 @@ class Stages:
     bow_shortlist: int
     bow_references: bool
     anchor_weight: float
+    spread_check: int
     anchor_scale_px: float
     anchor_threshold_px: float
     deep_places: int
@@ -82,7 +83,7 @@ def build_stages(config: EngineConfig) -> Stages:
         pnp_pool_size=c.pnp_pool_size, pnp_pool_seeds=c.pnp_pool_seeds, pnp_pool_m=c.pnp_pool_m,
         pnp_pool_angle_deg=c.pnp_pool_angle_deg, pnp_pool_step_m=c.pnp_pool_step_m,
         deep_references=c.deep_references, deep_places=c.deep_places, bow_shortlist=c.bow_shortlist,
-        bow_references=c.bow_references, anchor_weight=c.anchor_weight,
+        bow_references=c.bow_references, anchor_weight=c.anchor_weight, spread_check=c.spread_check,
         anchor_scale_px=c.anchor_scale_px, anchor_threshold_px=c.anchor_threshold_px,
         verifier=verifier, seed=c.seed,
     )

@@ -31,6 +31,9 @@ def _session(path: Path, num_threads: int):
     so.intra_op_num_threads = int(num_threads)
     so.inter_op_num_threads = 1
     so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    # idle threads sleep instead of spinning: with 2 threads on 2 cores, spinning measured
+    # no faster and takes the other request's core
+    so.add_session_config_entry("session.intra_op.allow_spinning", "0")
     try:
         sess = ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
     except Exception as exc:  # onnxruntime raises its own exception types

@@ -269,7 +269,8 @@ class Localizer:
                 n += len(more)
                 if more:
                     yield more
-            if best() < st.spread_below_support:
+            if best() < st.early_accept_support or (
+                    best() < st.spread_below_support and self._split(prepared, refs, st)):
                 with timer("init"):
                     spread = spread_references(prepared.camera_centres, refs, st.pnp_spread_seeds,
                                                st.pnp_spread_m, st.prior_max_angle_deg,
@@ -293,6 +294,14 @@ class Localizer:
             yield [Hypothesis(f"reference:{prepared.names[i]}:{yaw:+.0f}", _panned(prepared.T_map_cam[i], yaw),
                               all_levels=True) for i in refs[: 1 if n else st.max_hypotheses]
                    for yaw in _pan_angles(st.reference_pan_deg, st.reference_pan_step_deg)]
+
+    def _split(self, prepared: PreparedMap, refs: list[int], st: Stages) -> bool:
+        """Does the retrieval hesitate between places: are the best ``spread_check``
+        references more than ``pnp_spread_m`` apart (always True when spread_check is 0)?"""
+        if st.spread_check <= 0:
+            return True
+        top = refs[: st.spread_check]
+        return len(distinct_places(prepared.camera_centres, top, st.pnp_spread_m, 2)) > 1
 
     def _anchors(self, qm: QueryMatches | None, camera: Camera, T_cam_map: Pose,
                  st: Stages) -> lm.Anchors | None:
