@@ -104,7 +104,7 @@ class Localizer:
             raise ValueError(f"image_rgb is {image_rgb.shape[1]}x{image_rgb.shape[0]}, "
                              f"camera is {camera.width}x{camera.height}")
         st = self._stages(options)
-        self._check_compatible(prepared)
+        self.check_compatible(prepared)
         timer = _Timer.fromkeys(("retrieve", "extract", "init", "select", "align", "verify"), 0.0)
         timer.cpu = dict.fromkeys(timer, 0.0)
         c_start = time.process_time()
@@ -175,9 +175,10 @@ class Localizer:
             raise ValueError(f"options {fixed} are fixed when the engine/map is built")
         return build_stages(self.config.replace(**dict(options)))
 
-    def _check_compatible(self, prepared: PreparedMap) -> None:
+    def check_compatible(self, prepared: PreparedMap) -> None:
         """The cached reference features only compare with the query's when both come from
-        the same dense model at the same input size."""
+        the same dense model at the same input size: ValueError naming the difference (a map
+        prepared by a server with another model must be prepared again)."""
         info, c = prepared.info, self.config
         expected = {"dense_features": self.dense.path.name, "dense_max_side": c.dense_max_side,
                     "keypoints": c.keypoints}

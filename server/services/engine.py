@@ -62,9 +62,17 @@ class RealEngine:
         return self.localizer.prepare_map(map_data, progress=progress)
 
     def load_prepared(self, folder: Path):
+        """The prepared map, checked against this engine's models: one prepared with another
+        dense model (an upgrade changed the default) raises, and the map is reported
+        unhealthy with the reason instead of failing every query."""
         from cloudvision.server.engine import PreparedMap
 
-        return PreparedMap.load(folder)
+        prepared = PreparedMap.load(folder)
+        try:
+            self.localizer.check_compatible(prepared)
+        except ValueError as exc:
+            raise ValueError(f"{exc} (upload the map again to prepare it for this server)") from None
+        return prepared
 
     def localize(self, prepared, image_rgb, camera, prior=None, options=None):
         engine_prior = None

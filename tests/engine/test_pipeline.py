@@ -156,3 +156,19 @@ def test_prepared_map_must_match_the_engine(world):
     img = np.zeros((CAM.height, CAM.width, 3), np.uint8)
     with pytest.raises(ValueError, match="dense_max_side"):
         other.localize(pm, img, CAM)
+    with pytest.raises(ValueError, match="dense_max_side"):
+        other.check_compatible(pm)
+    loc.check_compatible(pm)
+
+
+def test_service_engine_refuses_a_map_prepared_for_another_engine(world, tmp_path):
+    """RealEngine.load_prepared raises (-> the map is reported unhealthy, not a 500 per query)."""
+    from cloudvision.server.services.engine import RealEngine
+
+    _, _, loc, pm = world
+    pm.save(tmp_path / "prepared")
+    same = RealEngine(loc.config.to_dict())
+    assert same.load_prepared(tmp_path / "prepared").num_images == pm.num_images
+    other = RealEngine(loc.config.replace(dense_max_side=120).to_dict())
+    with pytest.raises(ValueError, match="upload the map again"):
+        other.load_prepared(tmp_path / "prepared")
