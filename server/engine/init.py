@@ -161,6 +161,7 @@ class SparseInitializer:
         img_u = rays[:, :2] * [K[0, 0], K[1, 1]] + K[:2, 2]
         flags = {"usac_fast": cv2.USAC_FAST, "magsac": cv2.USAC_MAGSAC, "usac_default": cv2.USAC_DEFAULT,
                  "ransac": cv2.SOLVEPNP_SQPNP}[self.pnp_method]
+        cv2.setRNGSeed(0)  # the same matches give the same pose, whatever ran before
         try:
             ok, rvec, tvec, inliers = cv2.solvePnPRansac(
                 obj, img_u, K, None, iterationsCount=1000, reprojectionError=self.threshold_px,
