@@ -89,7 +89,8 @@ def train_vocabulary(descriptors: np.ndarray, image_of: np.ndarray, num_images: 
     faiss = _faiss()
     rng = np.random.default_rng(seed)
     sample = d if len(d) <= 100 * size else d[rng.choice(len(d), 100 * size, replace=False)]
-    km = faiss.Kmeans(d.shape[1], size, niter=10, seed=int(seed), spherical=True, verbose=False)
+    km = faiss.Kmeans(d.shape[1], size, niter=10, seed=int(seed), spherical=True, verbose=False,
+                      min_points_per_centroid=4)  # 4 per word is enough here (no warning)
     km.train(_unit(sample))
     vocab = Vocabulary(_unit(km.centroids), np.ones(size, np.float32))
     words = vocab.assign(d)
