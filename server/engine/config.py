@@ -93,7 +93,7 @@ class EngineConfig:
     sparse_fraction: float = 0.3          # results with fewer keypoint inliers than this x the most are out ...
     sparse_min_inliers: int = 8           # ... when the most is at least this
     sparse_accept: int = 20               # keypoint inliers that accept a pose below min_support ...
-    sparse_min_support: float = 0.1       # ... if its support is at least this (wide baselines)
+    sparse_min_support: float = 0.2       # ... if its support is at least this (wide baselines; 0.1 let an aliased pose with support 0.13 in)
     seed: int = 0                         # for point subsampling
 
     def __post_init__(self) -> None:

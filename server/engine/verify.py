@@ -76,7 +76,7 @@ class Verifier:
     def __init__(self, inlier_threshold: float = 0.5, min_support: float = 0.25,
                  min_confidence: float = 0.2, agree_m: float = 0.05, agree_deg: float = 2.0,
                  sparse_fraction: float = 0.3, sparse_min_inliers: int = 8,
-                 sparse_accept: int = 20, sparse_min_support: float = 0.1):
+                 sparse_accept: int = 20, sparse_min_support: float = 0.2):
         self.inlier_threshold = float(inlier_threshold)
         self.min_support = float(min_support)
         self.min_confidence = float(min_confidence)
