@@ -85,6 +85,7 @@ class EngineConfig:
     reference_tries: int = 3              # coarsest level, this many of them aligned
     max_hypotheses: int = 8
     early_accept_support: float = 0.5     # stop trying hypotheses once one has this support ...
+    early_accept_inliers: int = 40        # ... or has min_support and this many keypoint inliers (0: off) ...
     min_hypotheses: int = 2               # ... and at least this many of its tier (PnP) were aligned
     polish: bool = True                   # re-align the best on the references nearest to it
     inlier_threshold: float = 0.5         # squared feature residual norm counted as support
@@ -121,7 +122,7 @@ class EngineConfig:
             if not float(getattr(self, key)) > 0:
                 raise ValueError(f"EngineConfig.{key} must be > 0, got {getattr(self, key)!r}")
         for key in ("deep_references", "sparse_min_inliers", "sparse_accept", "bow_size", "bow_shortlist",
-                    "spread_check"):
+                    "spread_check", "early_accept_inliers"):
             if int(getattr(self, key)) < 0:
                 raise ValueError(f"EngineConfig.{key} must be >= 0, got {getattr(self, key)!r}")
         if 0 < int(self.bow_size) < 16:

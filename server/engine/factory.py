@@ -45,6 +45,7 @@ class Stages:
     bow_references: bool
     anchor_weight: float
     spread_check: int
+    early_accept_inliers: int
     anchor_scale_px: float
     anchor_threshold_px: float
     deep_places: int
@@ -84,6 +85,7 @@ def build_stages(config: EngineConfig) -> Stages:
         pnp_pool_angle_deg=c.pnp_pool_angle_deg, pnp_pool_step_m=c.pnp_pool_step_m,
         deep_references=c.deep_references, deep_places=c.deep_places, bow_shortlist=c.bow_shortlist,
         bow_references=c.bow_references, anchor_weight=c.anchor_weight, spread_check=c.spread_check,
+        early_accept_inliers=c.early_accept_inliers,
         anchor_scale_px=c.anchor_scale_px, anchor_threshold_px=c.anchor_threshold_px,
         verifier=verifier, seed=c.seed,
     )

@@ -118,8 +118,10 @@ class Localizer:
         with timer("extract"):
             dense = self.dense(image_rgb, camera)
         hyps, results, supports, n_points, used = [], [], [], [], []
+        scores: list[float] = []  # what the early stops read: the support, raised to the
+        # acceptance level for a pose the keypoints back strongly (wide baselines, low support)
         for tier in self._hypotheses(prepared, qm, camera, refs, deeper, prior, st, timer,
-                                     supports):
+                                     scores):
             with timer("select"):
                 inputs = [self._select(prepared, dense, camera, h, refs, st) for h in tier]
             rough = tier[0].all_levels
@@ -139,9 +141,13 @@ class Localizer:
                                    None if h.all_levels else self._anchors(qm, camera, h.T_cam_map, st))
                 with timer("verify"):
                     sup = st.verifier.support(sel.xyz, levels[-1], st.lm_options, res)
+                    scores.append(sup)
+                    if st.early_accept_inliers and res.success and sup >= st.verifier.min_support \
+                            and self._sparse_support(prepared, qm, camera, res, st) >= st.early_accept_inliers:
+                        scores[-1] = max(sup, st.early_accept_support)
                 results.append(res), supports.append(sup), n_points.append(len(sel))
                 used.append([prepared.names[i] for i in h_refs])
-                if max(supports) >= st.early_accept_support and k + 1 >= st.min_hypotheses:
+                if max(scores) >= st.early_accept_support and k + 1 >= st.min_hypotheses:
                     break
             if len(hyps) >= st.max_hypotheses:
                 break
@@ -237,7 +243,7 @@ class Localizer:
     def _hypotheses(self, prepared: PreparedMap, qm: QueryMatches | None, camera: Camera, refs: list[int],
                     deeper: Callable[[], list[int]], prior: Prior | None, st: Stages, timer: "_Timer", supports: list[float]):
         """Initial poses in tiers, lazily: each tier is made only while the best support so
-        far (``supports``, the caller's list) asks for it. The prior; PnP against the
+        far (``supports``: the caller's scores, support or the keypoint-backed level) asks for it. The prior; PnP against the
         retrieved references (keypoints detected once, agreeing poses merged); PnP against
         map images spread around them while the best support is below
         ``spread_below_support`` (aliasing: see ``hypotheses``); the best reference's own
