@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cloudvision.geometry import Camera, Pose, so3_exp, so3_log
+from cloudvision.geometry import Camera, Pose, so3_exp
 
 from .networks import resize_for
 
@@ -211,45 +211,22 @@ class QueryMatches:
         """(map points (M, 3), query pixels (M, 2)) of the ratio-test matches to image ``i``."""
         return self.matches(i)[:2]
 
-    def consistent(self, camera: Camera, T_cam_map: Pose, threshold_px: float, ids=None):
-        """(map points, query pixels, query keypoint ids) of the matches reprojecting within
-        ``threshold_px`` at ``T_cam_map``, each query keypoint once."""
-        objs, pix, seen = [], [], set()
-        for i in (list(self._cache) if ids is None else ids):
-            xyz, uv, kq = self.matches(int(i))
-            if not len(xyz):
-                continue
-            proj, ok = camera.project(T_cam_map.transform(xyz))
-            ok &= np.linalg.norm(proj - uv, axis=1) < threshold_px
-            for j in np.flatnonzero(ok):
-                if int(kq[j]) not in seen:
-                    seen.add(int(kq[j]))
-                    objs.append(xyz[j])
-                    pix.append(uv[j])
-        return np.array(objs).reshape(-1, 3), np.array(pix).reshape(-1, 2), seen
-
-    def refine(self, camera: Camera, T_cam_map: Pose, threshold_px: float,
-               rounds: int = 2) -> tuple[Pose, int]:
-        """Reprojection-error refinement (OpenCV LM) of ``T_cam_map`` on the keypoint
-        matches consistent with it -> (pose, their number); the pose unchanged when fewer
-        than 6 are."""
-        cv2 = _cv2()
-        T, n = T_cam_map, 0
-        for _ in range(rounds):
-            obj, img, _ = self.consistent(camera, T, threshold_px)
-            n = len(obj)
-            if n < 6:
-                break
-            K = camera.K
-            rays = camera.unproject(img)
-            img_u = rays[:, :2] * [K[0, 0], K[1, 1]] + K[:2, 2]
-            rvec, tvec = so3_log(T.R).reshape(3, 1), T.t.reshape(3, 1).astype(np.float64)
-            rvec, tvec = cv2.solvePnPRefineLM(obj, img_u, K, None, rvec.copy(), tvec.copy())
-            rvec, tvec = np.asarray(rvec, np.float64).ravel(), np.asarray(tvec, np.float64).ravel()
-            if not (np.all(np.isfinite(rvec)) and np.all(np.isfinite(tvec))):
-                break
-            T = Pose(so3_exp(rvec), tvec)
-        return T, n
+    def consistent(self, camera: Camera, T_cam_map: Pose, threshold_px: float, ids=None
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(map points (n, 3), query pixels (n, 2), query keypoint ids (n,)) of the matches to
+        the images ``ids`` (None: all matched so far) reprojecting within ``threshold_px`` at
+        ``T_cam_map``, each query keypoint once (its first such match)."""
+        found = [self.matches(int(i)) for i in (list(self._cache) if ids is None else ids)]
+        found = [f for f in found if len(f[0])]
+        if not found:
+            return np.zeros((0, 3)), np.zeros((0, 2)), np.zeros(0, np.int64)
+        xyz, uv, kq = (np.concatenate([f[k] for f in found]) for k in range(3))
+        proj, ok = camera.project(T_cam_map.transform(xyz))
+        ok &= np.linalg.norm(proj - uv, axis=1) < threshold_px
+        idx = np.flatnonzero(ok)
+        _, first = np.unique(kq[idx], return_index=True)
+        keep = idx[np.sort(first)]
+        return xyz[keep], uv[keep], kq[keep]
 
     def inliers(self, camera: Camera, T_cam_map: Pose, threshold_px: float, ids=None) -> int:
         """Query keypoints matched in any of the images ``ids`` (None: every image matched so

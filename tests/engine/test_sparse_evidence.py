@@ -1,4 +1,4 @@
-"""Keypoint evidence: place groups for pooled PnP, QueryMatches (pooled PnP, inliers, refine),
+"""Keypoint evidence: place groups for pooled PnP, QueryMatches (pooled PnP, inliers),
 the verdict's keypoint-inlier rules and the config keys that drive them."""
 from __future__ import annotations
 
@@ -176,26 +176,6 @@ def test_inliers_count_distinct_keypoints_of_the_images_matched():
     assert qm.inliers(CAM, nudged, 4.0) == 26
     assert qm.inliers(CAM, nudged, 0.5) < 26
     assert prob.calls == Counter({0: 1, 1: 1, 2: 1})
-
-
-@pytest.mark.parametrize("camera", [CAM, CAM_DISTORTED], ids=["pinhole", "opencv"])
-def test_refine_from_a_perturbed_pose(camera):
-    prob = _Problem(camera)
-    qm = prob.query()
-    for i in prob.IDS:
-        qm.matches(i)
-    start = perturb(prob.T_map_cam, 0.01, 0.2, np.random.default_rng(3))
-    dt0, dr0 = start.distance(prob.T_map_cam)
-    assert dt0 > 0.009 and dr0 > 0.1
-    T, n = qm.refine(camera, start.inverse(), 4.0)
-    assert n == 26                                       # the wrong matches left out
-    dt, dr = T.inverse().distance(prob.T_map_cam)
-    assert dt < 5e-4 and dr < 0.01, (dt, dr)
-    # fewer than 6 consistent matches: the pose comes back unchanged
-    far = Pose(np.eye(3), np.array([1.0, 0.0, 0.0])) @ start.inverse()
-    T_far, n_far = qm.refine(camera, far, 4.0)
-    assert n_far == 0
-    np.testing.assert_array_equal(T_far.matrix(), far.matrix())
 
 
 def test_initializer_pnp_needs_enough_matches():
