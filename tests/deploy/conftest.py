@@ -180,3 +180,25 @@ def toy_archive(tmp_path_factory) -> Path:
     folder = tmp_path_factory.mktemp("toy")
     write_map(make_toy_map(num_points=400, num_images=6), folder / "toy-map")
     return pack_map(folder / "toy-map", folder / "toy.zip")
+
+
+def job_record(map_id: str, job_id: str):
+    """A queued ingest job of ``map_id``."""
+    import time
+
+    from cloudvision.mapstore.store import JobRecord
+
+    now = time.time()
+    return JobRecord(job_id, "ingest", map_id, "queued", 0.0, "queued", now, now, "")
+
+
+def staging_with_toy_map(store, map_id: str, num_points: int = 400, num_images: int = 6) -> Path:
+    """A staging folder of ``store`` holding a toy map and a stand-in prepared artefact."""
+    from cloudvision.mapstore.format import write_map
+    from cloudvision.mapstore.format.synthetic import make_toy_map
+
+    st = store.new_staging_dir(map_id)
+    write_map(make_toy_map(num_points=num_points, num_images=num_images), st / "map")
+    (st / "prepared").mkdir()
+    (st / "prepared" / "arrays.npz").write_bytes(b"prepared bytes")
+    return st

@@ -5,30 +5,22 @@ import time
 
 import pytest
 
-from cloudvision.mapstore.store import JobRecord, MapConflict, MapNotFound, MapSummary
+from cloudvision.mapstore.store import MapConflict, MapNotFound, MapSummary
 from cloudvision.mapstore.store.cloud import JobLeased
 from cloudvision.mapstore.store.factory import open_store
 from cloudvision.mapstore.store.s3 import BlobIntegrityError
 
-from .conftest import make_store
+from .conftest import job_record, make_store, staging_with_toy_map
 
 SUMMARY = MapSummary(400, 6, [0.0, 0.0, 0.0], [1.0, 1.0, 1.0], {"source": "toy"})
 
 
-def _job(map_id: str, job_id: str) -> JobRecord:
-    now = time.time()
-    return JobRecord(job_id, "ingest", map_id, "queued", 0.0, "queued", now, now, "")
+def _job(map_id: str, job_id: str):
+    return job_record(map_id, job_id)
 
 
 def _staging(store, map_id: str):
-    from cloudvision.mapstore.format import write_map
-    from cloudvision.mapstore.format.synthetic import make_toy_map
-
-    st = store.new_staging_dir(map_id)
-    write_map(make_toy_map(num_points=400, num_images=6), st / "map")
-    (st / "prepared").mkdir()
-    (st / "prepared" / "arrays.npz").write_bytes(b"prepared bytes")
-    return st
+    return staging_with_toy_map(store, map_id, num_points=400, num_images=6)
 
 
 @pytest.fixture

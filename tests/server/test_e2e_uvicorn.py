@@ -12,6 +12,8 @@ from pathlib import Path
 import httpx
 import pytest
 
+from cloudvision.demo import stop_process
+
 from .fakes import API_KEYS, CAMERA, KEYS, query_image
 
 HERE = Path(__file__).resolve().parent
@@ -41,15 +43,6 @@ def _start(cmd: list[str], store: Path, port: int, timeout: float = 30.0, **env_
         time.sleep(0.1)
     proc.kill()
     raise AssertionError(f"server not ready in {timeout}s: {proc.stdout.read().decode()[-3000:]}")
-
-
-def _stop(proc) -> None:
-    proc.terminate()
-    try:
-        proc.wait(15)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait(5)
 
 
 def _round_trip(base: str, archive: Path, image: bytes, camera: dict, timeout: float = 30.0):
@@ -94,7 +87,7 @@ def test_uvicorn_round_trip_fake_engine(tmp_path, archive):
         body = _round_trip(base, archive, query_image(), CAMERA.to_dict())
         assert body["status"] == "localized" and body["num_points"] == 321
     finally:
-        _stop(proc)
+        stop_process(proc)
     assert proc.returncode in (0, -15)
 
 
@@ -124,4 +117,4 @@ def test_uvicorn_round_trip_real_engine(tmp_path, archive):
         body = _round_trip(base, archive, query_image(value=2), CAMERA.to_dict(), timeout=60)
         assert {"decode", "total"} <= set(body["timings_ms"])
     finally:
-        _stop(proc)
+        stop_process(proc)

@@ -77,18 +77,23 @@ def _readyz(base: str) -> dict | None:
     return r.json() if r.status_code == 200 else None
 
 
-def _workers(base: str, want: int, timeout: float) -> dict[int, str]:
-    """Poll /readyz on fresh connections until ``want`` processes answered -> {pid: role}."""
+def _poll_readyz(base: str, done, timeout: float, what: str) -> dict[int, str]:
+    """Poll /readyz on fresh connections until ``done(seen)`` -> seen {pid: role}."""
     seen: dict[int, str] = {}
     t0 = time.monotonic()
     while time.monotonic() - t0 < timeout:
         body = _readyz(base)
         if body is not None:
             seen[body["pid"]] = body["role"]
-            if len(seen) >= want:
+            if done(seen):
                 return seen
         time.sleep(0.05)
-    raise AssertionError(f"saw only {seen} in {timeout}s")
+    raise AssertionError(f"{what} in {timeout}s: saw {seen}")
+
+
+def _workers(base: str, want: int, timeout: float) -> dict[int, str]:
+    """Until ``want`` processes answered -> {pid: role}."""
+    return _poll_readyz(base, lambda seen: len(seen) >= want, timeout, f"not {want} processes")
 
 
 def _alive(pid: int) -> bool:
@@ -196,13 +201,5 @@ def test_serve_workers_share_one_store(tmp_path, archive):
 
 
 def _wait_role(base: str, pid: int, role: str, timeout: float) -> dict[int, str]:
-    seen: dict[int, str] = {}
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < timeout:
-        body = _readyz(base)
-        if body is not None:
-            seen[body["pid"]] = body["role"]
-            if seen.get(pid) == role:
-                return seen
-        time.sleep(0.05)
-    raise AssertionError(f"process {pid} never answered role {role}: {seen}")
+    return _poll_readyz(base, lambda seen: seen.get(pid) == role, timeout,
+                        f"process {pid} never answered role {role}")
