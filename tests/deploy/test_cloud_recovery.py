@@ -4,6 +4,7 @@ and the bounded connection pool."""
 from __future__ import annotations
 
 import threading
+import functools
 import time
 
 import pytest
@@ -16,12 +17,8 @@ from .conftest import job_record, make_store, staging_with_toy_map
 SUMMARY = MapSummary(400, 6, [0.0, 0.0, 0.0], [1.0, 1.0, 1.0], {"source": "toy"})
 
 
-def _job(map_id: str, job_id: str):
-    return job_record(map_id, job_id)
-
-
-def _staging(store, map_id: str):
-    return staging_with_toy_map(store, map_id, num_points=50, num_images=2)
+_job = job_record
+_staging = functools.partial(staging_with_toy_map, num_points=50, num_images=2)
 
 
 @pytest.fixture

@@ -1,6 +1,7 @@
 """CloudMapStore against real PostgreSQL + S3 (moto server), in-process."""
 from __future__ import annotations
 
+import functools
 import time
 
 import pytest
@@ -15,12 +16,8 @@ from .conftest import job_record, make_store, staging_with_toy_map
 SUMMARY = MapSummary(400, 6, [0.0, 0.0, 0.0], [1.0, 1.0, 1.0], {"source": "toy"})
 
 
-def _job(map_id: str, job_id: str):
-    return job_record(map_id, job_id)
-
-
-def _staging(store, map_id: str):
-    return staging_with_toy_map(store, map_id, num_points=400, num_images=6)
+_job = job_record
+_staging = functools.partial(staging_with_toy_map, num_points=400, num_images=6)
 
 
 @pytest.fixture
