@@ -42,10 +42,10 @@ def main() -> int:
     args = ap.parse_args()
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING)
 
-    from cloudvision.evaluation.queries import read_7scenes_queries, read_robot_run
-    from cloudvision.geometry import pose_errors, recall_table
-    from cloudvision.mapstore.format import read_map
-    from cloudvision.server.engine import EngineConfig, Localizer, PreparedMap
+    from cloudvision_vps.evaluation.queries import read_7scenes_queries, read_robot_run
+    from cloudvision_vps.geometry import pose_errors, recall_table
+    from cloudvision_vps.mapstore.format import read_map
+    from cloudvision_vps.server.engine import EngineConfig, Localizer, PreparedMap
 
     cfg = EngineConfig.from_dict(dict(kv.split("=", 1) for kv in args.option) and
                                  {k: _value(v) for k, v in (kv.split("=", 1) for kv in args.option)})

@@ -36,7 +36,7 @@ def main(argv: list[str] | None = None) -> int:
     source = args.world or args.sevenscenes
     out = HERE / "results" / (args.name or source.resolve().name)
     flag = "--world" if args.world else "--7scenes"
-    cmd = [sys.executable, "-m", "cloudvision.cli.main", "eval", flag, str(source),
+    cmd = [sys.executable, "-m", "cloudvision_vps.cli.main", "eval", flag, str(source),
            "--rows", args.rows, "--out", str(out), *extra]
     env = {**os.environ, "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "1")}
     print("$", " ".join(cmd), flush=True)

@@ -180,7 +180,7 @@ def main(argv=None) -> int:
     p.add_argument("--quick", action="store_true", help="short runs (minutes, not ten)")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
-    for noisy in ("httpx", "cloudvision", "reliability"):
+    for noisy in ("httpx", "cloudvision_vps", "reliability"):
         logging.getLogger(noisy).setLevel(logging.ERROR)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     quick = args.quick

@@ -1,6 +1,6 @@
 """CloudVision robot SDK: localize camera images in maps served by a CloudVision server.
 
-    from cloudvision.client import Client, Camera
+    from cloudvision_vps.client import Client, Camera
 
     camera = Camera.from_ros_camera_info(camera_info_msg)   # or Camera("PINHOLE", w, h, [...])
     with Client("http://server:8000", api_key="...") as cv:
@@ -9,9 +9,9 @@
             publish(result.to_ros(frame_id="map"))           # PoseWithCovarianceStamped-shaped
 
 Light on purpose: numpy and httpx only (no OpenCV, torch or server libraries). The
-exception tree is documented in ``cloudvision.client.errors``.
+exception tree is documented in ``cloudvision_vps.client.errors``.
 """
-from cloudvision.geometry import Camera, Pose
+from cloudvision_vps.geometry import Camera, Pose
 
 from ._core import DEFAULT_TIMEOUT, RetryPolicy
 from .clients import AsyncClient, Client

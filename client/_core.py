@@ -22,7 +22,7 @@ from urllib.parse import quote
 
 import httpx
 
-from cloudvision.geometry import Camera
+from cloudvision_vps.geometry import Camera
 
 from .errors import (
     APIError, ConnectError, JobFailedError, JobTimeoutError, TimeoutError, TransportError,
@@ -216,7 +216,7 @@ class Operations:
         tmp = None
         try:
             if path.is_dir():
-                from cloudvision.mapstore.format import pack_map  # lazy: numpy-only
+                from cloudvision_vps.mapstore.format import pack_map  # lazy: numpy-only
 
                 tmp = tempfile.TemporaryDirectory(prefix="cloudvision-upload-")
                 archive = Path(tmp.name) / f"{path.name or 'map'}.zip"

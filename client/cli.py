@@ -12,8 +12,8 @@ import sys
 from dataclasses import asdict
 from pathlib import Path
 
-from cloudvision.cli.main import CommandError
-from cloudvision.geometry import PARAM_NAMES, Camera
+from cloudvision_vps.cli.main import CommandError
+from cloudvision_vps.geometry import PARAM_NAMES, Camera
 
 from . import errors
 from .clients import Client
@@ -71,7 +71,7 @@ def _collect_images(paths: list[str]) -> list[Path]:
 
 
 def _image_size(path: Path) -> tuple[int, int]:
-    from cloudvision.mapstore.format.imagefile import image_size  # numpy-free header sniffing
+    from cloudvision_vps.mapstore.format.imagefile import image_size  # numpy-free header sniffing
 
     return image_size(path.read_bytes())  # ValueError: not a PNG/JPEG or a damaged header
 

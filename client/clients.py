@@ -20,7 +20,7 @@ from typing import Any, Callable, Mapping
 
 import httpx
 
-from cloudvision.geometry import Camera
+from cloudvision_vps.geometry import Camera
 
 from ._core import (
     DEFAULT_TIMEOUT, FileBody, Op, Operations, ProgressCallback, RetryPolicy, Send, Sleep,

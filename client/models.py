@@ -7,7 +7,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from cloudvision.geometry import Pose, skew
+from cloudvision_vps.geometry import Pose, skew
 
 __all__ = ["LocalizationResult", "Prior", "MapInfo", "Job", "pose_from_wire", "pose_to_wire"]
 

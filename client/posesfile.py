@@ -9,7 +9,7 @@ import os
 from pathlib import Path
 from typing import Iterable
 
-from cloudvision.geometry import Pose
+from cloudvision_vps.geometry import Pose
 
 __all__ = ["format_pose_line", "read_poses", "write_poses"]
 

@@ -15,7 +15,7 @@ FORMATS = ("kitti", "7scenes", "tum-rgbd", "rosbag", "folder")
 
 
 def _floats(text: str, n: int | None, what: str) -> list[float]:
-    from cloudvision.cli.main import CommandError
+    from cloudvision_vps.cli.main import CommandError
 
     try:
         v = [float(x) for x in text.replace(" ", "").split(",") if x]
@@ -27,9 +27,9 @@ def _floats(text: str, n: int | None, what: str) -> list[float]:
 
 
 def _reader_options(args) -> dict:
-    from cloudvision.cli.main import CommandError
-    from cloudvision.geometry import Pose
-    from cloudvision.mapstore.readers.common import parse_camera_spec
+    from cloudvision_vps.cli.main import CommandError
+    from cloudvision_vps.geometry import Pose
+    from cloudvision_vps.mapstore.readers.common import parse_camera_spec
 
     opts: dict = {}
     fmt = args.format
@@ -46,7 +46,7 @@ def _reader_options(args) -> dict:
             opts["poses"] = args.pose_file
     if args.camera:
         # the image size comes from the recording: read it without the override first
-        from cloudvision.mapstore.readers import read_recording
+        from cloudvision_vps.mapstore.readers import read_recording
 
         probe = read_recording(args.source, fmt, **{k: v for k, v in opts.items()})
         w, h = probe.frames[0].camera.size
@@ -67,10 +67,10 @@ def _reader_options(args) -> dict:
 
 
 def cmd_build(args: argparse.Namespace) -> int:
-    from cloudvision.cli.main import CommandError
-    from cloudvision.mapstore.build import BuildOptions, build_map
-    from cloudvision.mapstore.format import MapFormatError, write_map
-    from cloudvision.mapstore.readers import RecordingError, read_recording
+    from cloudvision_vps.cli.main import CommandError
+    from cloudvision_vps.mapstore.build import BuildOptions, build_map
+    from cloudvision_vps.mapstore.format import MapFormatError, write_map
+    from cloudvision_vps.mapstore.readers import RecordingError, read_recording
 
     from pathlib import Path
 
@@ -91,7 +91,7 @@ def cmd_build(args: argparse.Namespace) -> int:
                                "or --pose-file")
         m = build_map(rec, opt)
         if args.refine_calibration:
-            from cloudvision.mapstore.build.calibration import refine_calibration
+            from cloudvision_vps.mapstore.build.calibration import refine_calibration
 
             report = refine_calibration(m, progress=opt.progress)
             print(f"calibration refinement ({report['num_residuals']} observations, "
@@ -115,8 +115,8 @@ def cmd_build(args: argparse.Namespace) -> int:
 
 
 def cmd_info(args: argparse.Namespace) -> int:
-    from cloudvision.cli.main import CommandError
-    from cloudvision.mapstore.format import MapFormatError, read_map
+    from cloudvision_vps.cli.main import CommandError
+    from cloudvision_vps.mapstore.format import MapFormatError, read_map
 
     try:
         m = read_map(args.map, verify=not args.no_verify, load_images=False)
@@ -152,14 +152,14 @@ def cmd_info(args: argparse.Namespace) -> int:
 
 
 def cmd_show(args: argparse.Namespace) -> int:
-    from cloudvision.cli.main import CommandError
-    from cloudvision.mapstore.format import MapFormatError, read_map
+    from cloudvision_vps.cli.main import CommandError
+    from cloudvision_vps.mapstore.format import MapFormatError, read_map
 
     try:
         m = read_map(args.map, load_images=args.overlay is not None)
     except (MapFormatError, FileNotFoundError, OSError) as exc:
         raise CommandError(str(exc)) from None
-    from cloudvision.mapstore.build.render import bev_png, overlay_png
+    from cloudvision_vps.mapstore.build.render import bev_png, overlay_png
 
     if args.overlay is not None:
         if not 0 <= args.overlay < m.num_images:

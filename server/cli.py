@@ -8,7 +8,7 @@ import argparse
 def _settings(args: argparse.Namespace, **overrides):
     from pydantic import ValidationError
 
-    from cloudvision.cli.main import CommandError
+    from cloudvision_vps.cli.main import CommandError
 
     from .core.settings import Settings
 
@@ -25,7 +25,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
     import uvicorn
 
-    from cloudvision.cli.main import CommandError
+    from cloudvision_vps.cli.main import CommandError
 
     overrides = {}
     if args.host:
@@ -55,7 +55,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     return 0
 
 
-DEFAULT_APP = "cloudvision.server.app:create_app"
+DEFAULT_APP = "cloudvision_vps.server.app:create_app"
 
 
 def _child_log_config() -> dict:
@@ -78,8 +78,8 @@ def _child_log_config() -> dict:
 
 
 def cmd_store_check(args: argparse.Namespace) -> int:
-    from cloudvision.cli.main import CommandError
-    from cloudvision.mapstore.store.factory import open_store
+    from cloudvision_vps.cli.main import CommandError
+    from cloudvision_vps.mapstore.store.factory import open_store
 
     settings = _settings(args)
     if settings.store_backend == "local" and not (settings.store_dir / "cloudvision.sqlite").is_file():

@@ -1,4 +1,4 @@
-"""Print the OpenAPI schema of the app as YAML: ``python -m cloudvision.server.openapi >
+"""Print the OpenAPI schema of the app as YAML: ``python -m cloudvision_vps.server.openapi >
 openapi.yaml`` (a test fails when the committed file drifts from the app)."""
 from __future__ import annotations
 

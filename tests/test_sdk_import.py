@@ -5,7 +5,7 @@ import inspect
 import subprocess
 import sys
 
-import cloudvision.client as sdk
+import cloudvision_vps.client as sdk
 
 HEAVY = ("torch", "open3d", "faiss", "onnxruntime", "cv2", "fastapi", "scipy", "matplotlib",
          "starlette", "pydantic")
@@ -13,8 +13,8 @@ HEAVY = ("torch", "open3d", "faiss", "onnxruntime", "cv2", "fastapi", "scipy", "
 
 def test_sdk_import_is_light():
     code = (
-        "import sys, cloudvision.client, cloudvision.client.cli\n"
-        "from cloudvision.client import Client, AsyncClient\n"
+        "import sys, cloudvision_vps.client, cloudvision_vps.client.cli\n"
+        "from cloudvision_vps.client import Client, AsyncClient\n"
         f"heavy = sorted(m for m in sys.modules if m.split('.')[0] in {HEAVY!r})\n"
         "print(','.join(heavy))\n"
     )
@@ -33,7 +33,7 @@ def test_all_is_honest():
         if not n.startswith("_") and not inspect.ismodule(v)
     }
     assert public <= set(sdk.__all__), f"public but not in __all__: {sorted(public - set(sdk.__all__))}"
-    from cloudvision.client import errors
+    from cloudvision_vps.client import errors
 
     tree = [n for n, v in vars(errors).items()
             if inspect.isclass(v) and issubclass(v, sdk.CloudVisionError)]

@@ -99,7 +99,7 @@ def grouped_stages(timings_ms: dict) -> dict:
 
 def accuracy(errors_t_m: Sequence[float], errors_r_deg: Sequence[float]) -> dict:
     """Median errors and recall at ``ACCURACY_THRESHOLDS`` (failures count as infinite)."""
-    from cloudvision.geometry import recall_table
+    from cloudvision_vps.geometry import recall_table
 
     t = recall_table([float(x) for x in errors_t_m], [float(x) for x in errors_r_deg],
                      ACCURACY_THRESHOLDS)

@@ -4,7 +4,7 @@
   once into the cache folder and reused (its stamp names the generator version); the map is
   built from ``scout/`` (KITTI layout), the queries are ``robot/``.
 - ``7scenes``: the shared redkitchen frames; the map from the database frames 150, 160, ...,
-  190 only, the queries are the other 45 frames (``cloudvision.evaluation`` split, colour
+  190 only, the queries are the other 45 frames (``cloudvision_vps.evaluation`` split, colour
   camera 525 / 525 / 320 / 240).
 """
 from __future__ import annotations
@@ -26,7 +26,7 @@ DEFAULT_7SCENES = Path(os.environ.get("CLOUDVISION_SHARED", REPO.parent / "share
 class Dataset:
     name: str
     map_dir: Path        # map format v1 folder
-    queries: list        # cloudvision.evaluation.queries.Query (name, image_path, camera, T_map_cam)
+    queries: list        # cloudvision_vps.evaluation.queries.Query (name, image_path, camera, T_map_cam)
     num_db_images: int
 
     def subset(self, n: int | None) -> "Dataset":
@@ -41,9 +41,9 @@ class Dataset:
 
 def world_dataset(cache: Path = DEFAULT_CACHE, preset: str = "small", seed: int = 0) -> Dataset:
     """The synthetic world (generated on first use: ~1 min for "small" on 2 free cores)."""
-    from cloudvision.demo import ensure_map, ensure_world, world_params
-    from cloudvision.evaluation.queries import read_robot_run
-    from cloudvision.mapstore.format import read_map
+    from cloudvision_vps.demo import ensure_map, ensure_world, world_params
+    from cloudvision_vps.evaluation.queries import read_robot_run
+    from cloudvision_vps.mapstore.format import read_map
 
     cache = Path(cache)
     cache.mkdir(parents=True, exist_ok=True)
@@ -56,7 +56,7 @@ def world_dataset(cache: Path = DEFAULT_CACHE, preset: str = "small", seed: int 
 def seven_scenes_dataset(folder: Path = DEFAULT_7SCENES, cache: Path = DEFAULT_CACHE,
                          step: int = 10) -> Dataset:
     """The 7-Scenes split of ``folder`` (map built once into the cache folder)."""
-    from cloudvision.evaluation.maps import seven_scenes_maps, seven_scenes_maps_dir
+    from cloudvision_vps.evaluation.maps import seven_scenes_maps, seven_scenes_maps_dir
 
     folder = Path(folder)
     if not folder.is_dir():

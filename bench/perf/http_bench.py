@@ -34,7 +34,7 @@ def ingest(server, dataset) -> dict:
 def latency(server, map_id: str, queries, warmup: int = 2) -> dict:
     """Section 1: sequential localize requests from one client; client round trip, server
     stages and accuracy per query."""
-    from cloudvision.geometry import pose_errors
+    from cloudvision_vps.geometry import pose_errors
 
     payloads = _payloads(queries)
     per_query = []
@@ -66,7 +66,7 @@ def throughput(server, map_id: str, queries, clients: int, duration_s: float,
                min_requests: int = 2) -> dict:
     """Section 2: ``clients`` threads, each with its own SDK client, cycling through the
     queries for ``duration_s`` (and at least ``min_requests`` each); -> requests/s."""
-    from cloudvision.client import CloudVisionError
+    from cloudvision_vps.client import CloudVisionError
 
     payloads = _payloads(queries)
     lat, errors, lock = [], {}, threading.Lock()

@@ -32,7 +32,7 @@ def run_engine(localizer, prepared, items, options: dict | None = None, warmup: 
                profiler=None) -> dict:
     """``localizer.localize`` on each decoded query -> summary + per-query records.
     ``profiler`` (a ``cProfile.Profile``) is enabled around the timed calls only."""
-    from cloudvision.geometry import pose_errors
+    from cloudvision_vps.geometry import pose_errors
 
     for q, img in items[:warmup]:
         localizer.localize(prepared, img, q.camera, options=options)
@@ -69,12 +69,12 @@ def prepare(localizer, map_data) -> tuple[object, dict]:
 
 
 def run_sift(map_data, items, engine_options: dict | None = None, warmup: int = 1) -> dict:
-    """The evaluation's SIFT + PnP-RANSAC row (``cloudvision.evaluation``) with the engine's
+    """The evaluation's SIFT + PnP-RANSAC row (``cloudvision_vps.evaluation``) with the engine's
     retrieval network, ingested here, then run on the same decoded queries."""
-    from cloudvision.evaluation.baselines.base import decode_image
-    from cloudvision.evaluation.baselines.retrieval import make_retriever
-    from cloudvision.evaluation.baselines.sift_pnp import SiftPnP
-    from cloudvision.geometry import pose_errors
+    from cloudvision_vps.evaluation.baselines.base import decode_image
+    from cloudvision_vps.evaluation.baselines.retrieval import make_retriever
+    from cloudvision_vps.evaluation.baselines.sift_pnp import SiftPnP
+    from cloudvision_vps.geometry import pose_errors
 
     t0 = time.perf_counter()
     imgs = [decode_image(im.data, im.name) for im in map_data.images]

@@ -71,7 +71,7 @@ def onnx_dense(images: list[np.ndarray], repeat: int) -> dict:
     import cv2
     import onnxruntime as ort
 
-    from cloudvision.server.engine.networks import _to_input, resolve_model
+    from cloudvision_vps.server.engine.networks import _to_input, resolve_model
 
     path = str(resolve_model("default", "dense_features"))
     gpath = str(resolve_model("default", "global_descriptor"))
@@ -115,8 +115,8 @@ def onnx_dense(images: list[np.ndarray], repeat: int) -> dict:
 def reference_search(sizes=(1000, 10000, 100000), repeat: int = 5) -> dict:
     """``retrieve.references_near_prior`` (stacks every database pose per call) against the
     same ranking on centres / optical axes precomputed once as (M, 3) arrays."""
-    from cloudvision.geometry import Pose
-    from cloudvision.server.engine.retrieve import references_near_prior
+    from cloudvision_vps.geometry import Pose
+    from cloudvision_vps.server.engine.retrieve import references_near_prior
 
     rng = np.random.default_rng(0)
     out = {}

@@ -224,8 +224,8 @@ def overhead_section(doc, datasets, engine_options, server_settings, say) -> Non
 def inproc_sections(doc, datasets, sections, engine_options, mode, args, say) -> None:
     import inproc
     import tuning
-    from cloudvision.mapstore.format import read_map
-    from cloudvision.server.engine import Localizer
+    from cloudvision_vps.mapstore.format import read_map
+    from cloudvision_vps.server.engine import Localizer
 
     loc = Localizer.from_config(engine_options)
     doc["engine_config"] = loc.config.to_dict()

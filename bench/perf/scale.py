@@ -40,9 +40,9 @@ def pad_prepared(pm, num_images: int, ref_per_image: int = 32, kp_per_image: int
                  seed: int = 0):
     """``pm`` (a PreparedMap with M <= num_images images) plus ``num_images - M`` synthetic
     images -> a new PreparedMap (the real images first, unchanged)."""
-    from cloudvision.geometry import Pose
-    from cloudvision.server.engine import PreparedMap
-    from cloudvision.server.engine.retrieve import build_index
+    from cloudvision_vps.geometry import Pose
+    from cloudvision_vps.server.engine import PreparedMap
+    from cloudvision_vps.server.engine.retrieve import build_index
 
     m = pm.num_images
     k = num_images - m
@@ -137,9 +137,9 @@ def _child(folder: str, qfile: str, options: str) -> int:
     """Load one padded map (mmap, as the server does) and localize the queries on it."""
     import resource
 
-    from cloudvision.evaluation.queries import load_rgb
-    from cloudvision.geometry import Camera, Pose, pose_errors
-    from cloudvision.server.engine import Localizer, PreparedMap
+    from cloudvision_vps.evaluation.queries import load_rgb
+    from cloudvision_vps.geometry import Camera, Pose, pose_errors
+    from cloudvision_vps.server.engine import Localizer, PreparedMap
 
     queries = json.loads(Path(qfile).read_text())
     images = [load_rgb(Path(q["path"])) for q in queries]
@@ -162,7 +162,7 @@ def _child(folder: str, qfile: str, options: str) -> int:
     rss2 = rss_mb()
     # the two calls whose work grows with the number of images, timed alone (less noisy
     # than whole queries on a loaded machine)
-    from cloudvision.server.engine import retrieve
+    from cloudvision_vps.server.engine import retrieve
 
     qdesc = loc.global_net(images[0])
     search_ms = [_ms(lambda: retrieve.search(pm.index, qdesc, 4)) for _ in range(20)]

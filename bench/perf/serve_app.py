@@ -53,9 +53,9 @@ class MemoEngine:
 def main() -> int:
     import uvicorn
 
-    from cloudvision.server.app import create_app
-    from cloudvision.server.core.settings import Settings
-    from cloudvision.server.services.engine import real_engine_factory
+    from cloudvision_vps.server.app import create_app
+    from cloudvision_vps.server.core.settings import Settings
+    from cloudvision_vps.server.services.engine import real_engine_factory
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("fd", type=int)

@@ -18,7 +18,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from cloudvision.demo import log_tail, stop_process, wait_ready
+from cloudvision_vps.demo import log_tail, stop_process, wait_ready
 
 log = logging.getLogger(__name__)
 
@@ -103,7 +103,7 @@ class BenchServer:
         return log_tail(self.log_path, lines)
 
     def client(self, role: str = "robot", timeout: float = 120.0):
-        from cloudvision.client import Client
+        from cloudvision_vps.client import Client
 
         return Client(self.url, self.keys[role], timeout=timeout, retries=0)
 

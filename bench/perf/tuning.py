@@ -51,7 +51,7 @@ HOTSPOTS = {
 
 
 def _fixed_keys() -> set[str]:
-    from cloudvision.server.engine.pipeline import FIXED_KEYS
+    from cloudvision_vps.server.engine.pipeline import FIXED_KEYS
 
     return set(FIXED_KEYS)
 
@@ -77,7 +77,7 @@ def profile_engine(localizer, prepared, items, top: int = 25) -> dict:
 
 def measure_variants(map_data, items, names, base_localizer, base_prepared) -> dict:
     """Each named variant on the decoded ``items`` -> {name: summary without per-query rows}."""
-    from cloudvision.server.engine import Localizer
+    from cloudvision_vps.server.engine import Localizer
 
     fixed = _fixed_keys()
     out = {}

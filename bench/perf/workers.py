@@ -47,7 +47,7 @@ class WorkersServer:
         self.log_path = store.parent / f"{store.name}.w{workers}.log"
         with open(self.log_path, "ab") as logf:
             self.proc = subprocess.Popen(
-                [sys.executable, "-m", "cloudvision.cli.main", "serve", "--workers", str(workers),
+                [sys.executable, "-m", "cloudvision_vps.cli.main", "serve", "--workers", str(workers),
                  "--host", "127.0.0.1", "--port", str(port), "--store", str(store)],
                 env=env, stdout=logf, stderr=subprocess.STDOUT, start_new_session=True)
         self.worker_pids = self._wait_ready()
@@ -77,7 +77,7 @@ class WorkersServer:
         return sorted(seen)
 
     def client(self, role: str = "robot", timeout: float = 120.0):
-        from cloudvision.client import Client
+        from cloudvision_vps.client import Client
 
         return Client(self.url, self.keys[role], timeout=timeout, retries=0)
 

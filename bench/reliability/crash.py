@@ -78,8 +78,8 @@ def check_maps(server: ServerProcess, maps: list[dict], ready_before: set[str],
     """The invariants of a settled store as seen through the API and on disk."""
     import json
 
-    from cloudvision.mapstore.format import verify_map
-    from cloudvision.server.engine import PreparedMap
+    from cloudvision_vps.mapstore.format import verify_map
+    from cloudvision_vps.server.engine import PreparedMap
 
     problems = []
     states = {m["map_id"]: m["state"] for m in maps}
@@ -113,7 +113,7 @@ def check_maps(server: ServerProcess, maps: list[dict], ready_before: set[str],
 
 def _findings(store_dir: Path) -> list:
     """``store check`` findings (read-only) other than unfinished jobs."""
-    from cloudvision.mapstore.store import LocalMapStore
+    from cloudvision_vps.mapstore.store import LocalMapStore
 
     store = LocalMapStore(store_dir)
     try:

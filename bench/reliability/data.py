@@ -15,8 +15,8 @@ TOY = {"num_points": 2000, "num_images": 8, "width": 160, "height": 120}
 
 def make_archive(folder: Path, seed: int = 0, **toy) -> Path:
     """A valid map archive (format v1) of ``make_toy_map`` -> path of the .zip."""
-    from cloudvision.mapstore.format import pack_map, write_map
-    from cloudvision.mapstore.format.synthetic import make_toy_map
+    from cloudvision_vps.mapstore.format import pack_map, write_map
+    from cloudvision_vps.mapstore.format.synthetic import make_toy_map
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
@@ -28,7 +28,7 @@ def make_archive(folder: Path, seed: int = 0, **toy) -> Path:
 @lru_cache(maxsize=4)
 def query(seed: int = 0) -> tuple[bytes, dict]:
     """(PNG bytes, camera dict) of a query: database image 1 of the toy map ``seed``."""
-    from cloudvision.mapstore.format.synthetic import make_toy_map
+    from cloudvision_vps.mapstore.format.synthetic import make_toy_map
 
     im = make_toy_map(seed=seed, **TOY).images[1]
     return im.data, im.camera.to_dict()

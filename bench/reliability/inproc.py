@@ -14,8 +14,8 @@ def app_on(store_dir: Path, **settings):
     """A started app (lifespan run: jobs resumed, maps preloaded) -> its ``TestClient``."""
     from fastapi.testclient import TestClient
 
-    from cloudvision.server.app import create_app
-    from cloudvision.server.core.settings import Settings
+    from cloudvision_vps.server.app import create_app
+    from cloudvision_vps.server.core.settings import Settings
 
     s = Settings(store_dir=store_dir, api_keys=API_KEYS, engine={"num_threads": 1}, **settings)
     with TestClient(create_app(s), raise_server_exceptions=False) as c:
@@ -24,7 +24,7 @@ def app_on(store_dir: Path, **settings):
 
 def wait_settled(client, timeout: float = 30.0) -> list[dict]:
     """Maps once no job is active and no map ingesting (or the last list seen)."""
-    from cloudvision.mapstore.store import ACTIVE_JOB_STATES
+    from cloudvision_vps.mapstore.store import ACTIVE_JOB_STATES
 
     store = client.app.state.services.store
     t0 = time.monotonic()

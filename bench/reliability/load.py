@@ -1,6 +1,6 @@
 """Concurrent SDK clients against a running server: the load and overload figures.
 
-Each client is one ``cloudvision.client.Client`` in its own thread, localizing the same
+Each client is one ``cloudvision_vps.client.Client`` in its own thread, localizing the same
 query in a loop for ``duration_s``; a sampler thread reads the server's RSS from /proc.
 """
 from __future__ import annotations
@@ -60,7 +60,7 @@ def run_clients(base_url: str, api_key: str, map_id: str, image: bytes, camera: 
                 timeout_s: float = 30.0, server_pid: int | None = None,
                 pause_s: float = 0.0) -> LoadStats:
     """``clients`` SDK clients localizing ``image`` for ``duration_s`` seconds."""
-    from cloudvision.client import Client, OverloadedError
+    from cloudvision_vps.client import Client, OverloadedError
 
     from .procs import rss_bytes
 
@@ -120,7 +120,7 @@ def run_clients(base_url: str, api_key: str, map_id: str, image: bytes, camera: 
 
 def upload_ready(base_url: str, api_key: str, archive, timeout_s: float = 120.0) -> str:
     """Upload ``archive`` and wait for its job -> the ready map's id."""
-    from cloudvision.client import Client
+    from cloudvision_vps.client import Client
 
     with Client(base_url, api_key=api_key, timeout=60) as cv:
         job = cv.upload_map(archive, name="reliability")

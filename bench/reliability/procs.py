@@ -138,7 +138,7 @@ def headers(role: str | None) -> dict:
 
 def store_check(store: Path, fix: bool = False, timeout: float = 60.0) -> tuple[int, str]:
     """Run ``cloudvision store check [--fix]`` on ``store`` -> (exit status, output)."""
-    cmd = [sys.executable, "-m", "cloudvision.cli.main", "store", "check", "--store", str(store)]
+    cmd = [sys.executable, "-m", "cloudvision_vps.cli.main", "store", "check", "--store", str(store)]
     if fix:
         cmd.append("--fix")
     env = {k: v for k, v in os.environ.items() if not k.startswith("CLOUDVISION_")}

@@ -46,9 +46,9 @@ class DelayedEngine:
 def main() -> None:
     import uvicorn
 
-    from cloudvision.server.app import create_app
-    from cloudvision.server.core.settings import Settings
-    from cloudvision.server.services.engine import real_engine_factory
+    from cloudvision_vps.server.app import create_app
+    from cloudvision_vps.server.core.settings import Settings
+    from cloudvision_vps.server.services.engine import real_engine_factory
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("port", type=int)

@@ -24,7 +24,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from cloudvision.geometry import Camera, Pose
+from cloudvision_vps.geometry import Camera, Pose
 
 log = logging.getLogger(__name__)
 

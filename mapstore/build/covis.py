@@ -20,7 +20,7 @@ from typing import Sequence
 
 import numpy as np
 
-from cloudvision.geometry import Camera, Pose
+from cloudvision_vps.geometry import Camera, Pose
 
 log = logging.getLogger(__name__)
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from cloudvision.geometry import Camera
+from cloudvision_vps.geometry import Camera
 
 
 def flying_pixel_mask(depth: np.ndarray, rel_threshold: float = 0.02, radius: int = 1) -> np.ndarray:

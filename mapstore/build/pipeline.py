@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cloudvision.geometry import Pose
+from cloudvision_vps.geometry import Pose
 
 from ..readers.recording import Recording, RecordingError
 from . import select
@@ -155,8 +155,8 @@ def _database(rec: Recording, T_world_cam: list[Pose], opt: BuildOptions) -> lis
 
 
 def build_map(recording: Recording, options: BuildOptions | None = None):
-    """Build a map (``cloudvision.mapstore.format.MapData``) from a recording."""
-    from cloudvision.mapstore.format import DatabaseImage, MapData
+    """Build a map (``cloudvision_vps.mapstore.format.MapData``) from a recording."""
+    from cloudvision_vps.mapstore.format import DatabaseImage, MapData
 
     opt = options or BuildOptions()
     t0 = time.perf_counter()

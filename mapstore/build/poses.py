@@ -14,7 +14,7 @@ from typing import Sequence
 
 import numpy as np
 
-from cloudvision.geometry import Pose, interpolate_poses
+from cloudvision_vps.geometry import Pose, interpolate_poses
 
 from ..readers.recording import Recording, RecordingError
 
@@ -94,7 +94,7 @@ def camera_poses_from_lidar(recording: Recording, T_world_lidar: list[Pose]) -> 
 def trajectory_errors(T_est: Sequence[Pose], T_true: Sequence[Pose]) -> dict:
     """Absolute trajectory error (camera centres, rotation angles) of two pose lists in the same
     frame -> {'ate_rmse_m', 'ate_median_m', 'ate_max_m', 'rot_median_deg', 'rot_max_deg'}."""
-    from cloudvision.geometry import pose_errors
+    from cloudvision_vps.geometry import pose_errors
 
     e = np.array([pose_errors(a, b) for a, b in zip(T_est, T_true)])
     return {

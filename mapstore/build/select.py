@@ -6,7 +6,7 @@ from pathlib import Path
 from typing import Sequence
 
 
-from cloudvision.geometry import Pose
+from cloudvision_vps.geometry import Pose
 
 
 def parse_frame_range(spec: str, n: int) -> list[int]:

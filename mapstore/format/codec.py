@@ -10,7 +10,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from cloudvision.geometry import Camera, Pose
+from cloudvision_vps.geometry import Camera, Pose
 
 from . import layout as L
 from .errors import MapFormatError

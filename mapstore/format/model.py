@@ -9,7 +9,7 @@ from typing import Sequence
 
 import numpy as np
 
-from cloudvision.geometry import Camera, Pose
+from cloudvision_vps.geometry import Camera, Pose
 
 from . import layout as L
 from .errors import MapFormatError

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from cloudvision.geometry import Camera, Pose
+from cloudvision_vps.geometry import Camera, Pose
 
 from .model import DatabaseImage, MapData, covis_from_rows
 from .png import encode_png

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cloudvision.geometry import Camera, Pose
+from cloudvision_vps.geometry import Camera, Pose
 
 from .recording import RecordingError
 
@@ -19,7 +19,7 @@ ROTATION_ATOL = 1e-3
 def pose_from_matrix(M: np.ndarray, where: str) -> Pose:
     """A (3, 4) or (4, 4) matrix -> Pose, re-orthonormalised if it is within ROTATION_ATOL
     of a rotation; otherwise RecordingError('... is not a rigid transform')."""
-    from cloudvision.geometry import project_to_so3
+    from cloudvision_vps.geometry import project_to_so3
 
     M = np.asarray(M, dtype=np.float64)
     if not np.all(np.isfinite(M)):
@@ -66,7 +66,7 @@ def read_kitti_poses(path: Path) -> list[Pose]:
 def read_tum_trajectory(path: Path) -> tuple[np.ndarray, list[Pose]]:
     """TUM trajectory ``timestamp tx ty tz qx qy qz qw`` -> (times (N,) float64, poses),
     sorted by time; '#' lines are comments."""
-    from cloudvision.geometry import quat_xyzw_to_rotmat
+    from cloudvision_vps.geometry import quat_xyzw_to_rotmat
 
     times, poses = [], []
     for i, line in enumerate(_read_text(path).splitlines(), 1):
@@ -204,7 +204,7 @@ def read_pose_file(path: Path, times: np.ndarray | None, count: int) -> list[Pos
     """Camera-to-world poses for ``count`` frames from a KITTI file (12 numbers a line, one
     line per frame) or a TUM trajectory (8 numbers a line, interpolated on SE(3) at ``times``).
     The format is told by the number of columns of the first data line."""
-    from cloudvision.geometry import interpolate_poses
+    from cloudvision_vps.geometry import interpolate_poses
 
     first = next(
         (s for s in _read_text(path).splitlines() if s.strip() and not s.lstrip().startswith("#")),

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cloudvision.geometry import Camera, interpolate_poses
+from cloudvision_vps.geometry import Camera, interpolate_poses
 
 from .common import image_size, parse_intrinsics, read_point_cloud_file, read_tum_trajectory
 from .recording import Frame, Recording, RecordingError, file_bytes_loader

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cloudvision.geometry import Camera, Pose
+from cloudvision_vps.geometry import Camera, Pose
 
 from .common import image_size, pose_from_matrix, read_kitti_bin, read_pose_file, read_times
 from .recording import Frame, LidarScan, Recording, RecordingError, file_bytes_loader

@@ -19,7 +19,7 @@ from typing import Callable
 
 import numpy as np
 
-from cloudvision.geometry import Camera, Pose
+from cloudvision_vps.geometry import Camera, Pose
 
 
 class RecordingError(ValueError):

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cloudvision.geometry import Camera, Pose, interpolate_poses
+from cloudvision_vps.geometry import Camera, Pose, interpolate_poses
 
 from .common import nearest_index, read_tum_trajectory
 from .recording import Frame, LidarScan, Recording, RecordingError

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cloudvision.geometry import Camera
+from cloudvision_vps.geometry import Camera
 
 from .common import image_size, parse_intrinsics, pose_from_matrix, read_depth_png
 from .recording import DepthFrame, Frame, Recording, RecordingError, file_bytes_loader

@@ -10,7 +10,7 @@ from collections import defaultdict, deque
 
 import numpy as np
 
-from cloudvision.geometry import Pose, interpolate_poses
+from cloudvision_vps.geometry import Pose, interpolate_poses
 
 
 def pose_from_ros(translation, rotation) -> Pose:

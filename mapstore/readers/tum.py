@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cloudvision.geometry import Camera, interpolate_poses
+from cloudvision_vps.geometry import Camera, interpolate_poses
 
 from .common import image_size, nearest_index, read_depth_png, read_tum_trajectory
 from .recording import DepthFrame, Frame, Recording, RecordingError, file_bytes_loader

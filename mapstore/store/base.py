@@ -187,7 +187,7 @@ class MapStore(abc.ABC):
 
     def leader_lock_path(self) -> Path | None:
         """A local file whose exclusive ``flock`` elects the one process that runs this store's
-        jobs and start-up recovery (``cloudvision.server.services.leader``); ``None`` when jobs
+        jobs and start-up recovery (``cloudvision_vps.server.services.leader``); ``None`` when jobs
         are coordinated by leases instead, so every process runs the jobs it accepts."""
         return None
 

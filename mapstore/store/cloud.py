@@ -293,7 +293,7 @@ class CloudMapStore(LocalScratch, MapStore):
             return self._map_locks.setdefault(map_id, threading.Lock())
 
     def _download(self, map_id: str, prefix: str, manifest: dict, local: Path) -> None:
-        from cloudvision.mapstore.format import MapFormatError, read_map_metadata
+        from cloudvision_vps.mapstore.format import MapFormatError, read_map_metadata
 
         t0 = time.monotonic()
         tmp = self.tmp_dir / f"{map_id}.{secrets.token_hex(6)}.{os.getpid()}"

@@ -5,7 +5,7 @@ from typing import Annotated
 
 from fastapi import Depends, Path, Request
 
-from cloudvision.mapstore.store import is_valid_id
+from cloudvision_vps.mapstore.store import is_valid_id
 
 from ..core.auth import Principal
 from ..core.errors import ApiError

@@ -6,7 +6,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-from cloudvision.mapstore.store import JobRecord, MapRecord
+from cloudvision_vps.mapstore.store import JobRecord, MapRecord
 
 
 # ----------------------------------------------------------------------------- errors

@@ -14,7 +14,7 @@ import re
 import time
 import uuid
 
-logger = logging.getLogger("cloudvision.server.access")
+logger = logging.getLogger("cloudvision_vps.server.access")
 _SAFE_ID = re.compile(r"[A-Za-z0-9._:-]{1,128}")
 
 

@@ -46,7 +46,7 @@ class Settings(BaseSettings):
     engine: dict[str, Any] = Field(
         default_factory=dict, description="JSON keyword arguments of the engine's EngineConfig")
 
-    # --- map store backend (cloudvision.mapstore.store.factory.open_store)
+    # --- map store backend (cloudvision_vps.mapstore.store.factory.open_store)
     store_backend: Literal["local", "cloud"] = Field(
         "local", description="local = folder + SQLite; cloud = S3 files + PostgreSQL metadata")
     database_url: str | None = Field(None, repr=False, description="PostgreSQL URL (cloud)")

@@ -1,7 +1,7 @@
 """Localization engine: retrieval, point selection, dense features, sparse initialisation,
 Levenberg-Marquardt alignment and verification, with ``Localizer`` as the orchestrator.
 
-Nothing heavy is imported here; ``from cloudvision.server.engine import Localizer`` loads the
+Nothing heavy is imported here; ``from cloudvision_vps.server.engine import Localizer`` loads the
 orchestrator lazily.
 """
 from __future__ import annotations

@@ -7,7 +7,7 @@ from typing import Callable
 
 import numpy as np
 
-from cloudvision.geometry import Camera
+from cloudvision_vps.geometry import Camera
 
 from . import bow, extract, retrieve
 from .init import SparseInitializer

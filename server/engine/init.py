@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cloudvision.geometry import Camera, Pose, so3_exp
+from cloudvision_vps.geometry import Camera, Pose, so3_exp
 
 from .networks import resize_for
 

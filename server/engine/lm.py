@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from cloudvision.geometry import Camera, Pose, skew
+from cloudvision_vps.geometry import Camera, Pose, skew
 
 from .sampling import check_feature_map, sample, sample_scalar, sample_with_gradient
 

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cloudvision.geometry import Camera
+from cloudvision_vps.geometry import Camera
 
 log = logging.getLogger(__name__)
 
@@ -148,6 +148,6 @@ def resolve_model(spec: str, kind: str) -> Path:
         if not p.is_file():
             raise FileNotFoundError(f"{kind} model file not found: {p}")
         return p
-    from cloudvision.models.registry import get_model_path
+    from cloudvision_vps.server.engine.registry import get_model_path
 
     return get_model_path(kind, spec)

@@ -15,7 +15,7 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
-from cloudvision.geometry import Camera, Pose
+from cloudvision_vps.geometry import Camera, Pose
 
 from . import bow, lm, retrieve, select
 from .config import EngineConfig

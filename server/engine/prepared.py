@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cloudvision.geometry import Camera, Pose
+from cloudvision_vps.geometry import Camera, Pose
 
 from .bow import ImageBags, Vocabulary
 from .init import Keypoints3D

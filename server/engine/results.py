@@ -5,7 +5,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from cloudvision.geometry import Pose
+from cloudvision_vps.geometry import Pose
 
 LOCALIZED = "localized"
 NOT_LOCALIZED = "not_localized"

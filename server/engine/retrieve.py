@@ -13,7 +13,7 @@ from typing import Sequence
 
 import numpy as np
 
-from cloudvision.geometry import Pose
+from cloudvision_vps.geometry import Pose
 
 log = logging.getLogger(__name__)
 

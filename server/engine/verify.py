@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cloudvision.geometry import Pose
+from cloudvision_vps.geometry import Pose
 
 from . import lm
 

@@ -5,7 +5,7 @@ import logging
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
-from cloudvision.mapstore.store import MapStore
+from cloudvision_vps.mapstore.store import MapStore
 
 from ..core.auth import KeyRing
 from ..core.metrics import Metrics
@@ -60,7 +60,7 @@ class Services:
     def start(self, engine_factory: EngineFactory) -> None:
         """Open the store, build the engine, resume jobs, preload maps (blocking)."""
         s = self.settings
-        from cloudvision.mapstore.store.factory import open_store
+        from cloudvision_vps.mapstore.store.factory import open_store
 
         self.store = open_store(s)  # local by default; CLOUDVISION_STORE_BACKEND=cloud
         self.not_ready_reason = "loading models"

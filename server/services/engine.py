@@ -2,7 +2,7 @@
 
 The service talks to an ``Engine`` (the protocol below) so tests can inject a test double
 through ``create_app(settings, engine_factory=...)``. ``real_engine_factory`` adapts the engine
-of ``cloudvision.server.engine`` (docs/ARCHITECTURE.md "Engine") to it.
+of ``cloudvision_vps.server.engine`` (docs/ARCHITECTURE.md "Engine") to it.
 """
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from typing import Any, Callable, Protocol
 
 import numpy as np
 
-from cloudvision.geometry import Camera, Pose
+from cloudvision_vps.geometry import Camera, Pose
 
 logger = logging.getLogger(__name__)
 
@@ -48,13 +48,13 @@ EngineFactory = Callable[[Any], Engine]
 
 
 class RealEngine:
-    """``cloudvision.server.engine.Localizer`` behind the ``Engine`` protocol."""
+    """``cloudvision_vps.server.engine.Localizer`` behind the ``Engine`` protocol."""
 
     # API option name -> EngineConfig key (options are per-query config overrides)
     OPTION_KEYS = {"top_k": "num_references"}
 
     def __init__(self, engine_options: dict):
-        from cloudvision.server.engine import Localizer  # heavy: onnxruntime, faiss
+        from cloudvision_vps.server.engine import Localizer  # heavy: onnxruntime, faiss
 
         self.localizer = Localizer.from_config(dict(engine_options))
 
@@ -65,7 +65,7 @@ class RealEngine:
         """The prepared map, checked against this engine's models: one prepared with another
         dense model (an upgrade changed the default) raises, and the map is reported
         unhealthy with the reason instead of failing every query."""
-        from cloudvision.server.engine import PreparedMap
+        from cloudvision_vps.server.engine import PreparedMap
 
         prepared = PreparedMap.load(folder)
         try:
@@ -77,7 +77,7 @@ class RealEngine:
     def localize(self, prepared, image_rgb, camera, prior=None, options=None):
         engine_prior = None
         if prior is not None:
-            from cloudvision.server.engine import Prior
+            from cloudvision_vps.server.engine import Prior
 
             engine_prior = Prior(T_map_cam=prior.T_map_cam, sigma_t_m=prior.sigma_t_m,
                                  sigma_r_deg=prior.sigma_r_deg)
@@ -93,7 +93,7 @@ def _nbytes(prepared: Any, folder: Path) -> int:
     n = getattr(prepared, "nbytes", None)
     if isinstance(n, (int, np.integer)) and n > 0:
         return int(n)
-    from cloudvision.mapstore.store import folder_size
+    from cloudvision_vps.mapstore.store import folder_size
 
     return folder_size(folder)  # the artefacts on disk: a fair estimate of the arrays
 

@@ -25,7 +25,7 @@ from typing import Callable
 
 import numpy as np
 
-from cloudvision.mapstore.store import (
+from cloudvision_vps.mapstore.store import (
     MAP_SUBDIR,
     PREPARED_SUBDIR,
     JobNotFound,
@@ -175,7 +175,7 @@ class IngestService:
             logger.info("map %s ready (%d points, %d images)", job.map_id,
                         summary.num_points, summary.num_images)
         except Exception as exc:  # noqa: BLE001 - every failure must end the job
-            from cloudvision.mapstore.format import MapFormatError
+            from cloudvision_vps.mapstore.format import MapFormatError
 
             if isinstance(exc, MapFormatError):
                 reason = f"invalid map: {exc}"
@@ -199,7 +199,7 @@ class IngestService:
                 self._futures.pop(job.job_id, None)
 
     def _build(self, job: JobRecord, archive: Path, staging: Path) -> MapSummary:
-        from cloudvision.mapstore.format import read_map, unpack_map
+        from cloudvision_vps.mapstore.format import read_map, unpack_map
 
         map_dir = staging / MAP_SUBDIR
         unpack_map(archive, map_dir, max_total_bytes=self.max_unpacked_bytes)

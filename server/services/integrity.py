@@ -1,7 +1,7 @@
 """Checksums of a published map's files, checked when the server loads the map.
 
 - ``map/`` (format v1) carries its own ``manifest.json`` of SHA-256 per file:
-  ``cloudvision.mapstore.format.verify_map`` checks it and the content.
+  ``cloudvision_vps.mapstore.format.verify_map`` checks it and the content.
 - ``prepared/`` (the engine's artefacts, ``PreparedMap.save``) has no checksums of its own, so
   the ingest job writes ``prepared.sha256.json`` beside it (``write_prepared_checksums``)
   after saving and before publishing; ``verify_published`` checks it. It also records
@@ -20,7 +20,7 @@ import os
 import re
 from pathlib import Path
 
-from cloudvision.mapstore.store import MAP_SUBDIR, PREPARED_SUBDIR
+from cloudvision_vps.mapstore.store import MAP_SUBDIR, PREPARED_SUBDIR
 
 from .redact import public_reason
 
@@ -112,7 +112,7 @@ def verify_published(map_folder: Path) -> list[str]:
     """Every problem of a published map folder (``map/`` + ``prepared/``) as
     ``"<file>: <problem>"`` with paths relative to the folder ([] = all files verify).
     Reads and hashes every file: call once per load, never per request."""
-    from cloudvision.mapstore.format import verify_map
+    from cloudvision_vps.mapstore.format import verify_map
 
     map_folder = Path(map_folder)
     names = {map_folder / MAP_SUBDIR: MAP_SUBDIR, map_folder: "."}

@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 from pydantic import ValidationError
 
-from cloudvision.geometry import Camera, Pose
+from cloudvision_vps.geometry import Camera, Pose
 
 from ..api.schemas import LocalizeRequest
 from .engine import Engine, PriorSpec
@@ -77,7 +77,7 @@ def parse_query(text: str | bytes) -> Query:
 def check_image_header(data: bytes, camera: Camera, max_pixels: int) -> None:
     """Refuse an image before decoding it: unknown kind, damaged header, more pixels than
     ``max_pixels`` (decompression bombs) or a size different from the camera's."""
-    from cloudvision.mapstore.format.imagefile import image_size
+    from cloudvision_vps.mapstore.format.imagefile import image_size
 
     try:
         w, h = image_size(data)

@@ -13,7 +13,7 @@ import time
 from collections import OrderedDict
 from typing import Any
 
-from cloudvision.mapstore.store import PREPARED_SUBDIR, MapConflict, MapNotFound, MapStore
+from cloudvision_vps.mapstore.store import PREPARED_SUBDIR, MapConflict, MapNotFound, MapStore
 
 from .engine import Engine
 from .integrity import verify_published
@@ -119,7 +119,7 @@ class MapCache:
     def _load(self, map_id: str) -> tuple[Any, int]:
         """Fetch (remote stores), verify and load one ready map -> (prepared, nbytes); marks it
         unhealthy and raises ``MapUnhealthy`` when its files are damaged."""
-        from cloudvision.mapstore.store.s3 import BlobIntegrityError
+        from cloudvision_vps.mapstore.store.s3 import BlobIntegrityError
 
         try:
             root = self.store.map_folder(map_id)

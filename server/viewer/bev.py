@@ -18,7 +18,7 @@ def bev_of_map(map_dir: Path, map_id: str, max_points: int) -> dict:
     {"model", "width", "height", "params"}}]}``. Raises ValueError on a bad ``max_points``
     and MapFormatError on a broken map.
     """
-    from cloudvision.mapstore.format import read_map
+    from cloudvision_vps.mapstore.format import read_map
 
     if not 1 <= int(max_points) <= MAX_POINTS_LIMIT:
         raise ValueError(f"max_points must be in [1, {MAX_POINTS_LIMIT}], got {max_points}")

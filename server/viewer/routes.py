@@ -11,8 +11,8 @@ from fastapi import APIRouter, Query
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import RedirectResponse, Response
 
-from cloudvision.mapstore.format import MapFormatError
-from cloudvision.mapstore.store import MAP_SUBDIR, MapConflict, MapNotFound
+from cloudvision_vps.mapstore.format import MapFormatError
+from cloudvision_vps.mapstore.store import MAP_SUBDIR, MapConflict, MapNotFound
 
 from ..api.deps import MapId, RobotKey, ServicesDep
 from ..api.schemas import ErrorBody

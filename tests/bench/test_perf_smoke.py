@@ -18,7 +18,7 @@ RUN = REPO / "bench" / "perf" / "run.py"
 
 def _engine_missing() -> str | None:
     try:
-        from cloudvision.server.engine.networks import resolve_model
+        from cloudvision_vps.server.engine.networks import resolve_model
 
         for kind in ("dense_features", "global_descriptor"):
             resolve_model("default", kind)
@@ -80,9 +80,9 @@ def test_padding_keeps_the_real_map(tmp_path):
         import scale
     finally:
         sys.path.remove(str(REPO / "bench" / "perf"))
-    from cloudvision.geometry import Camera, Pose
-    from cloudvision.server.engine import PreparedMap
-    from cloudvision.server.engine.retrieve import build_index
+    from cloudvision_vps.geometry import Camera, Pose
+    from cloudvision_vps.server.engine import PreparedMap
+    from cloudvision_vps.server.engine.retrieve import build_index
 
     rng = np.random.default_rng(1)
     m, r, k = 3, 10, 4

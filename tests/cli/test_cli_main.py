@@ -3,7 +3,7 @@ import sys
 
 import pytest
 
-from cloudvision.cli.main import COMMAND_MODULES, build_parser, main
+from cloudvision_vps.cli.main import COMMAND_MODULES, build_parser, main
 
 
 def test_every_command_module_registers():
@@ -15,7 +15,7 @@ def test_every_command_module_registers():
 
 
 def test_help_imports_no_heavy_library():
-    code = ("import sys; from cloudvision.cli.main import build_parser; build_parser(); "
+    code = ("import sys; from cloudvision_vps.cli.main import build_parser; build_parser(); "
             "heavy = [m for m in ('torch', 'open3d', 'faiss', 'onnxruntime', 'cv2') "
             "if m in sys.modules]; print(','.join(heavy))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)

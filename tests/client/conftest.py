@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import pytest
 
-from cloudvision.client import Client
+from cloudvision_vps.client import Client
 
 from .asgi_sync import AppRunner, SyncASGITransport
 from .fake_app import FakeState, create_fake_app
@@ -41,7 +41,7 @@ def make_client(fake):
 @pytest.fixture(scope="session")
 def toy_map_dir(tmp_path_factory):
     """A valid map folder (format v1) with 6 images."""
-    from cloudvision.mapstore.format import write_map
-    from cloudvision.mapstore.format.synthetic import make_toy_map
+    from cloudvision_vps.mapstore.format import write_map
+    from cloudvision_vps.mapstore.format.synthetic import make_toy_map
 
     return write_map(make_toy_map(num_points=200, num_images=6), tmp_path_factory.mktemp("m") / "toy")

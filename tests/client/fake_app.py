@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from fastapi import FastAPI, Request
 from fastapi.responses import JSONResponse, Response
 
-from cloudvision.geometry import Camera
+from cloudvision_vps.geometry import Camera
 
 ROLE_LEVEL = {"robot": 1, "scout": 2, "admin": 3}
 

@@ -1,4 +1,4 @@
-"""Client CLI commands through ``cloudvision.cli.main.main`` against the fake API."""
+"""Client CLI commands through ``cloudvision_vps.cli.main.main`` against the fake API."""
 from __future__ import annotations
 
 import json
@@ -6,9 +6,9 @@ import json
 import numpy as np
 import pytest
 
-from cloudvision.cli.main import main
-from cloudvision.client import Client, cli, encode_png
-from cloudvision.client.posesfile import read_poses
+from cloudvision_vps.cli.main import main
+from cloudvision_vps.client import Client, cli, encode_png
+from cloudvision_vps.client.posesfile import read_poses
 
 from .asgi_sync import SyncASGITransport
 from .conftest import ADMIN

@@ -8,8 +8,8 @@ import httpx
 import numpy as np
 import pytest
 
-import cloudvision.client as cv
-from cloudvision.client import AsyncClient, Camera, Client, Pose, Prior
+import cloudvision_vps.client as cv
+from cloudvision_vps.client import AsyncClient, Camera, Client, Pose, Prior
 
 from .conftest import ADMIN, ROBOT, SCOUT
 

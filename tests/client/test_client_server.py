@@ -1,4 +1,4 @@
-"""The SDK against the real app (``cloudvision.server.app.create_app``) in-process.
+"""The SDK against the real app (``cloudvision_vps.server.app.create_app``) in-process.
 
 The localization engine is replaced by a lookup double: a query that is pixel-identical to a
 database image is localized at that image's pose, anything else is not localized. So the
@@ -16,11 +16,11 @@ import numpy as np
 import pytest
 
 pytest.importorskip("fastapi")
-create_app = pytest.importorskip("cloudvision.server.app").create_app
-Settings = pytest.importorskip("cloudvision.server.core.settings").Settings
+create_app = pytest.importorskip("cloudvision_vps.server.app").create_app
+Settings = pytest.importorskip("cloudvision_vps.server.core.settings").Settings
 
-import cloudvision.client as cv  # noqa: E402
-from cloudvision.client import AsyncClient, Client, Pose, Prior  # noqa: E402
+import cloudvision_vps.client as cv  # noqa: E402
+from cloudvision_vps.client import AsyncClient, Client, Pose, Prior  # noqa: E402
 
 from .asgi_sync import AppRunner, SyncASGITransport  # noqa: E402
 
@@ -104,7 +104,7 @@ def clients(server):
 
 
 def _db_images(map_dir: Path):
-    from cloudvision.mapstore.format import read_map
+    from cloudvision_vps.mapstore.format import read_map
 
     return read_map(map_dir).images
 

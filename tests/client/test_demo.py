@@ -9,8 +9,8 @@ import time
 import numpy as np
 import pytest
 
-from cloudvision import demo
-from cloudvision.geometry import Pose
+from cloudvision_vps import demo
+from cloudvision_vps.geometry import Pose
 
 
 def test_select_queries_spreads_evenly():
@@ -43,7 +43,7 @@ def test_score_counts_failures_as_infinite_errors(tmp_path):
 
 
 def test_world_is_reused_only_with_the_same_parameters(tmp_path, monkeypatch):
-    import cloudvision.world as world
+    import cloudvision_vps.world as world
 
     calls = []
 
@@ -68,8 +68,8 @@ def test_world_is_reused_only_with_the_same_parameters(tmp_path, monkeypatch):
 
 def _engine_available() -> bool:
     try:
-        from cloudvision.server.engine import Localizer  # noqa: F401
-        from cloudvision.world import generate_world  # noqa: F401
+        from cloudvision_vps.server.engine import Localizer  # noqa: F401
+        from cloudvision_vps.world import generate_world  # noqa: F401
     except ImportError:
         return False
     return True

@@ -4,9 +4,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cloudvision.client import LocalizationResult, Pose, Prior, encode_png
-from cloudvision.client.models import Job, MapInfo, pose_from_wire, pose_to_wire
-from cloudvision.geometry import so3_log
+from cloudvision_vps.client import LocalizationResult, Pose, Prior, encode_png
+from cloudvision_vps.client.models import Job, MapInfo, pose_from_wire, pose_to_wire
+from cloudvision_vps.geometry import so3_log
 
 
 def _result(T: Pose, cov: np.ndarray, ts=1700000000.25) -> LocalizationResult:

@@ -4,8 +4,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cloudvision.client.posesfile import format_pose_line, read_poses, write_poses
-from cloudvision.geometry import Pose
+from cloudvision_vps.client.posesfile import format_pose_line, read_poses, write_poses
+from cloudvision_vps.geometry import Pose
 
 
 def test_round_trip(tmp_path):

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 pytest.importorskip("uvicorn")
-pytest.importorskip("cloudvision.server.app")
+pytest.importorskip("cloudvision_vps.server.app")
 
-import cloudvision.client as cv  # noqa: E402
-from cloudvision import demo  # noqa: E402
+import cloudvision_vps.client as cv  # noqa: E402
+from cloudvision_vps import demo  # noqa: E402
 
 
 @pytest.fixture

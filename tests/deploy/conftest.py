@@ -73,7 +73,7 @@ def cloud_env(services, monkeypatch) -> dict[str, str]:
 
 
 def make_store(env: dict[str, str], cache: Path, lease_s: float = 30.0, **kw):
-    from cloudvision.mapstore.store.cloud import CloudMapStore, CloudStoreConfig
+    from cloudvision_vps.mapstore.store.cloud import CloudMapStore, CloudStoreConfig
 
     config = CloudStoreConfig(
         database_url=env["CLOUDVISION_DATABASE_URL"], s3_bucket=env["CLOUDVISION_S3_BUCKET"],
@@ -174,8 +174,8 @@ def wait_job(base: str, job_id: str, timeout: float = 30.0, states=("succeeded",
 @pytest.fixture(scope="session")
 def toy_archive(tmp_path_factory) -> Path:
     """A small valid map archive (make_toy_map)."""
-    from cloudvision.mapstore.format import pack_map, write_map
-    from cloudvision.mapstore.format.synthetic import make_toy_map
+    from cloudvision_vps.mapstore.format import pack_map, write_map
+    from cloudvision_vps.mapstore.format.synthetic import make_toy_map
 
     folder = tmp_path_factory.mktemp("toy")
     write_map(make_toy_map(num_points=400, num_images=6), folder / "toy-map")
@@ -186,7 +186,7 @@ def job_record(map_id: str, job_id: str):
     """A queued ingest job of ``map_id``."""
     import time
 
-    from cloudvision.mapstore.store import JobRecord
+    from cloudvision_vps.mapstore.store import JobRecord
 
     now = time.time()
     return JobRecord(job_id, "ingest", map_id, "queued", 0.0, "queued", now, now, "")
@@ -194,8 +194,8 @@ def job_record(map_id: str, job_id: str):
 
 def staging_with_toy_map(store, map_id: str, num_points: int = 400, num_images: int = 6) -> Path:
     """A staging folder of ``store`` holding a toy map and a stand-in prepared artefact."""
-    from cloudvision.mapstore.format import write_map
-    from cloudvision.mapstore.format.synthetic import make_toy_map
+    from cloudvision_vps.mapstore.format import write_map
+    from cloudvision_vps.mapstore.format.synthetic import make_toy_map
 
     st = store.new_staging_dir(map_id)
     write_map(make_toy_map(num_points=num_points, num_images=num_images), st / "map")

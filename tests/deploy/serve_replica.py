@@ -15,12 +15,12 @@ from pathlib import Path
 
 import uvicorn
 
-from cloudvision.mapstore.store.factory import open_store
-from cloudvision.server.app import create_app
-from cloudvision.server.core.settings import Settings
-from cloudvision.server.services import container
-from cloudvision.server.services.engine import real_engine_factory
-from cloudvision.server.viewer import router as viewer_router
+from cloudvision_vps.mapstore.store.factory import open_store
+from cloudvision_vps.server.app import create_app
+from cloudvision_vps.server.core.settings import Settings
+from cloudvision_vps.server.services import container
+from cloudvision_vps.server.services.engine import real_engine_factory
+from cloudvision_vps.server.viewer import router as viewer_router
 
 
 class SlowPrepare:

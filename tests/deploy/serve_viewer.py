@@ -9,12 +9,12 @@ import uvicorn
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from cloudvision.server.app import create_app  # noqa: E402
-from cloudvision.server.core.settings import Settings  # noqa: E402
-from cloudvision.server.viewer import router  # noqa: E402
+from cloudvision_vps.server.app import create_app  # noqa: E402
+from cloudvision_vps.server.core.settings import Settings  # noqa: E402
+from cloudvision_vps.server.viewer import router  # noqa: E402
 from server.fakes import FakeEngine, FakePrepared  # noqa: E402
 
-from cloudvision.geometry import Pose  # noqa: E402
+from cloudvision_vps.geometry import Pose  # noqa: E402
 
 
 class FirstPoseEngine(FakeEngine):

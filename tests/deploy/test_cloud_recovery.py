@@ -9,8 +9,8 @@ import time
 
 import pytest
 
-from cloudvision.mapstore.store import MapSummary
-from cloudvision.mapstore.store.cloud import JobLeased
+from cloudvision_vps.mapstore.store import MapSummary
+from cloudvision_vps.mapstore.store.cloud import JobLeased
 
 from .conftest import job_record, make_store, staging_with_toy_map
 
@@ -81,7 +81,7 @@ def test_clear_staging(store):
 
 
 def test_connections_are_pooled_across_threads(cloud_env, tmp_path):
-    from cloudvision.mapstore.store.cloud import CloudMapStore, CloudStoreConfig
+    from cloudvision_vps.mapstore.store.cloud import CloudMapStore, CloudStoreConfig
 
     pytest.importorskip("psycopg_pool")
     config = CloudStoreConfig(

@@ -6,10 +6,10 @@ import time
 
 import pytest
 
-from cloudvision.mapstore.store import MapConflict, MapNotFound, MapSummary
-from cloudvision.mapstore.store.cloud import JobLeased
-from cloudvision.mapstore.store.factory import open_store
-from cloudvision.mapstore.store.s3 import BlobIntegrityError
+from cloudvision_vps.mapstore.store import MapConflict, MapNotFound, MapSummary
+from cloudvision_vps.mapstore.store.cloud import JobLeased
+from cloudvision_vps.mapstore.store.factory import open_store
+from cloudvision_vps.mapstore.store.s3 import BlobIntegrityError
 
 from .conftest import job_record, make_store, staging_with_toy_map
 
@@ -38,7 +38,7 @@ def test_publish_download_verify_delete(two_stores):
     assert rec.state == "ready" and rec.num_points == 400 and rec.size_bytes > 0
     folder = b.map_folder("m1")
     assert (folder / "prepared" / "arrays.npz").read_bytes() == b"prepared bytes"
-    from cloudvision.mapstore.format import verify_map
+    from cloudvision_vps.mapstore.format import verify_map
 
     assert verify_map(folder / "map") == []
     assert b.map_folder("m1") == folder  # cached: no second download

@@ -23,7 +23,7 @@ def _upload(base: str, archive, name: str = "toy") -> dict:
 
 def _query():
     """The toy map's first database image and its camera (as the API's JSON)."""
-    from cloudvision.mapstore.format.synthetic import make_toy_map
+    from cloudvision_vps.mapstore.format.synthetic import make_toy_map
 
     im = make_toy_map(num_points=400, num_images=6).images[0]
     cam = {"model": im.camera.model, "width": im.camera.width, "height": im.camera.height,

@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
-from cloudvision.server.app import create_app
-from cloudvision.server.core.settings import Settings
-from cloudvision.server.viewer import router
+from cloudvision_vps.server.app import create_app
+from cloudvision_vps.server.core.settings import Settings
+from cloudvision_vps.server.viewer import router
 from server.fakes import API_KEYS, KEYS, FakeEngine
 
 from .conftest import auth, free_port
@@ -67,8 +67,8 @@ def test_page_and_files_are_served_without_external_resources(viewer_client):
 
 
 def test_bev_endpoint(viewer_client, toy_archive):
-    from cloudvision.mapstore.format import read_map
-    from cloudvision.mapstore.format.synthetic import make_toy_map
+    from cloudvision_vps.mapstore.format import read_map
+    from cloudvision_vps.mapstore.format.synthetic import make_toy_map
 
     map_id = _upload_and_wait(viewer_client, toy_archive)
     url = f"/viewer/api/maps/{map_id}/bev"
@@ -136,7 +136,7 @@ def test_viewer_in_headless_chromium(tmp_path, toy_archive):
             time.sleep(0.1)
         with httpx.Client(base_url=base, timeout=30) as c:
             map_id = _upload_and_wait(c, toy_archive)
-        from cloudvision.mapstore.format.synthetic import make_toy_map
+        from cloudvision_vps.mapstore.format.synthetic import make_toy_map
 
         im = make_toy_map(num_points=400, num_images=6).images[0]
         query = tmp_path / "query.png"

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from cloudvision.geometry import Camera, Pose, so3_exp
+from cloudvision_vps.geometry import Camera, Pose, so3_exp
 
 LO = np.array([-2.0, -2.0, 0.0])
 HI = np.array([2.0, 2.0, 2.5])
@@ -139,7 +139,7 @@ def make_map(scene: RoomScene, camera: Camera, poses: list[Pose], spacing: float
         images.append(SimpleImage(f"{i:06d}.png", camera, T, encode_png(img), float(i)))
     indptr = np.concatenate([[0], np.cumsum([len(x) for x in lists])]).astype(np.int64)
     try:
-        from cloudvision.mapstore.format import DatabaseImage, MapData
+        from cloudvision_vps.mapstore.format import DatabaseImage, MapData
     except ImportError:
         return SimpleMap(pts, images, indptr, np.concatenate(lists))
     dbs = [DatabaseImage(x.name, x.camera, x.T_map_cam, x.data, x.timestamp) for x in images]

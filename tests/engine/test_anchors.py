@@ -9,8 +9,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cloudvision.geometry import Camera, Pose
-from cloudvision.server.engine import lm
+from cloudvision_vps.geometry import Camera, Pose
+from cloudvision_vps.server.engine import lm
 
 from synthetic import perturb
 from test_lm import _errors, _problem

@@ -7,12 +7,12 @@ import dataclasses
 import numpy as np
 import pytest
 
-from cloudvision.geometry import Camera
-from cloudvision.server.engine import PreparedMap
-from cloudvision.server.engine.bow import ImageBags, Vocabulary, fuse_rankings, train_vocabulary
-from cloudvision.server.engine.ingest import prepare_map
-from cloudvision.server.engine.init import SparseInitializer
-from cloudvision.server.engine.networks import DenseFeatures
+from cloudvision_vps.geometry import Camera
+from cloudvision_vps.server.engine import PreparedMap
+from cloudvision_vps.server.engine.bow import ImageBags, Vocabulary, fuse_rankings, train_vocabulary
+from cloudvision_vps.server.engine.ingest import prepare_map
+from cloudvision_vps.server.engine.init import SparseInitializer
+from cloudvision_vps.server.engine.networks import DenseFeatures
 
 from synthetic import RoomScene, make_map, orbit_poses, simple_features
 

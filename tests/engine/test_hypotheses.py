@@ -3,8 +3,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from cloudvision.geometry import Pose
-from cloudvision.server.engine.hypotheses import PnPCandidate, cluster_poses, spread_references
+from cloudvision_vps.geometry import Pose
+from cloudvision_vps.server.engine.hypotheses import PnPCandidate, cluster_poses, spread_references
 
 
 def _corridor(n: int, step: float, x0: float = 0.0) -> list[Pose]:
@@ -46,7 +46,7 @@ def test_cluster_poses_merges_agreeing_and_ranks_by_inliers():
 
 
 def test_pan_angles_and_panned_pose():
-    from cloudvision.server.engine.pipeline import _pan_angles, _panned
+    from cloudvision_vps.server.engine.pipeline import _pan_angles, _panned
 
     assert _pan_angles(15.0, 7.5) == [0.0, 7.5, -7.5, 15.0, -15.0]
     assert _pan_angles(0.0, 7.5) == [0.0]

@@ -4,9 +4,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cloudvision.geometry import Camera, Pose
-from cloudvision.server.engine import lm
-from cloudvision.server.engine.sampling import sample
+from cloudvision_vps.geometry import Camera, Pose
+from cloudvision_vps.server.engine import lm
+from cloudvision_vps.server.engine.sampling import sample
 
 from synthetic import RoomScene, orbit_poses, perturb, simple_features
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cloudvision.geometry import Camera
-from cloudvision.server.engine.networks import (
+from cloudvision_vps.geometry import Camera
+from cloudvision_vps.server.engine.networks import (
     DenseFeatureNet, GlobalDescriptorNet, check_image, resize_for, resolve_model,
 )
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cloudvision.geometry import Camera, pose_errors
-from cloudvision.server.engine import EngineConfig, Localizer, PreparedMap, Prior
+from cloudvision_vps.geometry import Camera, pose_errors
+from cloudvision_vps.server.engine import EngineConfig, Localizer, PreparedMap, Prior
 
 from synthetic import RoomScene, make_map, orbit_poses, perturb
 
@@ -15,7 +15,7 @@ STAGES = {"retrieve", "extract", "init", "select", "align", "verify", "total"}
 
 def _shipped_global():
     try:
-        from cloudvision.models.registry import get_model_path
+        from cloudvision_vps.server.engine.registry import get_model_path
 
         return get_model_path("global_descriptor")
     except Exception:  # registry or file missing in this checkout
@@ -163,7 +163,7 @@ def test_prepared_map_must_match_the_engine(world):
 
 def test_service_engine_refuses_a_map_prepared_for_another_engine(world, tmp_path):
     """RealEngine.load_prepared raises (-> the map is reported unhealthy, not a 500 per query)."""
-    from cloudvision.server.services.engine import RealEngine
+    from cloudvision_vps.server.services.engine import RealEngine
 
     _, _, loc, pm = world
     pm.save(tmp_path / "prepared")

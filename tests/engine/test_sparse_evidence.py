@@ -7,10 +7,10 @@ from collections import Counter
 import numpy as np
 import pytest
 
-from cloudvision.geometry import Camera, Pose
-from cloudvision.server.engine import EngineConfig, lm, retrieve, verify
-from cloudvision.server.engine.hypotheses import distinct_places, place_group
-from cloudvision.server.engine.init import Keypoints3D, QueryMatches, SparseInitializer
+from cloudvision_vps.geometry import Camera, Pose
+from cloudvision_vps.server.engine import EngineConfig, lm, retrieve, verify
+from cloudvision_vps.server.engine.hypotheses import distinct_places, place_group
+from cloudvision_vps.server.engine.init import Keypoints3D, QueryMatches, SparseInitializer
 
 from synthetic import look_at, perturb
 

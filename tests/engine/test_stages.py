@@ -4,12 +4,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cloudvision.geometry import Camera, Pose
-from cloudvision.server.engine import EngineConfig, lm, retrieve, select, verify
-from cloudvision.server.engine.extract import reference_samples, spread_subsample
-from cloudvision.server.engine.init import SparseInitializer, depth_buffer
-from cloudvision.server.engine.networks import DenseFeatures
-from cloudvision.server.engine.factory import build_stages
+from cloudvision_vps.geometry import Camera, Pose
+from cloudvision_vps.server.engine import EngineConfig, lm, retrieve, select, verify
+from cloudvision_vps.server.engine.extract import reference_samples, spread_subsample
+from cloudvision_vps.server.engine.init import SparseInitializer, depth_buffer
+from cloudvision_vps.server.engine.networks import DenseFeatures
+from cloudvision_vps.server.engine.factory import build_stages
 
 from synthetic import RoomScene, look_at, orbit_poses, perturb, simple_features
 
@@ -208,14 +208,14 @@ def test_import_is_light():
     import subprocess
     import sys
 
-    code = ("import sys; from cloudvision.server.engine import Localizer, EngineConfig; "
+    code = ("import sys; from cloudvision_vps.server.engine import Localizer, EngineConfig; "
             "print(sorted(m for m in ('onnxruntime', 'faiss', 'cv2', 'torch') if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]", out.stdout
 
 
 def test_prior_validation():
-    from cloudvision.server.engine import Prior
+    from cloudvision_vps.server.engine import Prior
 
     p = Prior(Pose.identity(), covariance=np.diag([0.01] * 3 + [np.radians(2.0) ** 2] * 3))
     assert p.sigma_t_m == pytest.approx(0.1) and p.sigma_r_deg == pytest.approx(2.0)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from cloudvision.geometry import Camera, Pose, so3_exp
+from cloudvision_vps.geometry import Camera, Pose, so3_exp
 
 W, H = 480, 360
 DEPTH = 2.0
@@ -65,7 +65,7 @@ def make_map(points: np.ndarray | None = None, poses=DB_POSES, seed: int = 0):
     """A MapData of the plane: database images rendered at ``poses``; covis = visible points."""
     import cv2
 
-    from cloudvision.mapstore.format import DatabaseImage, MapData
+    from cloudvision_vps.mapstore.format import DatabaseImage, MapData
 
     tex = texture(seed)
     pts = plane_points() if points is None else points

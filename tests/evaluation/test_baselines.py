@@ -5,12 +5,12 @@ import numpy as np
 import pytest
 
 import eval_plane as P
-from cloudvision.evaluation.baselines.features import extract_sift, match_mutual_ratio
-from cloudvision.evaluation.baselines.lifting import lift_keypoints
-from cloudvision.evaluation.baselines.retrieval import RetrievalOnly, make_retriever
-from cloudvision.evaluation.baselines.sfm import SfmConfig, select_pairs, triangulate_map
-from cloudvision.evaluation.baselines.sift_pnp import SiftPnP, SiftPnPConfig
-from cloudvision.geometry import Camera, Pose
+from cloudvision_vps.evaluation.baselines.features import extract_sift, match_mutual_ratio
+from cloudvision_vps.evaluation.baselines.lifting import lift_keypoints
+from cloudvision_vps.evaluation.baselines.retrieval import RetrievalOnly, make_retriever
+from cloudvision_vps.evaluation.baselines.sfm import SfmConfig, select_pairs, triangulate_map
+from cloudvision_vps.evaluation.baselines.sift_pnp import SiftPnP, SiftPnPConfig
+from cloudvision_vps.geometry import Camera, Pose
 
 
 @pytest.fixture(scope="module")

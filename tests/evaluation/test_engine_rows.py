@@ -5,10 +5,10 @@ import numpy as np
 import pytest
 
 import eval_plane as P
-from cloudvision.evaluation.queries import Query, QuerySet
-from cloudvision.evaluation.runner import EvalOptions, evaluate
+from cloudvision_vps.evaluation.queries import Query, QuerySet
+from cloudvision_vps.evaluation.runner import EvalOptions, evaluate
 
-pytest.importorskip("cloudvision.server.engine")
+pytest.importorskip("cloudvision_vps.server.engine")
 
 
 def test_engine_rows_on_plane(tmp_path):

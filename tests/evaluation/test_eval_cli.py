@@ -8,15 +8,15 @@ import numpy as np
 import pytest
 
 import eval_plane as P
-from cloudvision.cli.main import main
-from cloudvision.evaluation.runner import evaluate, parse_rows
-from cloudvision.evaluation.queries import read_robot_run
-from cloudvision.geometry import Pose, so3_exp
+from cloudvision_vps.cli.main import main
+from cloudvision_vps.evaluation.runner import evaluate, parse_rows
+from cloudvision_vps.evaluation.queries import read_robot_run
+from cloudvision_vps.geometry import Pose, so3_exp
 
 
 @pytest.fixture(scope="module")
 def plane_world(tmp_path_factory):
-    from cloudvision.mapstore.format import write_map
+    from cloudvision_vps.mapstore.format import write_map
 
     root = tmp_path_factory.mktemp("plane")
     m, tex = P.make_map()

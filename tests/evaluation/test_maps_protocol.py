@@ -1,7 +1,7 @@
 """The 7-Scenes map protocol: map points from all frames' depth (default) or the database's."""
 import pytest
 
-from cloudvision.evaluation.maps import MAP_DEPTH, seven_scenes_maps
+from cloudvision_vps.evaluation.maps import MAP_DEPTH, seven_scenes_maps
 
 
 def test_unknown_map_depth_is_refused(tmp_path):

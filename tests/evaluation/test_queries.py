@@ -7,10 +7,10 @@ import cv2
 import numpy as np
 import pytest
 
-from cloudvision.evaluation.queries import (
+from cloudvision_vps.evaluation.queries import (
     QuerySetError, read_7scenes_queries, read_queries, read_robot_run, seven_scenes_split,
 )
-from cloudvision.geometry import Camera, Pose, so3_exp
+from cloudvision_vps.geometry import Camera, Pose, so3_exp
 
 
 def _robot_run(root, n=3):

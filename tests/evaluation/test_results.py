@@ -7,10 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from cloudvision.evaluation.results import (
+from cloudvision_vps.evaluation.results import (
     QueryRecord, RowResult, markdown_table, retrieval_correct, summarise, write_outputs,
 )
-from cloudvision.geometry import Pose, so3_exp
+from cloudvision_vps.geometry import Pose, so3_exp
 
 
 def _rec(name, dt_m, dr_deg, latency=10.0, correct=True):

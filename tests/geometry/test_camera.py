@@ -2,7 +2,7 @@ import cv2
 import numpy as np
 import pytest
 
-from cloudvision.geometry import PARAM_NAMES, Camera
+from cloudvision_vps.geometry import PARAM_NAMES, Camera
 
 CAMERAS = {
     "SIMPLE_PINHOLE": [500.0, 319.5, 239.5],

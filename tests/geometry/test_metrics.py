@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from cloudvision.geometry import Pose, pose_errors, recall_table, so3_exp
+from cloudvision_vps.geometry import Pose, pose_errors, recall_table, so3_exp
 
 
 def test_pose_errors_and_failure_is_infinite():

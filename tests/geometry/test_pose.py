@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from cloudvision.geometry import (
+from cloudvision_vps.geometry import (
     Pose, interpolate_poses, project_to_so3, quat_xyzw_to_rotmat, rotation_angle_deg,
     rotmat_to_quat_xyzw, so3_exp, so3_log,
 )

@@ -21,9 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
-from cloudvision.mapstore.build import BuildOptions, build_map
-from cloudvision.mapstore.readers import read_recording
-from cloudvision.world import load_scene
+from cloudvision_vps.mapstore.build import BuildOptions, build_map
+from cloudvision_vps.mapstore.readers import read_recording
+from cloudvision_vps.world import load_scene
 
 
 def covis_scores(m, scene, tol=0.03):
@@ -121,7 +121,7 @@ def main() -> int:
         print(f"[covis] truth={k}: precision {p:.3f} recall {r:.3f}")
 
     if a.kiss:
-        from cloudvision.mapstore.build.poses import trajectory_errors
+        from cloudvision_vps.mapstore.build.poses import trajectory_errors
 
         t = time.perf_counter()
         mk = build_map(rec, BuildOptions(poses="kiss-icp", every=1))

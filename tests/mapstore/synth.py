@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cloudvision.geometry import Camera, Pose, so3_exp
+from cloudvision_vps.geometry import Camera, Pose, so3_exp
 
 CAM = Camera.pinhole(160, 120, 120.0, 120.0, 79.5, 59.5)
 # LiDAR frame: x forward, y left, z up; camera optical: x right, y down, z forward.

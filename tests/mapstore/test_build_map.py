@@ -4,11 +4,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cloudvision.cli.main import main
-from cloudvision.mapstore.build import BuildOptions, build_map
-from cloudvision.mapstore.build.poses import trajectory_errors
-from cloudvision.mapstore.format import read_map
-from cloudvision.mapstore.readers import RecordingError, read_recording
+from cloudvision_vps.cli.main import main
+from cloudvision_vps.mapstore.build import BuildOptions, build_map
+from cloudvision_vps.mapstore.build.poses import trajectory_errors
+from cloudvision_vps.mapstore.format import read_map
+from cloudvision_vps.mapstore.readers import RecordingError, read_recording
 
 from synth import Room, write_7scenes, write_folder, write_kitti
 

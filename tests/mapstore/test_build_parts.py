@@ -7,11 +7,11 @@ import time
 import numpy as np
 import pytest
 
-from cloudvision.geometry import Camera, Pose
-from cloudvision.mapstore.build.covis import covisibility, visible_points
-from cloudvision.mapstore.build.depth import depth_to_points, flying_pixel_mask
-from cloudvision.mapstore.build.select import parse_frame_range, select_by_motion, select_from_list
-from cloudvision.mapstore.build.voxel import voxel_downsample
+from cloudvision_vps.geometry import Camera, Pose
+from cloudvision_vps.mapstore.build.covis import covisibility, visible_points
+from cloudvision_vps.mapstore.build.depth import depth_to_points, flying_pixel_mask
+from cloudvision_vps.mapstore.build.select import parse_frame_range, select_by_motion, select_from_list
+from cloudvision_vps.mapstore.build.voxel import voxel_downsample
 
 from synth import Room, trajectory
 
@@ -130,7 +130,7 @@ def test_database_selection(tmp_path):
 
 
 def test_statistical_outlier_removal():
-    from cloudvision.mapstore.build.voxel import remove_statistical_outliers
+    from cloudvision_vps.mapstore.build.voxel import remove_statistical_outliers
 
     rng = np.random.default_rng(1)
     plane = np.c_[rng.uniform(0, 1, (2000, 2)), np.zeros(2000)]

@@ -9,15 +9,15 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from cloudvision.geometry import Camera, Pose, so3_exp
-from cloudvision.mapstore.build import BuildOptions, build_map
-from cloudvision.mapstore.build.calibration import refine_calibration
-from cloudvision.mapstore.readers import read_recording
+from cloudvision_vps.geometry import Camera, Pose, so3_exp
+from cloudvision_vps.mapstore.build import BuildOptions, build_map
+from cloudvision_vps.mapstore.build.calibration import refine_calibration
+from cloudvision_vps.mapstore.readers import read_recording
 
 
 @pytest.fixture(scope="module")
 def world_map(tmp_path_factory):
-    gen = pytest.importorskip("cloudvision.world")
+    gen = pytest.importorskip("cloudvision_vps.world")
     out = tmp_path_factory.mktemp("calib") / "w"
     gen.generate_world("small", out, seed=0, image_scale=0.5, scout_frames=16, robot_frames=2)
     return build_map(read_recording(out / "scout", "kitti"), BuildOptions(every=2))

@@ -10,16 +10,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cloudvision.geometry import Camera, Pose
-from cloudvision.mapstore.format import (
+from cloudvision_vps.geometry import Camera, Pose
+from cloudvision_vps.mapstore.format import (
     DatabaseImage, MapData, MapFormatError, covis_from_rows, pack_map, read_map,
     read_map_metadata, unpack_map, verify_map, write_map,
 )
-from cloudvision.mapstore.format import archive as archive_mod
-from cloudvision.mapstore.format import atomic, writer
-from cloudvision.mapstore.format.imagefile import image_size
-from cloudvision.mapstore.format.png import encode_png
-from cloudvision.mapstore.format.synthetic import make_toy_map
+from cloudvision_vps.mapstore.format import archive as archive_mod
+from cloudvision_vps.mapstore.format import atomic, writer
+from cloudvision_vps.mapstore.format.imagefile import image_size
+from cloudvision_vps.mapstore.format.png import encode_png
+from cloudvision_vps.mapstore.format.synthetic import make_toy_map
 
 
 @pytest.fixture
@@ -577,11 +577,11 @@ def test_public_api_and_light_import():
     import subprocess
     import sys
 
-    import cloudvision.mapstore.format as fmt
+    import cloudvision_vps.mapstore.format as fmt
 
     assert sorted(fmt.__all__) == sorted(n for n in dir(fmt) if not n.startswith("_")
                                          and not isinstance(getattr(fmt, n), type(fmt)))
-    code = ("import sys, cloudvision.mapstore.format; "
+    code = ("import sys, cloudvision_vps.mapstore.format; "
             "print(sorted({'cv2', 'open3d', 'torch', 'scipy'} & set(sys.modules)))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr

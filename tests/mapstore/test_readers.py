@@ -4,8 +4,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cloudvision.geometry import Camera, Pose
-from cloudvision.mapstore.readers import RecordingError, read_recording
+from cloudvision_vps.geometry import Camera, Pose
+from cloudvision_vps.mapstore.readers import RecordingError, read_recording
 
 from synth import CAM, T_CAM_LIDAR, Room, write_7scenes, write_folder, write_kitti, write_tum
 

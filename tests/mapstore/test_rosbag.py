@@ -4,8 +4,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cloudvision.geometry import Pose, interpolate_poses, so3_exp
-from cloudvision.mapstore.readers import RecordingError, read_recording
+from cloudvision_vps.geometry import Pose, interpolate_poses, so3_exp
+from cloudvision_vps.mapstore.readers import RecordingError, read_recording
 
 from synth import CAM, T_CAM_LIDAR, Room, trajectory
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cloudvision.mapstore.build import BuildOptions, build_map
-from cloudvision.mapstore.readers import read_recording
+from cloudvision_vps.mapstore.build import BuildOptions, build_map
+from cloudvision_vps.mapstore.readers import read_recording
 
 pytestmark = pytest.mark.shared
 
@@ -26,7 +26,7 @@ def test_7scenes_map_from_all_depth_frames(shared_data):
         assert len(z) > 5000 and 0.8 < np.median(z) < 3.2
     # depth of frame 150 re-projected into frame 190 agrees with frame 190's own depth
     f0, f1 = rec.frames[0], rec.frames[40]
-    from cloudvision.mapstore.build.depth import depth_to_points
+    from cloudvision_vps.mapstore.build.depth import depth_to_points
 
     p, _ = depth_to_points(f0.depth.load(), f0.depth.camera)
     pc = (f1.T_world_cam.inverse() @ f0.T_world_cam).transform(p)

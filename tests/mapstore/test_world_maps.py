@@ -4,8 +4,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cloudvision.cli.main import main
-from cloudvision.mapstore.format import read_map
+from cloudvision_vps.cli.main import main
+from cloudvision_vps.mapstore.format import read_map
 
 from synth import Room
 from test_rosbag import write_bag
@@ -13,7 +13,7 @@ from test_rosbag import write_bag
 
 @pytest.fixture(scope="module")
 def world(tmp_path_factory):
-    gen = pytest.importorskip("cloudvision.world")
+    gen = pytest.importorskip("cloudvision_vps.world")
     out = tmp_path_factory.mktemp("world") / "w"
     gen.generate_world("small", out, seed=0, rgbd=True, image_scale=0.25, scout_frames=8,
                        robot_frames=2)
@@ -25,7 +25,7 @@ def test_world_lidar_map(world, tmp_path):
     assert main(["map", "build", str(world / "scout"), "--format", "kitti", "--out", str(out),
                  "--every", "2", "--no-progress"]) == 0
     m = read_map(out)
-    scene = pytest.importorskip("cloudvision.world").load_scene(world)
+    scene = pytest.importorskip("cloudvision_vps.world").load_scene(world)
     assert m.num_images == 4 and np.median(scene.distance(m.points)) < 0.01
     # co-visible points agree with the ray-cast depth of each database image
     for i, im in enumerate(m.images):
@@ -44,7 +44,7 @@ def test_world_rgbd_map(world, tmp_path):
                  "--every", "4", "--camera", "PINHOLE:131.25,131.25,79.875,59.875",
                  "--depth-intrinsics", "131.25,131.25,79.875,59.875", "--no-progress"]) == 0
     m = read_map(out)
-    scene = pytest.importorskip("cloudvision.world").load_scene(world)
+    scene = pytest.importorskip("cloudvision_vps.world").load_scene(world)
     assert m.num_images == 2 and m.images[0].camera.fx == 131.25
     assert np.median(scene.distance(m.points)) < 0.005
 

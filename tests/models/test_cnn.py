@@ -9,11 +9,11 @@ import pytest
 from conftest import textured_image
 from test_default_models import check_dense_contract
 
-from cloudvision.geometry import Camera, Pose
-from cloudvision.models import registry
-from cloudvision.models.export import onnx_session, run_onnx
-from cloudvision.models.pairs import PairConfig, correspondences, make_pairs
-from cloudvision.models.train import TrainConfig
+from cloudvision_vps.geometry import Camera, Pose
+from cloudvision_vps.server.engine import registry
+from cloudvision_vps.models.export import onnx_session, run_onnx
+from cloudvision_vps.models.pairs import PairConfig, correspondences, make_pairs
+from cloudvision_vps.models.train import TrainConfig
 
 
 @pytest.fixture(scope="module")
@@ -71,7 +71,7 @@ def test_correspondences_check_shapes():
 
 @pytest.fixture(scope="module")
 def tiny_pairs(tmp_path_factory):
-    from cloudvision.world import generate_world
+    from cloudvision_vps.world import generate_world
 
     world = generate_world("small", tmp_path_factory.mktemp("w") / "tiny", seed=5,
                            scout_frames=2, robot_frames=2, image_scale=0.25)
@@ -92,8 +92,8 @@ def test_rendered_pairs_agree_photometrically(tiny_pairs):
 def test_training_steps_are_deterministic_and_export(tiny_pairs, tmp_path):
     import torch
 
-    from cloudvision.models.export import dense_output_names, export_onnx
-    from cloudvision.models.train import train_unet
+    from cloudvision_vps.models.export import dense_output_names, export_onnx
+    from cloudvision_vps.models.train import train_unet
 
     conf = replace(TrainConfig(), steps=2, batch=2, samples=32, log_every=1)
     torch.use_deterministic_algorithms(True)
@@ -114,7 +114,7 @@ def test_training_steps_are_deterministic_and_export(tiny_pairs, tmp_path):
 
 
 def test_feature_metrics_bilinear_sampling():
-    from cloudvision.models.featmetrics import bilinear
+    from cloudvision_vps.models.featmetrics import bilinear
 
     fmap = np.arange(2 * 3 * 4, dtype=np.float32).reshape(2, 3, 4)
     out = bilinear(fmap, np.array([[1.0, 2.0], [1.5, 0.0], [10.0, 1.0]]))
@@ -124,7 +124,7 @@ def test_feature_metrics_bilinear_sampling():
 
 
 def test_engine_loads_the_cnn_by_registry_name():
-    from cloudvision.server.engine.networks import DenseFeatureNet, resolve_model
+    from cloudvision_vps.server.engine.networks import DenseFeatureNet, resolve_model
 
     net = DenseFeatureNet(resolve_model("cnn", "dense_features"), num_threads=1)
     assert net.strides == (1, 4, 16)
@@ -137,7 +137,7 @@ def test_engine_loads_the_cnn_by_registry_name():
 def test_level_metrics_of_identical_maps_are_perfect_and_of_noise_poor():
     import cv2
 
-    from cloudvision.models.featmetrics import MetricsConfig, _level_metrics
+    from cloudvision_vps.models.featmetrics import MetricsConfig, _level_metrics
 
     rng = np.random.default_rng(0)
     smooth = np.stack([cv2.GaussianBlur(rng.normal(size=(40, 50)).astype(np.float32), (0, 0), 2.0)

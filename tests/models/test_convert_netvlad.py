@@ -12,10 +12,10 @@ from conftest import textured_image
 from scipy.io import savemat
 from torch.nn import functional as F
 
-from cloudvision.models.export import onnx_session, run_onnx
-from cloudvision.models.netvlad_mat import convert_netvlad, load_netvlad_mat
-from cloudvision.models.registry import read_model_info
-from cloudvision.models.vgg import VGG_CONFIGS
+from cloudvision_vps.models.export import onnx_session, run_onnx
+from cloudvision_vps.models.netvlad_mat import convert_netvlad, load_netvlad_mat
+from cloudvision_vps.server.engine.registry import read_model_info
+from cloudvision_vps.models.vgg import VGG_CONFIGS
 
 K, OUT = 64, 128
 MEAN_RGB = np.array([122.7, 114.9, 101.4])

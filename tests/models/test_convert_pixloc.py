@@ -7,15 +7,15 @@ import torch
 from conftest import textured_image
 from test_default_models import check_dense_contract
 
-from cloudvision.models.export import onnx_session, run_onnx
-from cloudvision.models.pixloc import (
+from cloudvision_vps.models.export import onnx_session, run_onnx
+from cloudvision_vps.models.pixloc import (
     DEFAULT_CONF,
     PaddedPixLoc,
     PixLocUNet,
     convert_pixloc,
     load_pixloc,
 )
-from cloudvision.models.registry import read_model_info
+from cloudvision_vps.server.engine.registry import read_model_info
 
 # Keys of the released PixLoc checkpoints' extractor (UNet over torchvision's vgg19.features).
 OFFICIAL_KEYS = [

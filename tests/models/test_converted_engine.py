@@ -17,8 +17,8 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-from cloudvision.geometry import Camera, pose_errors  # noqa: E402
-from cloudvision.server.engine import EngineConfig, Localizer  # noqa: E402
+from cloudvision_vps.geometry import Camera, pose_errors  # noqa: E402
+from cloudvision_vps.server.engine import EngineConfig, Localizer  # noqa: E402
 
 from test_convert_netvlad import make_struct  # noqa: E402
 
@@ -37,8 +37,8 @@ CAM = Camera.pinhole(160, 128, 120.0, 120.0, 79.5, 63.5)
 
 @pytest.fixture(scope="module")
 def converted(tmp_path_factory):
-    from cloudvision.models.netvlad_mat import convert_netvlad
-    from cloudvision.models.pixloc import DEFAULT_CONF, PixLocUNet, convert_pixloc
+    from cloudvision_vps.models.netvlad_mat import convert_netvlad
+    from cloudvision_vps.models.pixloc import DEFAULT_CONF, PixLocUNet, convert_pixloc
 
     tmp = tmp_path_factory.mktemp("converted")
     torch.manual_seed(0)

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 from conftest import textured_image
 
-from cloudvision.models import registry
-from cloudvision.models.export import onnx_session, run_onnx
+from cloudvision_vps.server.engine import registry
+from cloudvision_vps.models.export import onnx_session, run_onnx
 
 
 @pytest.fixture(scope="module")
@@ -88,7 +88,7 @@ def test_global_contract_and_discrimination(glob):
 
 
 def test_fresh_build_matches_shipped(tmp_path, image_96x128):
-    from cloudvision.models.build import build_all
+    from cloudvision_vps.models.build import build_all
 
     paths = build_all(tmp_path, seed=0)
     for path in paths:
@@ -101,7 +101,7 @@ def test_fresh_build_matches_shipped(tmp_path, image_96x128):
 
 
 def test_build_depends_on_seed(tmp_path, image_96x128):
-    from cloudvision.models.build import build_global
+    from cloudvision_vps.models.build import build_global
 
     path = build_global(tmp_path, seed=1)
     shipped = registry.get_model_path("global_descriptor")

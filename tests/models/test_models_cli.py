@@ -3,8 +3,8 @@ from __future__ import annotations
 
 import torch
 
-from cloudvision.cli.main import main
-from cloudvision.models.registry import read_model_info
+from cloudvision_vps.cli.main import main
+from cloudvision_vps.server.engine.registry import read_model_info
 
 
 def test_models_list_shows_both_kinds(capsys):

@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from cloudvision.models import registry
+from cloudvision_vps.server.engine import registry
 
 
 def test_default_paths_exist_and_kinds_match():
@@ -62,7 +62,7 @@ def test_bad_file_raises_value_error_naming_it(tmp_path):
 
 
 def test_registry_import_is_light():
-    code = ("import sys, cloudvision.models.registry as r; r.read_model_info(r.get_model_path("
+    code = ("import sys, cloudvision_vps.server.engine.registry as r; r.read_model_info(r.get_model_path("
             "'dense_features')); heavy = {'torch', 'onnxruntime', 'onnx', 'numpy'} & "
             "set(sys.modules); assert not heavy, heavy")
     subprocess.run([sys.executable, "-c", code], check=True)

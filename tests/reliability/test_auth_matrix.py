@@ -110,7 +110,7 @@ def test_keys_never_in_logs_or_bodies(server, matrix):
     _, responses = matrix
     secrets = [*procs.KEYS.values(), WRONG]
     log = server.log_text()
-    assert "cloudvision.server.access" in log  # the log was captured
+    assert "cloudvision_vps.server.access" in log  # the log was captured
     for key in secrets:
         assert key not in log, "an API key appears in the server log"
         for (method, path, who), r in responses.items():

@@ -8,7 +8,7 @@ import time
 
 import pytest
 
-from cloudvision.mapstore.store import JobRecord, LocalMapStore
+from cloudvision_vps.mapstore.store import JobRecord, LocalMapStore
 from reliability import crash, procs
 from reliability.inproc import app_on, ingest, wait_settled
 

@@ -6,8 +6,8 @@ import time
 import pytest
 from fastapi.testclient import TestClient
 
-from cloudvision.server.app import create_app
-from cloudvision.server.core.settings import Settings
+from cloudvision_vps.server.app import create_app
+from cloudvision_vps.server.core.settings import Settings
 
 from .fakes import API_KEYS, KEYS, FakeEngine, make_archive
 

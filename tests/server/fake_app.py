@@ -6,7 +6,7 @@ from __future__ import annotations
 import os
 import time
 
-from cloudvision.server.app import create_app as _create_app
+from cloudvision_vps.server.app import create_app as _create_app
 
 from .fakes import FakeEngine
 

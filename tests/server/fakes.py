@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cloudvision.geometry import Camera, Pose
+from cloudvision_vps.geometry import Camera, Pose
 
 KEYS = {
     "robot": "robot-key-0123456789abcdef",
@@ -36,7 +36,7 @@ def query_image(width: int = 64, height: int = 48, value: int = 128) -> bytes:
 
 def make_archive(folder: Path, name: str = "tiny", num_images: int = 3) -> Path:
     """A valid map archive with a few points and images; -> path of the .zip."""
-    from cloudvision.mapstore.format import DatabaseImage, MapData, pack_map, write_map
+    from cloudvision_vps.mapstore.format import DatabaseImage, MapData, pack_map, write_map
 
     rng = np.random.default_rng(0)
     points = rng.uniform(-1, 1, (50, 3)).astype(np.float32) + np.float32([0, 0, 4])

@@ -9,8 +9,8 @@ import uvicorn
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from cloudvision.server.app import create_app  # noqa: E402
-from cloudvision.server.core.settings import Settings  # noqa: E402
+from cloudvision_vps.server.app import create_app  # noqa: E402
+from cloudvision_vps.server.core.settings import Settings  # noqa: E402
 from server.fakes import FakeEngine  # noqa: E402
 
 if __name__ == "__main__":

@@ -12,7 +12,7 @@ from pathlib import Path
 import httpx
 import pytest
 
-from cloudvision.demo import stop_process
+from cloudvision_vps.demo import stop_process
 
 from .fakes import API_KEYS, CAMERA, KEYS, query_image
 
@@ -94,11 +94,11 @@ def test_uvicorn_round_trip_fake_engine(tmp_path, archive):
 def _real_engine_missing() -> str | None:
     """Why the real engine cannot run here, or None."""
     try:
-        from cloudvision.server.engine.networks import resolve_model
+        from cloudvision_vps.server.engine.networks import resolve_model
 
         for kind in ("dense_features", "global_descriptor"):
             resolve_model("default", kind)
-        from cloudvision.server.engine import Localizer  # noqa: F401
+        from cloudvision_vps.server.engine import Localizer  # noqa: F401
     except (ImportError, FileNotFoundError, KeyError, ValueError) as exc:
         return f"real engine not available yet: {type(exc).__name__}: {exc}"
     return None
@@ -109,7 +109,7 @@ def test_uvicorn_round_trip_real_engine(tmp_path, archive):
     if reason:
         pytest.skip(reason)
     port = _free_port()
-    proc, base = _start([sys.executable, "-m", "cloudvision.cli.main", "serve", "--port",
+    proc, base = _start([sys.executable, "-m", "cloudvision_vps.cli.main", "serve", "--port",
                          str(port), "--store", str(tmp_path / "store")],
                         tmp_path / "store", port, timeout=60,
                         CLOUDVISION_ENGINE=json.dumps({"num_threads": 1}))

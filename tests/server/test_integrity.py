@@ -9,14 +9,14 @@ import time
 import pytest
 from fastapi.testclient import TestClient
 
-from cloudvision.mapstore.store import JobNotFound, JobRecord, LocalMapStore
-from cloudvision.server.app import create_app
-from cloudvision.server.services.integrity import (
+from cloudvision_vps.mapstore.store import JobNotFound, JobRecord, LocalMapStore
+from cloudvision_vps.server.app import create_app
+from cloudvision_vps.server.services.integrity import (
     PREPARED_CHECKSUMS,
     verify_published,
     write_prepared_checksums,
 )
-from cloudvision.server.services.redact import public_reason
+from cloudvision_vps.server.services.redact import public_reason
 
 from .conftest import auth, upload, wait_job
 from .fakes import FakeEngine, query_image
@@ -51,8 +51,8 @@ def test_public_reason_strips_server_paths():
 
 # ------------------------------------------------------------------ checksums
 def _published(store: LocalMapStore, archive, map_id: str = "m1"):
-    from cloudvision.mapstore.format import unpack_map
-    from cloudvision.mapstore.store import MapSummary
+    from cloudvision_vps.mapstore.format import unpack_map
+    from cloudvision_vps.mapstore.store import MapSummary
 
     store.create_map(map_id, "x", _job(map_id, f"j-{map_id}", state="queued"))
     staged = store.new_staging_dir(map_id)

@@ -7,19 +7,19 @@ from pathlib import Path
 import pytest
 from pydantic import ValidationError
 
-from cloudvision.server.core.settings import Settings
+from cloudvision_vps.server.core.settings import Settings
 
 REPO = Path(__file__).resolve().parents[2]
 
 
 def test_openapi_yaml_matches_the_app():
     yaml = pytest.importorskip("yaml")
-    from cloudvision.server.openapi import openapi_yaml
+    from cloudvision_vps.server.openapi import openapi_yaml
 
     committed = yaml.safe_load((REPO / "openapi.yaml").read_text())
     current = yaml.safe_load(openapi_yaml())
     assert committed == current, (
-        "openapi.yaml is out of date: run `python -m cloudvision.server.openapi > openapi.yaml`")
+        "openapi.yaml is out of date: run `python -m cloudvision_vps.server.openapi > openapi.yaml`")
     paths = current["paths"]
     for path in ("/v1/maps", "/v1/maps/{map_id}", "/v1/jobs/{job_id}",
                  "/v1/maps/{map_id}/localize", "/healthz", "/readyz", "/metrics"):
@@ -43,7 +43,7 @@ def test_settings_from_env(monkeypatch, tmp_path):
 
 
 def test_unknown_keys(monkeypatch):
-    from cloudvision.server.core.settings import unknown_env_names
+    from cloudvision_vps.server.core.settings import unknown_env_names
 
     with pytest.raises(ValidationError, match="max_inflght"):
         Settings(max_inflght=3)
@@ -67,7 +67,7 @@ def test_no_work_at_import():
     import subprocess
     import sys
 
-    code = ("import sys, cloudvision.server.app, cloudvision.server.cli; "
+    code = ("import sys, cloudvision_vps.server.app, cloudvision_vps.server.cli; "
             "bad = [m for m in ('cv2', 'onnxruntime', 'faiss', 'torch', 'open3d') "
             "if m in sys.modules]; print(bad); sys.exit(1 if bad else 0)")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)

@@ -78,7 +78,7 @@ def test_keys_never_in_bodies_or_logs(client, caplog):
 
 
 def test_keyring_hashes_keys():
-    from cloudvision.server.core.auth import KeyRing
+    from cloudvision_vps.server.core.auth import KeyRing
 
     ring = KeyRing({KEYS["scout"]: "scout"})
     assert KEYS["scout"] not in repr(ring.__dict__)

@@ -76,7 +76,7 @@ def test_request_id_echo_and_generation(client):
 
 
 def test_two_apps_in_one_process_keep_separate_metrics(settings, engine, tmp_path):
-    from cloudvision.server.app import create_app
+    from cloudvision_vps.server.app import create_app
 
     a = create_app(settings, engine_factory=lambda s: engine)
     b = create_app(settings.model_copy(update={"store_dir": tmp_path / "b"}),

@@ -6,15 +6,15 @@ import time
 import pytest
 from fastapi.testclient import TestClient
 
-from cloudvision.cli.main import main as cli_main
-from cloudvision.mapstore.store import (
+from cloudvision_vps.cli.main import main as cli_main
+from cloudvision_vps.mapstore.store import (
     JobRecord,
     LocalMapStore,
     MapConflict,
     MapNotFound,
     MapSummary,
 )
-from cloudvision.server.app import create_app
+from cloudvision_vps.server.app import create_app
 
 from .conftest import auth, wait_job
 from .fakes import FakeEngine
@@ -36,8 +36,8 @@ def _staged(store: LocalMapStore, map_id: str):
 def _publish_valid(store, map_id: str, archive):
     """Publish a map that verifies on load: the archive's map/ plus a fake prepared/ with the
     server's checksums. -> the published folder."""
-    from cloudvision.mapstore.format import unpack_map
-    from cloudvision.server.services.integrity import write_prepared_checksums
+    from cloudvision_vps.mapstore.format import unpack_map
+    from cloudvision_vps.server.services.integrity import write_prepared_checksums
 
     staged = store.new_staging_dir(map_id)
     unpack_map(archive, staged / "map")
@@ -147,7 +147,7 @@ def test_restart_resumes_or_fails_unfinished_jobs(tmp_path, archive, settings):
 
 
 def test_preload_and_lru_budget(tmp_path, archive, settings):
-    from cloudvision.server.services.maps import MapCache
+    from cloudvision_vps.server.services.maps import MapCache
 
     store = LocalMapStore(tmp_path)
     engine = FakeEngine()

@@ -14,8 +14,8 @@ import httpx
 import pytest
 from fastapi.testclient import TestClient
 
-from cloudvision.server.app import create_app
-from cloudvision.server.services.leader import LeaderLock
+from cloudvision_vps.server.app import create_app
+from cloudvision_vps.server.services.leader import LeaderLock
 
 from .conftest import auth, upload, wait_job
 from .fakes import API_KEYS, CAMERA, FakeEngine, query_image
@@ -35,7 +35,7 @@ def test_leader_lock_is_exclusive_and_released(tmp_path):
 
 
 def test_follower_records_jobs_and_the_leader_runs_them(settings, archive, monkeypatch):
-    from cloudvision.server.services import maps as maps_service
+    from cloudvision_vps.server.services import maps as maps_service
 
     monkeypatch.setattr(maps_service, "REVALIDATE_S", 0.05)
     settings = settings.model_copy(update={"job_poll_s": 0.05})
@@ -138,7 +138,7 @@ def test_serve_workers_share_one_store(tmp_path, archive):
            "CLOUDVISION_API_KEYS": json.dumps(API_KEYS), "CLOUDVISION_JOB_POLL_S": "0.2",
            "FAKE_PREPARE_S": "1.5"}
     proc = subprocess.Popen(
-        [sys.executable, "-m", "cloudvision.cli.main", "serve", "--workers", "2", "--host",
+        [sys.executable, "-m", "cloudvision_vps.cli.main", "serve", "--workers", "2", "--host",
          "127.0.0.1", "--port", str(port), "--store", str(tmp_path / "store"),
          "--app", "server.fake_app:create_app"],
         cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)

@@ -4,10 +4,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cloudvision.world import lightmap
-from cloudvision.world.sensors import LidarSpec, camera_mount
-from cloudvision.world.textures import TextureSampler, make_seamless
-from cloudvision.world.trajectory import LoopPath, arc_positions, clear_lateral
+from cloudvision_vps.world import lightmap
+from cloudvision_vps.world.sensors import LidarSpec, camera_mount
+from cloudvision_vps.world.textures import TextureSampler, make_seamless
+from cloudvision_vps.world.trajectory import LoopPath, arc_positions, clear_lateral
 
 pytest.importorskip("cv2")
 
@@ -111,7 +111,7 @@ def test_mount_and_lidar_pattern():
 
 
 def test_cli_errors(tmp_path, capsys):
-    from cloudvision.cli.main import main
+    from cloudvision_vps.cli.main import main
 
     assert main(["world", "generate", "--scenario", "nope", "--out", str(tmp_path / "x")]) == 2
     assert "valid: office, small, office-changed" in capsys.readouterr().err
@@ -122,7 +122,7 @@ def test_cli_errors(tmp_path, capsys):
 
 
 def test_cli_generate_and_preview(tmp_path):
-    from cloudvision.cli.main import main
+    from cloudvision_vps.cli.main import main
 
     out = tmp_path / "w"
     assert main(["world", "generate", "--scenario", "small", "--out", str(out), "--seed", "1",

@@ -7,12 +7,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cloudvision.geometry import Camera, Pose
+from cloudvision_vps.geometry import Camera, Pose
 
 pytest.importorskip("open3d")
 cv2 = pytest.importorskip("cv2")
 
-from cloudvision.world import generate_world, load_scene  # noqa: E402
+from cloudvision_vps.world import generate_world, load_scene  # noqa: E402
 
 TINY = dict(scout_frames=5, robot_frames=4, image_scale=0.25)
 
@@ -73,7 +73,7 @@ def test_kitti_files_parse(world):
 
 
 def test_kitti_reader_agrees(world):
-    kitti = pytest.importorskip("cloudvision.mapstore.readers.kitti")
+    kitti = pytest.importorskip("cloudvision_vps.mapstore.readers.kitti")
     rec = kitti.read_kitti(world / "scout")
     poses = _kitti_poses(world / "scout" / "poses.txt")
     assert len(rec.frames) == 5

@@ -4,7 +4,7 @@ from __future__ import annotations
 from fastapi import APIRouter
 from fastapi.concurrency import run_in_threadpool
 
-from cloudvision.mapstore.store import JobNotFound
+from cloudvision_vps.mapstore.store import JobNotFound
 
 from ...core.errors import ApiError
 from ..deps import JobId, RobotKey, ServicesDep

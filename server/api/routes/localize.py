@@ -9,7 +9,7 @@ from fastapi.concurrency import run_in_threadpool
 from starlette.datastructures import UploadFile
 from starlette.formparsers import MultiPartException, MultiPartParser
 
-from cloudvision.mapstore.store import MapConflict, MapNotFound
+from cloudvision_vps.mapstore.store import MapConflict, MapNotFound
 
 from ...core.errors import ApiError, request_id_of
 from ...services.localize import InvalidQuery, check_image_header, parse_query, response_body

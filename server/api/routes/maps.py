@@ -8,7 +8,7 @@ from fastapi import APIRouter, Query, Request, Response
 from fastapi.concurrency import run_in_threadpool
 from starlette.requests import ClientDisconnect
 
-from cloudvision.mapstore.store import MapConflict, MapNotFound
+from cloudvision_vps.mapstore.store import MapConflict, MapNotFound
 
 from ...core.errors import ApiError
 from ..deps import AdminKey, MapId, RobotKey, ScoutKey, ServicesDep

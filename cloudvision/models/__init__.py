@@ -1,5 +1,0 @@
-"""Models: the shipped ONNX defaults, their reproducible build, and converters of official weights.
-
-Serving code only needs :mod:`cloudvision.models.registry` (no torch, no onnxruntime at import).
-Building (``cloudvision models build``) and the converters need torch and onnx (``[train]``).
-"""

@@ -1,0 +1,47 @@
+"""``cloudvision demo``: world -> map -> real server -> SDK upload -> localize -> accuracy table.
+
+Light at import; the demo's steps import what they need (cloudvision_vps.demo).
+"""
+from __future__ import annotations
+
+import argparse
+import logging
+import time
+from pathlib import Path
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from cloudvision_vps.cli.main import CommandError
+    from cloudvision_vps.client import CloudVisionError
+    from cloudvision_vps.demo import DemoOptions, format_table, run_demo
+
+    if args.max_queries is not None and args.max_queries < 1:
+        raise CommandError(f"--max-queries must be >= 1, got {args.max_queries}")
+    if args.verbose < 2:  # one line per request is noise here
+        logging.getLogger("httpx").setLevel(logging.WARNING)
+    opt = DemoOptions(workdir=Path(args.workdir), max_queries=args.max_queries,
+                      keep_server=args.keep_server, progress=not args.no_progress)
+    t0 = time.perf_counter()
+    try:
+        doc = run_demo(opt, say=lambda line: print(line, flush=True))
+    except (CloudVisionError, RuntimeError, OSError, ValueError) as exc:
+        raise CommandError(f"demo failed: {exc}") from None
+    print()
+    print("CloudVision demo: robot run localized in the map built from the scout run")
+    print(format_table(doc["summary"]))
+    print()
+    print(f"results: {Path(args.workdir) / 'results.json'}")
+    print(f"poses:   {doc['poses']}")
+    print(f"plot:    {doc['plot']}")
+    print(f"time:    {time.perf_counter() - t0:.1f} s")
+    return 0
+
+
+def register(cli) -> None:
+    p = cli.command("demo", cmd_demo, "run the whole product locally on the synthetic world")
+    p.add_argument("--workdir", default="runs/demo", help="where the world, map and results go")
+    p.add_argument("--max-queries", type=int, default=None,
+                   help="localize only this many robot images (evenly spaced; default all)")
+    p.add_argument("--keep-server", action="store_true",
+                   help="leave the server running afterwards (prints its URL and admin key)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")

@@ -1,0 +1,222 @@
+"""Query sets with ground truth: a synthetic robot run and the 7-Scenes split.
+
+Robot run (what ``cloudvision world generate`` writes under ``DIR/robot``):
+
+    images/NNNNNN.png   colour images
+    camera.json         ``Camera.to_dict()``
+    poses.txt           ``name tx ty tz qx qy qz qw`` per line, camera-to-map (T_map_cam)
+
+7-Scenes protocol (``frame-NNNNNN.{color.png|color.jpg, pose.txt}``, poses camera-to-world):
+the database is every ``step``-th frame counted from the first one (150, 160, ..., 190 for the
+shared redkitchen frames), the queries are all the other frames. The colour camera is the
+nominal PINHOLE 525 / 525 / 320 / 240 (7-Scenes gives no colour calibration). Ground-truth
+rotations drift off SO(3) (det down to ~0.9995): each one is projected onto SO(3) here, before
+any error is computed.
+"""
+from __future__ import annotations
+
+import json
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from cloudvision_vps.geometry import Camera, Pose, project_to_so3
+
+#: Nominal 7-Scenes colour intrinsics (fx, fy, cx, cy) at 640 x 480.
+SEVEN_SCENES_COLOR = (525.0, 525.0, 320.0, 240.0)
+SEVEN_SCENES_SIZE = (640, 480)
+_FRAME_RE = re.compile(r"^frame-(\d+)\.pose\.txt$")
+
+
+class QuerySetError(ValueError):
+    """Bad query-set input: names the file and the problem."""
+
+    def __init__(self, file: str | Path, problem: str):
+        self.file = str(file)
+        self.problem = problem
+        super().__init__(f"{self.file}: {problem}")
+
+
+@dataclass(frozen=True)
+class Query:
+    """One query image with its camera and ground-truth camera-to-map pose."""
+
+    name: str
+    image_path: Path
+    camera: Camera
+    T_map_cam: Pose
+
+    def load_rgb(self) -> np.ndarray:
+        """The image as (H, W, 3) uint8 RGB; QuerySetError if it cannot be read."""
+        return load_rgb(self.image_path, self.camera)
+
+
+@dataclass
+class QuerySet:
+    """Queries in order, with where they came from."""
+
+    queries: list[Query]
+    source: str
+    format: str  # "robot" | "7scenes"
+    metadata: dict = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.queries)
+
+    def head(self, n: int | None) -> "QuerySet":
+        """The first ``n`` queries (all when ``n`` is None), spread evenly if ``n`` < len."""
+        if n is None or n >= len(self.queries):
+            return self
+        if n <= 0:
+            raise ValueError(f"max queries must be positive, got {n}")
+        idx = np.unique(np.linspace(0, len(self.queries) - 1, n).round().astype(int))
+        return QuerySet([self.queries[i] for i in idx], self.source, self.format,
+                        {**self.metadata, "subsampled_from": len(self.queries)})
+
+
+def load_rgb(path: Path, camera: Camera | None = None) -> np.ndarray:
+    """Decode an image file to (H, W, 3) uint8 RGB, checking its size against ``camera``."""
+    import cv2
+
+    bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise QuerySetError(path, "cannot read the image (missing or not an image file)")
+    if camera is not None and (bgr.shape[1], bgr.shape[0]) != camera.size:
+        raise QuerySetError(
+            path, f"image is {bgr.shape[1]}x{bgr.shape[0]}, camera says {camera.width}x{camera.height}"
+        )
+    return np.ascontiguousarray(bgr[:, :, ::-1])
+
+
+# --------------------------------------------------------------------------- robot run
+def read_robot_run(folder: str | Path) -> QuerySet:
+    """Read a synthetic robot run: ``folder`` holds ``poses.txt`` or is a world folder
+    whose ``robot/`` subfolder does."""
+    root = Path(folder)
+    if not (root / "poses.txt").is_file() and (root / "robot" / "poses.txt").is_file():
+        root = root / "robot"
+    cam_file, poses_file = root / "camera.json", root / "poses.txt"
+    for f in (cam_file, poses_file):
+        if not f.is_file():
+            raise QuerySetError(f, "missing (a robot run needs camera.json and poses.txt)")
+    try:
+        camera = Camera.from_dict(json.loads(cam_file.read_text()))
+    except (ValueError, TypeError) as exc:
+        raise QuerySetError(cam_file, f"not a valid camera: {exc}") from None
+    queries = []
+    for lineno, line in enumerate(poses_file.read_text().splitlines(), 1):
+        line = line.strip()
+        if not line or line.startswith("#"):
+            continue
+        parts = line.split()
+        if len(parts) != 8:
+            raise QuerySetError(
+                poses_file, f"line {lineno}: expected 'name tx ty tz qx qy qz qw', got {len(parts)} fields"
+            )
+        try:
+            v = np.array([float(x) for x in parts[1:]])
+            T = Pose.from_quat_xyzw(v[3:], v[:3])
+        except ValueError as exc:
+            raise QuerySetError(poses_file, f"line {lineno}: {exc}") from None
+        image = root / "images" / parts[0]
+        if not image.is_file():
+            raise QuerySetError(image, f"listed in {poses_file.name} line {lineno} but missing")
+        queries.append(Query(parts[0], image, camera, T))
+    if not queries:
+        raise QuerySetError(poses_file, "no poses")
+    return QuerySet(queries, str(root), "robot")
+
+
+# --------------------------------------------------------------------------- 7-Scenes
+def read_7scenes_pose(path: Path) -> Pose:
+    """A 7-Scenes ``frame-*.pose.txt`` (4x4 camera-to-world) with R projected onto SO(3)."""
+    try:
+        T = np.loadtxt(path, dtype=np.float64)
+    except ValueError as exc:
+        raise QuerySetError(path, f"not a 4x4 matrix: {exc}") from None
+    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+        raise QuerySetError(path, f"expected a finite 4x4 matrix, got shape {T.shape}")
+    R = T[:3, :3]
+    if abs(np.linalg.det(R) - 1.0) > 0.01:
+        raise QuerySetError(path, f"rotation determinant {np.linalg.det(R):.4f} is far from 1")
+    return Pose(project_to_so3(R), T[:3, 3])
+
+
+def seven_scenes_frames(folder: str | Path) -> list[tuple[int, Path]]:
+    """(frame number, pose file) for every frame in ``folder``, sorted by number."""
+    root = Path(folder)
+    if not root.is_dir():
+        raise QuerySetError(root, "not a folder")
+    frames = sorted(
+        (int(m.group(1)), p) for p in root.iterdir() if (m := _FRAME_RE.match(p.name))
+    )
+    if not frames:
+        raise QuerySetError(root, "no frame-NNNNNN.pose.txt files (not a 7-Scenes sequence)")
+    return frames
+
+
+def seven_scenes_split(numbers: list[int], step: int = 10) -> tuple[list[int], list[int]]:
+    """(database, queries) frame numbers: every ``step``-th frame from the first one is a
+    database frame, the rest are queries."""
+    if step < 2:
+        raise ValueError(f"database step must be >= 2 (else there are no queries), got {step}")
+    first = min(numbers)
+    db = [n for n in numbers if (n - first) % step == 0]
+    return db, [n for n in numbers if (n - first) % step != 0]
+
+
+def read_7scenes_queries(
+    folder: str | Path, step: int = 10, exclude_names: set[str] | None = None
+) -> QuerySet:
+    """The 7-Scenes query split of ``folder`` (see the module doc).
+
+    ``exclude_names``: database image names of the map actually used (e.g. ``frame-000150.color.png``
+    or ``frame-000150``); a query whose frame is among them raises QuerySetError, because a
+    database image used as a query would make the numbers meaningless.
+    """
+    frames = seven_scenes_frames(folder)
+    _, query_numbers = seven_scenes_split([n for n, _ in frames], step)
+    wanted = set(query_numbers)
+    camera = Camera.pinhole(*SEVEN_SCENES_SIZE, *SEVEN_SCENES_COLOR)
+    excluded = {_frame_stem(n) for n in (exclude_names or set())}
+    queries = []
+    for n, pose_file in frames:
+        if n not in wanted:
+            continue
+        stem = pose_file.name[: -len(".pose.txt")]
+        image = next(
+            (pose_file.with_name(f"{stem}.color.{ext}") for ext in ("png", "jpg")
+             if pose_file.with_name(f"{stem}.color.{ext}").is_file()), None
+        )
+        if image is None:
+            raise QuerySetError(pose_file.with_name(f"{stem}.color.png"), "missing colour image")
+        if stem in excluded:
+            raise QuerySetError(image, "query frame is also a database image of the map")
+        queries.append(Query(image.name, image, camera, read_7scenes_pose(pose_file)))
+    return QuerySet(queries, str(Path(folder)), "7scenes",
+                    {"database_step": step, "database_frames": sorted(set(n for n, _ in frames) - wanted)})
+
+
+def _frame_stem(name: str) -> str:
+    """'frame-000150.color.png' / 'frame-000150.png' / 'frame-000150' -> 'frame-000150'."""
+    base = Path(name).name
+    m = re.match(r"^(frame-\d+)", base)
+    return m.group(1) if m else base.split(".")[0]
+
+
+def read_queries(folder: str | Path, fmt: str = "auto", **kwargs) -> QuerySet:
+    """Read a query set, detecting the format ("robot" or "7scenes") when ``fmt`` is "auto"."""
+    root = Path(folder)
+    readers = {"robot": read_robot_run, "7scenes": read_7scenes_queries}
+    if fmt == "auto":
+        if (root / "poses.txt").is_file() or (root / "robot" / "poses.txt").is_file():
+            fmt = "robot"
+        elif root.is_dir() and any(_FRAME_RE.match(p.name) for p in root.iterdir()):
+            fmt = "7scenes"
+        else:
+            raise QuerySetError(root, "neither a robot run (poses.txt) nor a 7-Scenes sequence")
+    if fmt not in readers:
+        raise ValueError(f"unknown query format {fmt!r}; valid: auto, {', '.join(readers)}")
+    return readers[fmt](root, **kwargs) if fmt == "7scenes" else readers[fmt](root)

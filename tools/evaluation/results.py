@@ -1,0 +1,236 @@
+"""Per-query records, the Table I summary of a row, and the Markdown / JSON / plot writers.
+
+Metrics follow CONVENTIONS.md (``cloudvision_vps.geometry.metrics``): translation error between
+camera centres, rotation error arccos((tr(R_true^T R_est) - 1) / 2) with the true rotation
+projected onto SO(3); a query without an estimate is a failure with infinite error and stays
+in every statistic (medians and recalls are over all queries).
+
+Retrieval recall@1: the top-1 retrieved database image is correct when its camera is within
+``RETRIEVAL_MAX_T_M`` metres and ``RETRIEVAL_MAX_R_DEG`` degrees of the query's true pose.
+A row that retrieves nothing for a query counts that query as a retrieval miss.
+
+Latency: wall-clock time of the row's ``localize`` call alone (the query image is decoded
+before the clock starts; map ingest is not included).
+"""
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from cloudvision_vps.geometry import Pose, RECALL_THRESHOLDS, pose_errors, recall_table
+
+RETRIEVAL_MAX_T_M = 2.0
+RETRIEVAL_MAX_R_DEG = 30.0
+
+
+@dataclass
+class QueryRecord:
+    """The outcome of one row on one query."""
+
+    name: str
+    T_map_cam_true: Pose
+    T_map_cam_est: Pose | None
+    latency_ms: float
+    top1: str | None = None  # name of the top-1 retrieved database image
+    top1_correct: bool | None = None
+    info: dict = field(default_factory=dict)  # timings_ms, inliers, message, ...
+
+    @property
+    def errors(self) -> tuple[float, float]:
+        """(translation m, rotation deg); (inf, inf) for a failed query."""
+        return pose_errors(self.T_map_cam_est, self.T_map_cam_true)
+
+    def to_json(self) -> dict:
+        et, er = self.errors
+        est = self.T_map_cam_est
+        return {
+            "name": self.name,
+            "status": "localized" if est is not None else "failed",
+            "error_t_m": et if math.isfinite(et) else None,
+            "error_r_deg": er if math.isfinite(er) else None,
+            "T_map_cam_est": _pose_json(est) if est is not None else None,
+            "T_map_cam_true": _pose_json(self.T_map_cam_true),
+            "latency_ms": self.latency_ms,
+            "top1": self.top1,
+            "top1_correct": self.top1_correct,
+            "info": _jsonable(self.info),
+        }
+
+
+@dataclass
+class RowResult:
+    """All queries of one Table I row."""
+
+    key: str  # "ours", "raw", "sfm", "sift", "retrieval"
+    label: str  # "ours (LiDAR map)", ...
+    records: list[QueryRecord]
+    map_points: int | None = None  # points in the row's 3D map (None: the row uses none)
+    metadata: dict = field(default_factory=dict)
+
+    def summary(self, thresholds: Sequence[tuple[float, float]] = RECALL_THRESHOLDS) -> dict:
+        """Table I numbers for this row (see ``summarise``)."""
+        return summarise(self.records, self.map_points, thresholds)
+
+
+def retrieval_correct(T_db: Pose, T_query: Pose, max_t_m: float = RETRIEVAL_MAX_T_M,
+                      max_r_deg: float = RETRIEVAL_MAX_R_DEG) -> bool:
+    """Is a retrieved database camera within (max_t_m, max_r_deg) of the query's true pose?"""
+    dt, dr = pose_errors(T_db, T_query)
+    return bool(dt <= max_t_m and dr <= max_r_deg)
+
+
+def summarise(records: Sequence[QueryRecord], map_points: int | None = None,
+              thresholds: Sequence[tuple[float, float]] = RECALL_THRESHOLDS) -> dict:
+    """-> dict with n, failed, median_t_cm, median_r_deg, recall (fractions per threshold key,
+    e.g. "5cm_2deg"), map_points_M, retrieval_recall1 (fraction or None), p50_latency_ms."""
+    errs = np.array([r.errors for r in records], dtype=np.float64).reshape(-1, 2)
+    table = recall_table(errs[:, 0], errs[:, 1], thresholds)
+    for key in ("5cm_2deg", "5cm_5deg"):  # Table I columns, always present
+        if key not in table["recall"]:
+            t, d = (0.05, 2.0) if key == "5cm_2deg" else (0.05, 5.0)
+            table["recall"][key] = recall_table(errs[:, 0], errs[:, 1], [(t, d)])["recall"][key]
+    judged = [r.top1_correct for r in records if r.top1_correct is not None]
+    has_retrieval = any(r.top1 is not None for r in records) or bool(judged)
+    lat = [r.latency_ms for r in records]
+    return {
+        "n": len(records),
+        "failed": int(sum(r.T_map_cam_est is None for r in records)),
+        "median_t_cm": table["median_t_m"] * 100.0,
+        "median_r_deg": table["median_r_deg"],
+        "recall": table["recall"],
+        "map_points_M": map_points / 1e6 if map_points is not None else None,
+        # a query whose row retrieved nothing counts as a miss
+        "retrieval_recall1": (sum(bool(r.top1_correct) for r in records) / len(records)
+                              if has_retrieval and records else None),
+        "p50_latency_ms": float(np.median(lat)) if lat else float("nan"),
+    }
+
+
+# --------------------------------------------------------------------------- writers
+COLUMNS = (
+    "Method", "Median transl. (cm)", "Median rot. (deg)", "(5 cm, 2°) %", "(5 cm, 5°) %",
+    "Map points (M)", "Retrieval R@1 %", "p50 latency (ms)", "Failed",
+)
+
+
+def markdown_table(rows: Sequence[RowResult]) -> str:
+    """The Table I rows as a Markdown table (one line per row, a header and a rule)."""
+    lines = ["| " + " | ".join(COLUMNS) + " |", "|" + "|".join(["---"] + ["---:"] * (len(COLUMNS) - 1)) + "|"]
+    for row in rows:
+        s = row.summary()
+        cells = [
+            row.label,
+            _num(s["median_t_cm"], 2),
+            _num(s["median_r_deg"], 3),
+            _num(100 * s["recall"]["5cm_2deg"], 1),
+            _num(100 * s["recall"]["5cm_5deg"], 1),
+            "-" if s["map_points_M"] is None else _millions(s["map_points_M"]),
+            "-" if s["retrieval_recall1"] is None else _num(100 * s["retrieval_recall1"], 1),
+            _num(s["p50_latency_ms"], 1),
+            f"{s['failed']}/{s['n']}",
+        ]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def _millions(x: float) -> str:
+    """3 decimals, or 3 significant digits for maps under 10 000 points."""
+    return f"{x:.3f}" if x >= 0.01 or x == 0 else f"{x:.3g}"
+
+
+def _num(x: float, digits: int) -> str:
+    if x is None or not math.isfinite(x):
+        return "inf" if x is not None and x > 0 else "-"
+    return f"{x:.{digits}f}"
+
+
+def results_json(rows: Sequence[RowResult], metadata: dict | None = None) -> dict:
+    """JSON-able dict: metadata, the definitions used, and per row its summary and queries."""
+    return {
+        "metadata": _jsonable(metadata or {}),
+        "definitions": {
+            "translation_error": "distance between estimated and true camera centres (m)",
+            "rotation_error": "arccos((trace(R_true^T R_est) - 1) / 2), degrees, R_true projected onto SO(3)",
+            "failed_query": "no estimate: infinite error, counted in medians and recalls",
+            "retrieval_recall1": f"top-1 database camera within {RETRIEVAL_MAX_T_M} m and "
+                                 f"{RETRIEVAL_MAX_R_DEG} deg of the query's true pose",
+            "latency": "wall-clock time of the localize call (decoded image in, pose out)",
+        },
+        "rows": [
+            {"key": r.key, "label": r.label, "map_points": r.map_points,
+             "metadata": _jsonable(r.metadata), "summary": _jsonable(r.summary()),
+             "queries": [q.to_json() for q in r.records]}
+            for r in rows
+        ],
+    }
+
+
+def write_outputs(rows: Sequence[RowResult], out: str | Path, metadata: dict | None = None) -> dict[str, Path]:
+    """Write ``table.md``, ``results.json`` and ``cdf.png`` into ``out``; return their paths."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = {"table": out / "table.md", "json": out / "results.json", "plot": out / "cdf.png"}
+    paths["table"].write_text(markdown_table(rows) + "\n")
+    paths["json"].write_text(json.dumps(results_json(rows, metadata), indent=1, allow_nan=False) + "\n")
+    plot_cdf(rows, paths["plot"])
+    return paths
+
+
+def plot_cdf(rows: Sequence[RowResult], path: str | Path) -> Path:
+    """Cumulative error curves (translation, rotation) per row, like the paper's figure."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    grid_t = np.logspace(-2, 2.5, 500)  # cm
+    grid_r = np.logspace(-3, 1.5, 500)  # deg
+    for row in rows:
+        errs = np.array([r.errors for r in row.records], dtype=np.float64).reshape(-1, 2)
+        n = max(len(errs), 1)
+        et, er = np.sort(errs[:, 0] * 100.0), np.sort(errs[:, 1])
+        axes[0].plot(grid_t, 100.0 * np.searchsorted(et, grid_t, side="right") / n, label=row.label)
+        axes[1].plot(grid_r, 100.0 * np.searchsorted(er, grid_r, side="right") / n, label=row.label)
+    for ax, xlabel, mark in ((axes[0], "translation error (cm)", 5.0), (axes[1], "rotation error (deg)", 2.0)):
+        ax.set_xscale("log")
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel("queries within (%)")
+        ax.set_ylim(0, 101)
+        ax.axvline(mark, color="0.7", lw=0.8, ls="--")
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0].legend(loc="upper left", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return Path(path)
+
+
+# --------------------------------------------------------------------------- helpers
+def _pose_json(T: Pose) -> dict:
+    q = T.quat_xyzw()
+    return {"t": [float(x) for x in T.t], "q": dict(zip("xyzw", (float(x) for x in q)))}
+
+
+def _jsonable(x):
+    """Make nested dicts/lists of numpy scalars/arrays JSON-safe (non-finite floats -> None)."""
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return _jsonable(x.tolist())
+    if isinstance(x, (np.integer,)):
+        return int(x)
+    if isinstance(x, (float, np.floating)):
+        return float(x) if math.isfinite(x) else None
+    if isinstance(x, Pose):
+        return _pose_json(x)
+    if isinstance(x, (str, int, bool)) or x is None:
+        return x
+    return str(x)

@@ -1,0 +1,137 @@
+"""Run Table I rows over a query set.
+
+    rows = evaluate(["retrieval", "ours", "sift"], queries, maps={"lidar": m, "raw": r})
+
+Each row is built (its map ingested), run over every query, and dropped before the next one,
+so only one prepared map is in memory at a time. Queries are decoded before the clock starts.
+"""
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+from cloudvision_vps.geometry import Pose
+
+from .queries import QuerySet
+from .results import QueryRecord, RowResult, retrieval_correct
+
+log = logging.getLogger(__name__)
+
+#: Table I rows, in table order, and the map each one needs.
+ROWS: dict[str, str] = {
+    "retrieval": "lidar",  # (only its database images and poses)
+    "ours": "lidar",
+    "raw": "raw",
+    "sfm": "lidar",  # triangulated from the LiDAR map's database images and poses
+    "sift": "lidar",
+}
+
+
+@dataclass
+class EvalOptions:
+    retriever: str = "auto"  # "auto" | "engine" | "onnx" | "thumbnail" (retrieval and SIFT rows)
+    engine_options: dict = field(default_factory=dict)  # EngineConfig overrides
+    sift: dict = field(default_factory=dict)  # SiftPnPConfig overrides
+    sfm: dict = field(default_factory=dict)  # SfmConfig overrides
+
+
+def parse_rows(spec: str | Sequence[str]) -> list[str]:
+    """"ours,sift" -> ["ours", "sift"]; unknown names raise ValueError listing the valid ones."""
+    keys = [k.strip() for k in (spec.split(",") if isinstance(spec, str) else spec) if k.strip()]
+    bad = [k for k in keys if k not in ROWS]
+    if bad or not keys:
+        raise ValueError(f"unknown row(s) {bad or spec!r}; valid: {', '.join(ROWS)}")
+    return list(dict.fromkeys(keys))
+
+
+def run_row(row, queries: QuerySet, db_poses: dict[str, Pose],
+            progress: Callable[[int, int], None] | None = None) -> RowResult:
+    """Run one row over all queries. ``db_poses``: database image name -> T_map_cam (for
+    retrieval recall@1)."""
+    records = []
+    for k, q in enumerate(queries.queries):
+        image = q.load_rgb()
+        t0 = time.perf_counter()
+        try:
+            T, info = row.localize(image, q.camera)
+        except Exception as exc:  # a crash on one query is that query's failure, logged
+            log.exception("%s: query %s raised", row.label, q.name)
+            T, info = None, {"message": f"{type(exc).__name__}: {exc}"}
+        latency = 1e3 * (time.perf_counter() - t0)
+        refs = info.get("references") or []
+        top1 = refs[0] if refs else None
+        correct = None
+        if top1 is not None and top1 in db_poses:
+            correct = retrieval_correct(db_poses[top1], q.T_map_cam)
+        elif refs or "references" in info:
+            correct = False
+        records.append(QueryRecord(q.name, q.T_map_cam, T, latency, top1, correct, info))
+        if progress:
+            progress(k + 1, len(queries))
+    return RowResult(row.key, row.label, records, getattr(row, "map_points", None))
+
+
+def build_row(key: str, maps: dict, options: EvalOptions, cache: dict):
+    """Build (ingest) one row. ``cache`` shares decoded images, the retriever and the engine
+    between rows."""
+    from .baselines.base import decode_image
+
+    need = ROWS[key]
+    if maps.get(need) is None:
+        raise ValueError(f"row {key!r} needs the {need!r} map, which was not given")
+    m = maps[need]
+    if key in ("retrieval", "sift", "sfm") and "images" not in cache:
+        cache["images"] = [decode_image(im.data, f"map image {im.name}") for im in m.images]
+    if key in ("retrieval", "sift") and "retriever" not in cache:
+        from .baselines.retrieval import make_retriever
+
+        cache["retriever"] = make_retriever(options.retriever, options.engine_options).fit(cache["images"])
+    if key in ("ours", "raw", "sfm") and "engine" not in cache:
+        from .baselines.engine_row import make_engine
+
+        cache["engine"] = make_engine(options.engine_options)
+    if key == "retrieval":
+        from .baselines.retrieval import RetrievalOnly
+
+        return RetrievalOnly.from_map(m, cache["retriever"], cache["images"])
+    if key == "sift":
+        from .baselines.sift_pnp import SiftPnP, SiftPnPConfig
+
+        return SiftPnP.from_map(m, cache["retriever"], SiftPnPConfig(**options.sift), cache["images"])
+    from .baselines.engine_row import EngineRow
+
+    if key == "sfm":
+        from .baselines.sfm import SfmConfig, triangulate_map
+
+        if "sfm_map" not in cache:
+            cache["sfm_map"] = triangulate_map(m, SfmConfig(**options.sfm), cache["images"])
+        return EngineRow("sfm", cache["engine"], cache["sfm_map"])
+    return EngineRow(key, cache["engine"], m)
+
+
+def evaluate(keys: Sequence[str], queries: QuerySet, maps: dict, options: EvalOptions | None = None,
+             progress: Callable[[str, int, int], None] | None = None) -> list[RowResult]:
+    """Build and run each row of ``keys`` (in table order) on ``queries``.
+
+    ``maps``: {"lidar": MapData, "raw": MapData | None}. Returns one RowResult per row, with
+    ``metadata`` holding the ingest time.
+    """
+    options = options or EvalOptions()
+    order = [k for k in ROWS if k in set(keys)]
+    cache: dict = {}
+    results = []
+    for key in order:
+        t0 = time.perf_counter()
+        row = build_row(key, maps, options, cache)
+        ingest_s = time.perf_counter() - t0
+        log.info("row %s: built in %.1f s; running %d queries", row.label, ingest_s, len(queries))
+        db = {im.name: im.T_map_cam for im in maps[ROWS[key]].images}
+        res = run_row(row, queries, db, (lambda i, n, k=key: progress(k, i, n)) if progress else None)
+        res.metadata["ingest_s"] = ingest_s
+        if key == "sfm":
+            res.metadata["sfm_build"] = cache["sfm_map"].metadata.get("build")
+        results.append(res)
+        del row
+    return results
