@@ -117,6 +117,9 @@ class Camera:
         if self.model not in PARAM_NAMES:
             raise ValueError(f"unknown camera model {self.model!r}; valid: {sorted(PARAM_NAMES)}")
         names = PARAM_NAMES[self.model]
+        if isinstance(self.params, (list, tuple)) and any(
+                isinstance(x, (bool, np.bool_)) for x in self.params):
+            raise ValueError(f"camera params must be numbers, not booleans: {list(self.params)}")
         try:
             p = np.array(self.params, dtype=np.float64).reshape(-1)
         except (TypeError, ValueError) as exc:
@@ -131,8 +134,9 @@ class Camera:
             if isinstance(w, bool) or int(w) != w or int(w) <= 0:
                 raise ValueError(f"camera {w_name} must be a positive integer, got {w!r}")
         n_focal = 1 if names[0] == "f" else 2
-        if np.any(p[:n_focal] <= 0):
-            raise ValueError(f"focal length must be positive, got {p[:n_focal].tolist()}")
+        if np.any(p[:n_focal] < np.finfo(np.float64).tiny):  # also denormals (1/f overflows)
+            raise ValueError(f"focal length must be a positive normal number, got "
+                             f"{p[:n_focal].tolist()}")
         p.setflags(write=False)
         object.__setattr__(self, "params", p)
         object.__setattr__(self, "width", int(self.width))
@@ -347,14 +351,19 @@ class Camera:
 
     # ----------------------------------------------------------------- resizing
     def scaled(self, sx: float, sy: float | None = None) -> "Camera":
-        """The camera of the image resized by (sx, sy): ``u' = sx * (u + 0.5) - 0.5``."""
+        """The camera of the image resized by (sx, sy): ``u' = sx * (u + 0.5) - 0.5``.
+
+        A one-focal model (SIMPLE_PINHOLE, SIMPLE_RADIAL, RADIAL) scaled unequally becomes
+        its two-focal equivalent (PINHOLE, OPENCV), which projects exactly the same."""
         sy = sx if sy is None else sy
+        if not (np.isfinite(sx) and np.isfinite(sy) and sx > 0 and sy > 0):
+            raise ValueError(f"scale factors must be positive and finite, got {sx}, {sy}")
         w, h = round(self.width * sx), round(self.height * sy)
         p = self.params.copy()
         names = PARAM_NAMES[self.model]
+        if names[0] == "f" and abs(sx - sy) > 1e-9:
+            return self.two_focal_equivalent().scaled(sx, sy)
         if names[0] == "f":
-            if abs(sx - sy) > 1e-9:
-                raise ValueError(f"{self.model} has one focal length: scale x and y equally")
             p[0] *= sx
             p[1] = sx * (p[1] + 0.5) - 0.5
             p[2] = sy * (p[2] + 0.5) - 0.5
@@ -368,6 +377,17 @@ class Camera:
     def resized(self, width: int, height: int) -> "Camera":
         """The camera of the image resized to exactly (width, height) pixels."""
         return self.scaled(width / self.width, height / self.height)
+
+    def two_focal_equivalent(self) -> "Camera":
+        """The same camera in a model with fx and fy (PINHOLE for SIMPLE_PINHOLE, OPENCV for
+        SIMPLE_RADIAL and RADIAL); a two-focal camera is returned as it is."""
+        if PARAM_NAMES[self.model][0] != "f":
+            return self
+        f, cx, cy, *k = (float(x) for x in self.params)
+        if self.model == "SIMPLE_PINHOLE":
+            return Camera("PINHOLE", self.width, self.height, [f, f, cx, cy])
+        k1, k2 = (k + [0.0])[:2]
+        return Camera("OPENCV", self.width, self.height, [f, f, cx, cy, k1, k2, 0.0, 0.0])
 
     def pinhole_equivalent(self) -> "Camera":
         """The PINHOLE camera with the same size, focal lengths and principal point."""

@@ -101,6 +101,22 @@ def test_scaling_keeps_rays():
     np.testing.assert_allclose(back.params, cam.params, atol=1e-9)
 
 
+@pytest.mark.parametrize("model", ["SIMPLE_PINHOLE", "SIMPLE_RADIAL", "RADIAL"])
+def test_one_focal_models_scale_unequally_to_their_two_focal_equivalent(model):
+    cam = make(model)
+    p = points_in_view(50, seed=5)
+    uv, _ = cam.project(p)
+    same = cam.two_focal_equivalent()
+    assert same.model in ("PINHOLE", "OPENCV")
+    np.testing.assert_allclose(same.project(p)[0], uv, atol=1e-9)
+    sx, sy = 31 / 640, 23 / 480  # a feature map's size: not the same factor on both axes
+    small = cam.scaled(sx, sy)
+    assert (small.width, small.height) == (31, 23) and small.model == same.model
+    expected = np.column_stack([sx * (uv[:, 0] + 0.5) - 0.5, sy * (uv[:, 1] + 0.5) - 0.5])
+    np.testing.assert_allclose(small.project(p)[0], expected, atol=1e-9)
+    assert cam.scaled(0.5).model == model  # equal factors keep the model
+
+
 def test_undistort_image_to_pinhole():
     cam = make("OPENCV")
     # an image whose pixel values encode their own coordinates
@@ -159,6 +175,9 @@ def test_dict_round_trip():
         ("PINHOLE", [500, 500, 320, 240], 0, "width"),
         ("PINHOLE", ["a", 500, 320, 240], 640, "numbers"),
         ("KANNALA", [500], 640, "unknown camera model"),
+        ("PINHOLE", [5e-324, 500, 320, 240], 640, "positive normal"),
+        ("SIMPLE_PINHOLE", [True, 320, 240], 640, "booleans"),
+        ("PINHOLE", [500, 500, 320, 240], True, "width"),
     ],
 )
 def test_invalid_parameters_raise(model, params, width, msg):
