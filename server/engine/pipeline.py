@@ -8,8 +8,10 @@ mapping of EngineConfig keys overriding the engine's config for one query (model
 """
 from __future__ import annotations
 
+import hashlib
 import logging
 import time
+from pathlib import Path
 from contextlib import contextmanager
 from typing import Any, Callable, Mapping
 
@@ -24,7 +26,7 @@ from .hypotheses import PnPCandidate, cluster_poses, distinct_places, place_grou
 from .ingest import prepare_map
 from .init import QueryMatches
 from .networks import DenseFeatureNet, GlobalDescriptorNet, check_image, resolve_model
-from .prepared import PreparedMap
+from .prepared import MAP_ONLY, MUST_MATCH, PreparedMap, incompatibilities
 from .results import LOCALIZED, NOT_LOCALIZED, LocalizationResult, Prior
 from .verify import Hypothesis
 
@@ -52,6 +54,15 @@ class _Timer(dict):
             self.cpu[name] = self.cpu.get(name, 0.0) + 1e3 * (time.process_time() - c0)
 
 
+def _sha256(path: Path) -> str:
+    """SHA-256 of a model file: what identifies the model (a file name does not)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
 def _pan_angles(max_deg: float, step_deg: float) -> list[float]:
     """0, then +-step, +-2 step, ... up to +-max_deg (degrees)."""
     k = int(max_deg // step_deg) if max_deg > 0 and step_deg > 0 else 0
@@ -72,6 +83,10 @@ class Localizer:
         self.dense = dense
         self.global_net = global_net
         self.stages = build_stages(config)
+        self._models = {"dense_features": dense.path.name,  # read once: the loaded sessions'
+                        "dense_features_sha256": _sha256(dense.path),  # files may change later
+                        "global_descriptor": global_net.path.name,
+                        "global_descriptor_sha256": _sha256(global_net.path)}
 
     @classmethod
     def from_config(cls, config: EngineConfig | Mapping[str, Any] | None = None) -> "Localizer":
@@ -87,12 +102,18 @@ class Localizer:
     # ------------------------------------------------------------------ ingest
     def prepare_map(self, map_data, progress: Callable[[int, int], None] | None = None) -> PreparedMap:
         c = self.config
-        info = {"dense_features": self.dense.path.name, "global_descriptor": self.global_net.path.name,
-                "keypoints": c.keypoints, "dense_max_side": c.dense_max_side,
-                "retrieval_max_side": c.retrieval_max_side}
         return prepare_map(map_data, self.dense, self.global_net, keypoint_initializer(c),
                            c.index_type, c.ivf_nlist, c.pq_m, c.max_points_per_image, c.seed,
-                           progress, info, c.bow_size)
+                           progress, self.ingest_info(), c.bow_size)
+
+    def ingest_info(self) -> dict:
+        """What ``prepare_map`` records in ``PreparedMap.info``: the models (file name and
+        SHA-256) and every ingest setting; ``check_compatible`` compares the ones of
+        ``prepared.MUST_MATCH``."""
+        c = self.config
+        info = dict(self._models)
+        info.update({k: getattr(c, k) for k in MUST_MATCH + MAP_ONLY if k not in info})
+        return info
 
     # ------------------------------------------------------------------ query
     def localize(self, prepared: PreparedMap, image_rgb: np.ndarray, camera: Camera,
@@ -182,13 +203,11 @@ class Localizer:
         return build_stages(self.config.replace(**dict(options)))
 
     def check_compatible(self, prepared: PreparedMap) -> None:
-        """The cached reference features only compare with the query's when both come from
-        the same dense model at the same input size: ValueError naming the difference (a map
-        prepared by a server with another model must be prepared again)."""
-        info, c = prepared.info, self.config
-        expected = {"dense_features": self.dense.path.name, "dense_max_side": c.dense_max_side,
-                    "keypoints": c.keypoints}
-        bad = {k: (info[k], v) for k, v in expected.items() if k in info and info[k] != v}
+        """The map's cached features, FAISS index and keypoints only compare with the query's
+        when both come from the same models at the same input sizes and the same keypoint
+        detector (``prepared.MUST_MATCH``): ValueError naming every difference (a map
+        prepared by a server with other models or sizes must be prepared again)."""
+        bad = incompatibilities(prepared.info, self.ingest_info())
         if bad:
             raise ValueError("prepared map does not match this engine (prepared, engine): "
                              + ", ".join(f"{k} {a!r} vs {b!r}" for k, (a, b) in bad.items())

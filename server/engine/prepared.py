@@ -39,6 +39,29 @@ from .retrieve import CameraCentres, read_index, write_index
 VERSION = 1
 MANIFEST = "prepared.json"
 
+#: Settings recorded in ``PreparedMap.info`` at ingest that a query must share with the map:
+#: they make the features the query is compared with (the cached dense features, the FAISS
+#: index of global descriptors, the lifted keypoints' descriptors). A model is named by its
+#: file name and identified by the SHA-256 of the file, so two models under one name (an
+#: upgraded default, another file at the same path) differ too.
+MUST_MATCH = ("dense_features", "dense_features_sha256", "dense_max_side",
+              "global_descriptor", "global_descriptor_sha256", "retrieval_max_side",
+              "keypoints", "keypoint_max_side")
+#: Recorded for provenance, not compared: they shape only the map side (how many points and
+#: keypoints per image were cached, the vocabulary and the index structure, the sampling
+#: seed), and the query reads them from the map, so a server configured otherwise still uses
+#: the map as it was prepared.
+MAP_ONLY = ("num_keypoints", "max_points_per_image", "bow_size", "index_type", "ivf_nlist",
+            "pq_m", "seed")
+
+
+def incompatibilities(info: dict, engine: dict) -> dict:
+    """{key: (prepared, engine)} for each ``MUST_MATCH`` key recorded in both ``info`` (a
+    map's) and ``engine`` (what this engine would record) whose values differ. A key a map
+    lacks (prepared before it was recorded) is not compared."""
+    return {k: (info[k], engine[k]) for k in MUST_MATCH
+            if k in info and k in engine and info[k] != engine[k]}
+
 
 @dataclass
 class PreparedMap:

@@ -1,11 +1,15 @@
 """End to end on the synthetic room: ingest, save/load, localize, prior, not_localized."""
 from __future__ import annotations
 
+import copy
+import hashlib
+
 import numpy as np
 import pytest
 
 from cloudvision_vps.geometry import Camera, pose_errors
 from cloudvision_vps.server.engine import EngineConfig, Localizer, PreparedMap, Prior
+from cloudvision_vps.server.engine.prepared import MAP_ONLY, MUST_MATCH
 
 from synthetic import RoomScene, make_map, orbit_poses, perturb
 
@@ -159,6 +163,69 @@ def test_prepared_map_must_match_the_engine(world):
     with pytest.raises(ValueError, match="dense_max_side"):
         other.check_compatible(pm)
     loc.check_compatible(pm)
+
+
+def test_ingest_records_every_setting(world):
+    _, _, loc, pm = world
+    assert set(pm.info) == set(MUST_MATCH) | set(MAP_ONLY)
+    assert pm.info["dense_features_sha256"] == hashlib.sha256(loc.dense.path.read_bytes()).hexdigest()
+    assert pm.info["global_descriptor_sha256"] == hashlib.sha256(
+        loc.global_net.path.read_bytes()).hexdigest()
+    for key in MAP_ONLY:
+        assert pm.info[key] == getattr(loc.config, key), key
+
+
+@pytest.mark.parametrize("key", MUST_MATCH)
+def test_each_recorded_model_and_input_setting_is_compared(world, key):
+    """A map whose recorded value differs in any one MUST_MATCH key is refused, naming it."""
+    _, _, loc, pm = world
+    changed = copy.copy(pm)
+    value = pm.info[key]
+    changed.info = {**pm.info, key: (value + 1 if isinstance(value, int) else f"{value}-other")}
+    with pytest.raises(ValueError, match=f"{key} "):
+        loc.check_compatible(changed)
+    old = copy.copy(pm)  # a map prepared before the key was recorded is not refused for it
+    old.info = {k: v for k, v in pm.info.items() if k != key}
+    loc.check_compatible(old)
+
+
+@pytest.mark.parametrize("key", MAP_ONLY)
+def test_map_only_settings_are_not_compared(world, key):
+    """They shape the map side only (the query reads them from the map): another value on
+    the server does not make the map unusable."""
+    _, _, loc, pm = world
+    changed = copy.copy(pm)
+    value = pm.info[key]
+    changed.info = {**pm.info, key: (value + 1 if isinstance(value, int) else f"{value}-other")}
+    loc.check_compatible(changed)
+
+
+@pytest.mark.parametrize("change", [{"retrieval_max_side": 96}, {"keypoint_max_side": 200},
+                                    {"keypoints": "orb"}])
+def test_engine_with_other_input_settings_refuses_the_map(world, change):
+    _, _, loc, pm = world
+    other = Localizer.from_config(loc.config.replace(**change))
+    (key,) = change
+    with pytest.raises(ValueError, match=f"{key} "):
+        other.check_compatible(pm)
+
+
+def test_engine_with_another_model_refuses_the_map(world, tiny_models, tmp_path):
+    """Another retrieval model (the issue's stale FAISS index), and a model file that keeps
+    its name but changed (only the SHA-256 tells)."""
+    _, _, loc, pm = world
+    if str(loc.global_net.path) != str(tiny_models[1]):
+        other = Localizer.from_config(loc.config.replace(global_descriptor=str(tiny_models[1])))
+        with pytest.raises(ValueError, match="global_descriptor"):
+            other.check_compatible(pm)
+    onnx = pytest.importorskip("onnx")
+    model = onnx.load(str(loc.dense.path))
+    model.doc_string = "retrained"  # same name, same graph, another file
+    renamed = tmp_path / loc.dense.path.name
+    onnx.save(model, str(renamed))
+    other = Localizer.from_config(loc.config.replace(dense_features=str(renamed)))
+    with pytest.raises(ValueError, match="dense_features_sha256"):
+        other.check_compatible(pm)
 
 
 def test_service_engine_refuses_a_map_prepared_for_another_engine(world, tmp_path):
