@@ -12,7 +12,7 @@ import sys
 from dataclasses import asdict
 from pathlib import Path
 
-from cloudvision_vps.cli.main import CommandError
+from cloudvision_vps.errors import CommandError
 from cloudvision_vps.geometry import PARAM_NAMES, Camera
 
 from . import errors

@@ -15,7 +15,7 @@ FORMATS = ("kitti", "7scenes", "tum-rgbd", "rosbag", "folder")
 
 
 def _floats(text: str, n: int | None, what: str) -> list[float]:
-    from cloudvision_vps.cli.main import CommandError
+    from cloudvision_vps.errors import CommandError
 
     try:
         v = [float(x) for x in text.replace(" ", "").split(",") if x]
@@ -27,7 +27,7 @@ def _floats(text: str, n: int | None, what: str) -> list[float]:
 
 
 def _reader_options(args) -> dict:
-    from cloudvision_vps.cli.main import CommandError
+    from cloudvision_vps.errors import CommandError
     from cloudvision_vps.geometry import Pose
     from cloudvision_vps.mapstore.readers.common import parse_camera_spec
 
@@ -67,7 +67,7 @@ def _reader_options(args) -> dict:
 
 
 def cmd_build(args: argparse.Namespace) -> int:
-    from cloudvision_vps.cli.main import CommandError
+    from cloudvision_vps.errors import CommandError
     from cloudvision_vps.mapstore.build import BuildOptions, build_map
     from cloudvision_vps.mapstore.format import MapFormatError, write_map
     from cloudvision_vps.mapstore.readers import RecordingError, read_recording
@@ -115,7 +115,7 @@ def cmd_build(args: argparse.Namespace) -> int:
 
 
 def cmd_info(args: argparse.Namespace) -> int:
-    from cloudvision_vps.cli.main import CommandError
+    from cloudvision_vps.errors import CommandError
     from cloudvision_vps.mapstore.format import MapFormatError, read_map
 
     try:
@@ -152,7 +152,7 @@ def cmd_info(args: argparse.Namespace) -> int:
 
 
 def cmd_show(args: argparse.Namespace) -> int:
-    from cloudvision_vps.cli.main import CommandError
+    from cloudvision_vps.errors import CommandError
     from cloudvision_vps.mapstore.format import MapFormatError, read_map
 
     try:

@@ -8,7 +8,7 @@ import argparse
 def _settings(args: argparse.Namespace, **overrides):
     from pydantic import ValidationError
 
-    from cloudvision_vps.cli.main import CommandError
+    from cloudvision_vps.errors import CommandError
 
     from .core.settings import Settings
 
@@ -25,7 +25,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
     import uvicorn
 
-    from cloudvision_vps.cli.main import CommandError
+    from cloudvision_vps.errors import CommandError
 
     overrides = {}
     if args.host:
@@ -78,7 +78,7 @@ def _child_log_config() -> dict:
 
 
 def cmd_store_check(args: argparse.Namespace) -> int:
-    from cloudvision_vps.cli.main import CommandError
+    from cloudvision_vps.errors import CommandError
     from cloudvision_vps.mapstore.store.factory import open_store
 
     settings = _settings(args)

@@ -11,7 +11,7 @@ from pathlib import Path
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    from cloudvision_vps.cli.main import CommandError
+    from cloudvision_vps.errors import CommandError
     from cloudvision_vps.client import CloudVisionError
     from cloudvision_vps.demo import DemoOptions, format_table, run_demo
 

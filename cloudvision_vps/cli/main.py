@@ -14,6 +14,8 @@ import logging
 import sys
 from typing import Callable, Sequence
 
+from cloudvision_vps.errors import CommandError
+
 COMMAND_MODULES: tuple[str, ...] = (
     "cloudvision_vps.cli.world",
     "cloudvision_vps.mapstore.cli",
@@ -24,9 +26,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "cloudvision_vps.cli.demo",
 )
 
-
-class CommandError(Exception):
-    """A user-facing failure: printed as ``error: <message>`` with exit code 2."""
+__all__ = ["COMMAND_MODULES", "CommandError", "CommandTree", "build_parser", "main"]
 
 
 class CommandTree:

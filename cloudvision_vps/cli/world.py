@@ -9,7 +9,7 @@ GROUP_HELP = "synthetic scout/robot worlds (textured indoor sites rendered by ra
 
 
 def _generate(args: argparse.Namespace) -> int:
-    from cloudvision_vps.cli.main import CommandError
+    from cloudvision_vps.errors import CommandError
     from cloudvision_vps.world import SCENARIO_NAMES, generate_world
 
     if args.scenario not in SCENARIO_NAMES:
@@ -33,7 +33,7 @@ def _generate(args: argparse.Namespace) -> int:
 
 
 def _preview(args: argparse.Namespace) -> int:
-    from cloudvision_vps.cli.main import CommandError
+    from cloudvision_vps.errors import CommandError
     from cloudvision_vps.world.preview import make_preview
 
     try:

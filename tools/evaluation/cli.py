@@ -52,7 +52,7 @@ def register(cli) -> None:
 
 def parse_options(items: list[str], what: str) -> dict:
     """["a=1", "b=x"] -> {"a": 1, "b": "x"} (JSON values when they parse)."""
-    from cloudvision_vps.cli.main import CommandError
+    from cloudvision_vps.errors import CommandError
 
     out = {}
     for item in items:
@@ -67,7 +67,7 @@ def parse_options(items: list[str], what: str) -> dict:
 
 
 def _cmd_eval(args: argparse.Namespace) -> int:
-    from cloudvision_vps.cli.main import CommandError
+    from cloudvision_vps.errors import CommandError
 
     from .queries import QuerySetError
     from .runner import ROWS, EvalOptions, evaluate, parse_rows
@@ -137,7 +137,7 @@ def _load(args, requested, maps_dir: Path, build_opts: dict):
         maps, queries = seven_scenes_maps(args.sevenscenes, maps_dir, kinds, args.db_step,
                                           build_opts, args.rebuild, map_depth=args.map_depth)
         return maps, queries, str(args.sevenscenes)
-    from cloudvision_vps.cli.main import CommandError
+    from cloudvision_vps.errors import CommandError
     from cloudvision_vps.mapstore.format import MapFormatError, read_map
 
     if args.queries is None:

@@ -53,7 +53,7 @@ def register(cli) -> None:
 
 
 def _user_error(exc: Exception):
-    from cloudvision_vps.cli.main import CommandError
+    from cloudvision_vps.errors import CommandError
 
     return CommandError(str(exc))
 
