@@ -27,7 +27,9 @@ COLOR_INTRINSICS = (525.0, 525.0, 320.0, 240.0)
 DEPTH_SCALE = 1000.0  # millimetres
 
 
-def _read_pose(path: Path):
+def read_pose(path: Path):
+    """A 7-Scenes ``frame-*.pose.txt`` (4 x 4, camera to world) -> ``T_world_cam`` Pose, its
+    rotation re-orthonormalised (7-Scenes' drift off SO(3)); RecordingError when unreadable."""
     if not path.is_file():
         raise RecordingError(path, "pose file not found")
     try:
@@ -74,7 +76,7 @@ def read_7scenes(
         name = f"{stem}.color{color.suffix}" if folder == root else f"{folder.name}/{stem}.color{color.suffix}"
         frames.append(Frame(
             name=name, camera=color_cam, load_image=file_bytes_loader(color),
-            T_world_cam=_read_pose(folder / f"{stem}.pose.txt"), image_path=color,
+            T_world_cam=read_pose(folder / f"{stem}.pose.txt"), image_path=color,
             depth=DepthFrame(load=lambda d=depth: read_depth_png(d, DEPTH_SCALE),
                              camera=depth_cam, source=str(depth)),
         ))

@@ -52,7 +52,7 @@ def rgbd_pairs(folder: Path, gap: int = 10, num_pairs: int = 12) -> list[Pair]:
     depth edges): read the numbers as a relative comparison between models."""
     import cv2
 
-    from cloudvision_vps.evaluation.queries import read_7scenes_pose
+    from cloudvision_vps.mapstore.readers.sevenscenes import read_pose
 
     folder = Path(folder)
     frames = sorted(p.name[:-len(".color.png")] for p in folder.glob("frame-*.color.png"))
@@ -68,7 +68,7 @@ def rgbd_pairs(folder: Path, gap: int = 10, num_pairs: int = 12) -> list[Pair]:
         if bgr is None or d is None or bgr.shape[:2] != (480, 640) or d.shape != (480, 640):
             raise ValueError(f"{folder}/{name}: needs 640x480 colour and depth PNGs")
         depth = np.where(d == 65535, 0, d).astype(np.float32) / 1000.0
-        return bgr[..., ::-1].copy(), depth, read_7scenes_pose(folder / f"{name}.pose.txt")
+        return bgr[..., ::-1].copy(), depth, read_pose(folder / f"{name}.pose.txt")
 
     for k in starts:
         rgb_a, depth_a, T_world_a = load(frames[k])
