@@ -24,6 +24,7 @@ import httpx
 
 from cloudvision_vps.geometry import Camera
 
+from .archive import pack_folder
 from .errors import (
     APIError, ConnectError, JobFailedError, JobTimeoutError, TimeoutError, TransportError,
     error_for_status,
@@ -216,12 +217,10 @@ class Operations:
         tmp = None
         try:
             if path.is_dir():
-                from cloudvision_vps.mapstore.format import pack_map  # lazy: numpy-only
-
                 tmp = tempfile.TemporaryDirectory(prefix="cloudvision-upload-")
                 archive = Path(tmp.name) / f"{path.name or 'map'}.zip"
                 log.info("packing %s into %s", path, archive)
-                pack_map(path, archive)
+                pack_folder(path, archive)
             else:
                 archive = path
             body = FileBody(archive, archive.stat().st_size, progress)
