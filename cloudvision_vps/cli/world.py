@@ -53,7 +53,9 @@ def register(cli) -> None:
         group="world", group_help=GROUP_HELP)
     p.add_argument("--scenario", default="office",
                    help="office (rooms + corridor ring, 77 m loop), small (one room, fast), "
-                        "office-changed (robot under other lighting/exposure, a few objects moved)")
+                        "office-changed (robot under other lighting/exposure, a few objects moved), "
+                        "office-moving / small-moving (carts and people moving during the runs; "
+                        "scout/labels/ marks the LiDAR returns on them)")
     p.add_argument("--out", required=True, help="output folder (must be empty unless --overwrite)")
     p.add_argument("--seed", type=int, default=0, help="random seed (same seed -> identical files)")
     p.add_argument("--scout-frames", type=int, default=None,

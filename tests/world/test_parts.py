@@ -114,7 +114,7 @@ def test_cli_errors(tmp_path, capsys):
     from cloudvision_vps.cli.main import main
 
     assert main(["world", "generate", "--scenario", "nope", "--out", str(tmp_path / "x")]) == 2
-    assert "valid: office, small, office-changed" in capsys.readouterr().err
+    assert "valid: office, small, office-changed, office-moving, small-moving" in capsys.readouterr().err
     (tmp_path / "y").mkdir()
     (tmp_path / "y" / "f").write_text("x")
     assert main(["world", "generate", "--scenario", "small", "--out", str(tmp_path / "y")]) == 2

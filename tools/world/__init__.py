@@ -9,7 +9,10 @@
                           other lights)
     OUT/scout/            KITTI odometry layout: image_2/NNNNNN.png, velodyne/NNNNNN.bin
                           (float32 x, y, z, intensity, LiDAR frame), calib.txt (P0..P3 = K[I|0],
-                          Tr = T_cam_lidar), poses.txt (3x4 T_world_cam per line), times.txt
+                          Tr = T_cam_lidar), poses.txt (3x4 T_world_cam per line), times.txt;
+                          *-moving scenarios: labels/NNNNNN.label (SemanticKITTI uint32 per
+                          velodyne point: 0 static, 254/258 on a moving person/cart; the
+                          movers and their poses per frame are in world.json scout.movers)
     OUT/scout_rgbd/       (rgbd=True) 7-Scenes layout: frame-NNNNNN.color.png / .depth.png
                           (uint16 mm, 0 invalid) / .pose.txt (4x4 T_world_cam), camera-intrinsics.txt
     OUT/robot/            images/NNNNNN.png, camera.json (Camera.to_dict()), poses.txt
@@ -19,6 +22,9 @@ Conventions: the world frame IS the map frame (metres, right-handed, z up, floor
 KITTI poses are camera-to-world in that frame, so frame 0 is NOT the identity: readers must not
 assume it is. Camera frame = OpenCV optical (x right, y down, z forward); pixel centres at
 integer coordinates. LiDAR frame: x forward, y left, z up.
+
+Moving objects (``office-moving``, ``small-moving``, ``movers.py``) are not in ``scene/``: it
+holds the static site only, the ground truth a map should converge to.
 
 ``load_scene(world_dir)`` -> ``Scene`` with ``render(camera, T_world_cam) -> (rgb (H, W, 3)
 uint8, depth (H, W) float32 metres, 0 where no hit)`` and ``render_depth(camera, T_world_cam)``.
@@ -33,7 +39,7 @@ from typing import TYPE_CHECKING
 if TYPE_CHECKING:  # pragma: no cover
     from .scene import Scene
 
-SCENARIO_NAMES = ("office", "small", "office-changed")
+SCENARIO_NAMES = ("office", "small", "office-changed", "office-moving", "small-moving")
 
 __all__ = ["SCENARIO_NAMES", "generate_world", "load_scene"]
 

@@ -20,6 +20,7 @@ import numpy as np
 from cloudvision_vps.geometry import Camera, Pose
 
 from . import layout as layouts
+from . import movers as mv
 from .mesh import build_mesh
 from .scene import Scene
 from .sensors import CameraEffects, LidarSpec, camera_mount, develop_image, lidar_mount, lidar_scan
@@ -28,9 +29,10 @@ from .trajectory import LoopPath, arc_positions, base_poses, clear_lateral, rot_
 from .writers import KittiWriter, RobotWriter, SevenScenesWriter
 
 log = logging.getLogger(__name__)
-GENERATOR_VERSION = "1.2"
+GENERATOR_VERSION = "1.3"
 # random streams (the second element of every Generator seed)
-RNG_LAYOUT, RNG_ATLAS, RNG_MESH, RNG_SCOUT, RNG_ROBOT, RNG_SCOUT_NOISE, RNG_ROBOT_NOISE, RNG_CHANGE = range(1, 9)
+RNG_LAYOUT, RNG_ATLAS, RNG_MESH, RNG_SCOUT, RNG_ROBOT, RNG_SCOUT_NOISE, RNG_ROBOT_NOISE, RNG_CHANGE, \
+    RNG_MOVERS = range(1, 10)
 
 
 @dataclass(frozen=True)
@@ -40,6 +42,7 @@ class ScenarioSpec:
     robot_frames: int
     changed: bool          # robot run in a changed site (moved objects, other lighting/exposure)
     description: str
+    movers: bool = False   # objects move during both runs (movers.scenario_movers)
 
 
 SCENARIOS: dict[str, ScenarioSpec] = {
@@ -48,6 +51,12 @@ SCENARIOS: dict[str, ScenarioSpec] = {
     "small": ScenarioSpec(layouts.small_layout, 72, 24, False, "one furnished room (fast tests)"),
     "office-changed": ScenarioSpec(layouts.office_layout, 520, 300, True,
                                    "office; the robot runs under other lighting/exposure with objects moved"),
+    "office-moving": ScenarioSpec(layouts.office_layout, 520, 300, False,
+                                  "office with carts and people moving during the scout run (some with "
+                                  "the scout, some crossing or coming the other way) and others during "
+                                  "the robot run; scout/labels/ marks the LiDAR returns on them", True),
+    "small-moving": ScenarioSpec(layouts.small_layout, 72, 24, False,
+                                 "small with a cart and people moving during both runs (fast tests)", True),
 }
 
 DEFAULT_OPTIONS: dict[str, Any] = {
@@ -177,9 +186,11 @@ def generate_world(scenario: str, out: Path, seed: int = 0, **options) -> Path:
     lidar = LidarSpec(max_range=float(o["lidar_max_range"]),
                       range_noise=float(o["lidar_range_noise"]) if o["noise"] else 0.0,
                       dropout=float(o["lidar_dropout"]) if o["noise"] else 0.0)
-    scout_info = _scout_run(out, scene, path, scout_cam, lidar, n_scout, seed, o)
+    mover_kit = (scenario, atlas) if spec.movers else None
+    scout_info = _scout_run(out, scene, path, scout_cam, lidar, n_scout, seed, o, mover_kit)
     log.info("scout: %d frames (%.1f s)", n_scout, time.perf_counter() - t0)
-    robot_info = _robot_run(out, robot_scene, scene, path, robot_cam, n_robot, seed, o, spec.changed)
+    robot_info = _robot_run(out, robot_scene, scene, path, robot_cam, n_robot, seed, o, spec.changed,
+                            mover_kit)
     log.info("robot: %d frames (%.1f s)", n_robot, time.perf_counter() - t0)
 
     T_cam_lidar = T_BASE_SCOUT_CAM.inverse() @ T_BASE_LIDAR
@@ -212,8 +223,25 @@ def generate_world(scenario: str, out: Path, seed: int = 0, **options) -> Path:
     return out
 
 
+def _with_movers(scene: Scene, kit, run: str, path: LoopPath, s: np.ndarray, lateral: np.ndarray,
+                 t: np.ndarray, seed: int, side: float = 1.0):
+    """-> (MovingScene, movers info for world.json) of the scenario's movers in ``run``."""
+    scenario, (tiles, info) = kit
+    specs = mv.scenario_movers(scenario, run, path.length)
+    if run == "robot":
+        specs = mv.robot_safe(specs, side)
+    poses = [mv.mover_poses(m, path, s, lateral, t) for m in specs]
+    mesh = build_mesh(mv.mover_layout(specs), info, tiles.shape[1], _rng(seed, RNG_MOVERS + (run == "robot")))
+    mscene = mv.MovingScene(scene, mesh, [m.name for m in specs], poses)
+    described = [{**asdict(m), "label": mv.LABEL_MOVING[m.shape] | ((k + 1) << 16),
+                  "poses_xy_yaw": [[round(float(T.t[0]), 4), round(float(T.t[1]), 4),
+                                    round(float(np.arctan2(T.R[1, 0], T.R[0, 0])), 5)] for T in P]}
+                 for k, (m, P) in enumerate(zip(specs, poses))]
+    return mscene, described
+
+
 def _scout_run(out: Path, scene: Scene, path: LoopPath, cam: Camera, lidar: LidarSpec, n: int,
-               seed: int, o: dict) -> dict:
+               seed: int, o: dict, mover_kit=None) -> dict:
     rng = _rng(seed, RNG_SCOUT)
     s, speed = arc_positions(path, n, rng, s0=0.0, turn_slowdown=0.6, speed_noise=0.12,
                              rate_hz=SCOUT_RATE_HZ, max_speed=SCOUT_MAX_SPEED)
@@ -223,16 +251,25 @@ def _scout_run(out: Path, scene: Scene, path: LoopPath, cam: Camera, lidar: Lida
     pitch = np.deg2rad(smooth_signal(rng, t, 0.5, 0.8))
     z = smooth_signal(rng, t, 0.005, 0.5)
     bases = base_poses(path, s, np.zeros(n), yaw, roll, pitch, z)
+    movers, mover_order = [], None
+    if mover_kit is not None:
+        scene, movers = _with_movers(scene, mover_kit, "scout", path, s, np.zeros(n), t, seed)
+        mover_order = [scene.mover_names.index(m["name"]) for m in movers]
     noise_rng = _rng(seed, RNG_SCOUT_NOISE)
     fx = CameraEffects(noise=0.008 if o["noise"] else 0.0, shot_noise=0.01 if o["noise"] else 0.0)
     kitti = KittiWriter(out / "scout")
     rgbd = SevenScenesWriter(out / "scout_rgbd") if o["rgbd"] else None
     for i, T_world_base in enumerate(bases):
         T_world_cam = T_world_base @ T_BASE_SCOUT_CAM
+        labels = None
+        if movers:
+            scene.set_time(i)
         rad, depth = scene.render_linear(cam, T_world_cam)
         rgb = develop_image(rad, fx, noise_rng)
-        scan = lidar_scan(scene, T_world_base @ T_BASE_LIDAR, lidar, noise_rng)
-        kitti.add(rgb, scan, T_world_cam, float(t[i]))
+        scan, tri = lidar_scan(scene, T_world_base @ T_BASE_LIDAR, lidar, noise_rng, return_tri=True)
+        if movers:
+            labels = _labels(scene.mover_of(tri), mover_order, movers)
+        kitti.add(rgb, scan, T_world_cam, float(t[i]), labels)
         if rgbd is not None:
             rgbd.add(rgb, depth, T_world_cam)
     kitti.finish(cam, T_BASE_SCOUT_CAM.inverse() @ T_BASE_LIDAR)
@@ -243,11 +280,22 @@ def _scout_run(out: Path, scene: Scene, path: LoopPath, cam: Camera, lidar: Lida
             "T_base_cam": np.round(T_BASE_SCOUT_CAM.matrix(), 12).tolist(),
             "T_base_lidar": np.round(T_BASE_LIDAR.matrix(), 12).tolist(),
             "lidar": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(lidar).items()},
-            "camera_effects": asdict(fx)}
+            "camera_effects": asdict(fx), "movers": movers,
+            **({"labels": "scout/labels/NNNNNN.label: uint32 per velodyne point (SemanticKITTI); "
+                          "low 16 bits 0 = static, 254 moving person, 258 moving cart; high 16 bits "
+                          "= 1 + index in scout.movers"} if movers else {})}
+
+
+def _labels(mover: np.ndarray, order: list[int], movers: list[dict]) -> np.ndarray:
+    """Per-return SemanticKITTI labels from the mover index of each hit (-1: static)."""
+    lut = np.zeros(len(order) + 1, np.uint32)
+    for k, m in enumerate(movers):
+        lut[order[k] + 1] = m["label"]
+    return lut[mover + 1]
 
 
 def _robot_run(out: Path, scene: Scene, map_scene: Scene, path: LoopPath, cam: Camera, n: int,
-               seed: int, o: dict, changed: bool) -> dict:
+               seed: int, o: dict, changed: bool, mover_kit=None) -> dict:
     rng = _rng(seed, RNG_ROBOT)
     s0 = float(rng.uniform(0, path.length))
     s, speed = arc_positions(path, n, rng, s0=s0, turn_slowdown=0.3, speed_noise=0.25,
@@ -279,6 +327,9 @@ def _robot_run(out: Path, scene: Scene, map_scene: Scene, path: LoopPath, cam: C
         pitch = np.deg2rad(smooth_signal(rng, t, 1.0, 0.8))
         z = smooth_signal(rng, t, 0.01, 0.5)
         poses = [T @ T_BASE_ROBOT_CAM for T in base_poses(path, s, lateral, head_off, roll, pitch, z)]
+    movers = []
+    if mover_kit is not None:
+        scene, movers = _with_movers(scene, mover_kit, "robot", path, s, lateral, t, seed, side)
     exposure = o["robot_exposure"]
     if exposure is None:
         exposure = 0.65 if changed else 1.0
@@ -293,6 +344,8 @@ def _robot_run(out: Path, scene: Scene, map_scene: Scene, path: LoopPath, cam: C
         yaw = np.unwrap([_axis_yaw(T.R) for T in poses])
         blur = np.abs(np.gradient(yaw)) * ROBOT_RATE_HZ * MOTION_BLUR_EXPOSURE_S * cam.fx
     for i, T_map_cam in enumerate(poses):
+        if movers:
+            scene.set_time(i)
         rad, _ = scene.render_linear(cam, T_map_cam)
         fx_i = replace(fx, motion_blur_px=float(blur[i])) if blur[i] >= 1.0 else fx
         writer.add(develop_image(rad, fx_i, noise_rng), T_map_cam, t_start + float(t[i]))
@@ -304,7 +357,8 @@ def _robot_run(out: Path, scene: Scene, map_scene: Scene, path: LoopPath, cam: C
                                  "max": round(float(lat.max()), 4), "side": "left" if side > 0 else "right"},
             "T_base_cam": None if o["handheld"] else np.round(T_BASE_ROBOT_CAM.matrix(), 12).tolist(),
             "camera_effects": asdict(fx),
-            "motion_blur_px": {"mean": round(float(blur.mean()), 4), "max": round(float(blur.max()), 4)}}
+            "motion_blur_px": {"mean": round(float(blur.mean()), 4), "max": round(float(blur.max()), 4)},
+            "movers": movers}
 
 
 def _axis_yaw(R: np.ndarray) -> float:

@@ -92,20 +92,7 @@ class Scene:
         """origins, dirs (N, 3) (dirs need not be unit) -> ``t`` (N,) float64 in units of the
         direction length (inf: no hit), ``tri`` (N,) int64 (-1: no hit), ``bary`` (N, 2) float32,
         ``normal`` (N, 3) float32 unit geometric normals."""
-        import open3d as o3d
-
-        o = np.asarray(origins, np.float32).reshape(-1, 3)
-        d = np.asarray(dirs, np.float32).reshape(-1, 3)
-        if len(o) == 1 and len(d) > 1:
-            o = np.broadcast_to(o, d.shape)
-        rays = np.ascontiguousarray(np.concatenate([o, d], 1), np.float32)
-        r = self.raycaster.cast_rays(o3d.core.Tensor(rays))
-        t = r["t_hit"].numpy().astype(np.float64)
-        tri = r["primitive_ids"].numpy().astype(np.int64)
-        hit = np.isfinite(t)
-        tri[~hit] = -1
-        return {"t": t, "tri": tri, "bary": r["primitive_uvs"].numpy(),
-                "normal": r["primitive_normals"].numpy()}
+        return cast_rays(self.raycaster, origins, dirs)
 
     def distance(self, points: np.ndarray) -> np.ndarray:
         """(N, 3) points -> (N,) float64 distance to the nearest surface."""
@@ -307,6 +294,24 @@ class Scene:
             *((np.load(folder / "lightmap.npy").astype(np.float32), np.load(folder / "lightmap_n.npy"))
               if (folder / "lightmap.npy").is_file() else (None, None)),
         )
+
+
+def cast_rays(raycaster, origins: np.ndarray, dirs: np.ndarray) -> dict[str, np.ndarray]:
+    """``Scene.cast`` on an open3d ``RaycastingScene`` (see there for the outputs)."""
+    import open3d as o3d
+
+    o = np.asarray(origins, np.float32).reshape(-1, 3)
+    d = np.asarray(dirs, np.float32).reshape(-1, 3)
+    if len(o) == 1 and len(d) > 1:
+        o = np.broadcast_to(o, d.shape)
+    rays = np.ascontiguousarray(np.concatenate([o, d], 1), np.float32)
+    r = raycaster.cast_rays(o3d.core.Tensor(rays))
+    t = r["t_hit"].numpy().astype(np.float64)
+    tri = r["primitive_ids"].numpy().astype(np.int64)
+    hit = np.isfinite(t)
+    tri[~hit] = -1
+    return {"t": t, "tri": tri, "bary": r["primitive_uvs"].numpy(),
+            "normal": r["primitive_normals"].numpy()}
 
 
 def to_srgb8(radiance: np.ndarray) -> np.ndarray:

@@ -89,8 +89,10 @@ class LidarSpec:
         return np.stack([np.cos(E) * np.cos(A), np.cos(E) * np.sin(A), np.sin(E)], -1).reshape(-1, 3)
 
 
-def lidar_scan(scene, T_world_lidar: Pose, spec: LidarSpec, rng: np.random.Generator) -> np.ndarray:
-    """One scan -> (N, 4) float32 (x, y, z, intensity in [0, 1]) in the LiDAR frame.
+def lidar_scan(scene, T_world_lidar: Pose, spec: LidarSpec, rng: np.random.Generator,
+               return_tri: bool = False):
+    """One scan -> (N, 4) float32 (x, y, z, intensity in [0, 1]) in the LiDAR frame
+    (``return_tri``: and the (N,) int64 triangle each return hit).
     Intensity = surface albedo (luminance) x |cos(incidence)|."""
     d_l = spec.directions()
     d_w = d_l @ T_world_lidar.R.T
@@ -107,4 +109,5 @@ def lidar_scan(scene, T_world_lidar: Pose, spec: LidarSpec, rng: np.random.Gener
     lum = alb @ np.array([0.2126, 0.7152, 0.0722], np.float32)
     cos = np.abs(np.einsum("ij,ij->i", hit["normal"][idx], d_w[idx]))
     inten = np.clip(lum * cos, 0.0, 1.0)
-    return np.column_stack([pts, inten]).astype(np.float32)
+    scan = np.column_stack([pts, inten]).astype(np.float32)
+    return (scan, hit["tri"][idx]) if return_tri else scan

@@ -27,7 +27,7 @@ def _png(path: Path, rgb: np.ndarray) -> None:
 class KittiWriter:
     """``folder/`` with ``image_2/NNNNNN.png``, ``velodyne/NNNNNN.bin`` (float32 x, y, z,
     reflectance in the LiDAR frame), ``calib.txt``, ``poses.txt`` (camera-to-world, row-major
-    3x4 per line), ``times.txt`` (seconds)."""
+    3x4 per line), ``times.txt`` (seconds), and with moving objects ``labels/NNNNNN.label``."""
 
     def __init__(self, folder: Path):
         self.folder = Path(folder)
@@ -36,8 +36,17 @@ class KittiWriter:
         self.poses: list[Pose] = []
         self.times: list[float] = []
 
-    def add(self, rgb: np.ndarray, scan: np.ndarray, T_world_cam: Pose, time_s: float) -> None:
+    def add(self, rgb: np.ndarray, scan: np.ndarray, T_world_cam: Pose, time_s: float,
+            labels: np.ndarray | None = None) -> None:
+        """``labels`` (N,) uint32 per scan point -> ``labels/NNNNNN.label`` (SemanticKITTI:
+        semantic id in the low 16 bits, instance in the high 16; map building never reads it)."""
         i = len(self.poses)
+        if labels is not None:
+            labels = np.ascontiguousarray(labels, dtype="<u4")
+            if labels.shape != (len(scan),):
+                raise ValueError(f"labels must be ({len(scan)},), got {labels.shape}")
+            (self.folder / "labels").mkdir(exist_ok=True)
+            (self.folder / "labels" / f"{i:06d}.label").write_bytes(labels.tobytes())
         _png(self.folder / "image_2" / f"{i:06d}.png", rgb)
         scan = np.ascontiguousarray(scan, dtype="<f4")
         if scan.ndim != 2 or scan.shape[1] != 4:
