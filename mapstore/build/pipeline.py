@@ -119,6 +119,8 @@ def _accumulate(rec: Recording, T_world_cam: list[Pose], T_world_lidar: list[Pos
     elif kind == "lidar":
         for i in _progress(range(len(rec.frames)), opt.progress, desc="scans", unit="scan"):
             f = rec.frames[i]
+            if i and f.lidar.same_scan(rec.frames[i - 1].lidar):
+                continue  # the same scan in another camera's frame: accumulated once
             pts, inten = f.lidar.load()
             if len(pts) == 0:
                 raise RecordingError(f.lidar.source, "scan is empty")

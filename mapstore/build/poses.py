@@ -61,6 +61,9 @@ def kiss_icp_poses(
         it = tqdm(it, desc="kiss-icp", unit="scan", leave=False)
     T_l0_l = []
     for i in it:
+        if i and frames[i].lidar.same_scan(frames[i - 1].lidar):
+            T_l0_l.append(T_l0_l[-1])  # the same scan in another camera's frame
+            continue
         pts, _ = frames[i].lidar.load()
         if len(pts) == 0:
             raise RecordingError(frames[i].lidar.source, "scan is empty")

@@ -34,13 +34,22 @@ class RecordingError(ValueError):
 @dataclass
 class LidarScan:
     """A LiDAR scan. ``load()`` -> (points (N, 3) float32 in the LiDAR frame,
-    intensity (N,) float32 or None)."""
+    intensity (N,) float32 or None).
+
+    Several cameras' frames taken with one scan carry one LidarScan each (each with its
+    camera's ``T_cam_lidar``) but the same ``load`` object: consumers use the scan once
+    (``same_scan``)."""
 
     load: Callable[[], tuple[np.ndarray, np.ndarray | None]]
     T_cam_lidar: Pose
     timestamp: float | None = None
     T_world_lidar: Pose | None = None
     source: str = ""
+
+
+    def same_scan(self, other: "LidarScan | None") -> bool:
+        """True when ``other`` is this scan seen from another camera's frame."""
+        return other is not None and other.load is self.load
 
 
 @dataclass

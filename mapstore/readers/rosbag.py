@@ -1,32 +1,44 @@
 """ROS1 (``.bag``) and ROS2 (sqlite3 / mcap folders) bags through ``rosbags.highlevel.AnyReader``.
 
 Topics (auto-detected when there is exactly one of the type, else name them):
-``sensor_msgs/PointCloud2`` scans, ``sensor_msgs/Image`` or ``CompressedImage`` images,
-``sensor_msgs/CameraInfo`` intrinsics. One frame is made per scan, with the image nearest in
-time (within ``max_dt``).
+``sensor_msgs/PointCloud2`` scans, ``sensor_msgs/Image`` or ``CompressedImage`` images (one
+topic, or several: a list or a comma-separated string, one camera each), and for each image
+topic its ``sensor_msgs/CameraInfo`` (the one in the same namespace, ``/ns/image_raw[/compressed]``
+-> ``/ns/camera_info``, else the one with the image's frame_id; ``info_topic`` names them in
+the order of the image topics). One frame is made per scan and camera, with that camera's image
+nearest in time (within ``max_dt``); the frames of one scan share its ``LidarScan``.
 
 Poses (``pose_source``): ``odom`` (``nav_msgs/Odometry``: the pose of its child frame, moved to
 the LiDAR frame through tf_static when the frames differ), ``tf`` (``world_frame`` -> LiDAR frame
 through /tf and /tf_static, interpolated at each stamp), ``none`` (estimate them, e.g. kiss-icp),
 or a TUM file path (the LiDAR's trajectory). Camera poses are the LiDAR poses interpolated on
 SE(3) at the image stamps, moved through the extrinsic ``T_cam_lidar``: from tf_static (camera
-frame = the image's ``header.frame_id``) or given.
+frame = the image's ``header.frame_id``) or given (a Pose, or {image topic: Pose}).
 
-Messages are read once at open time (stamps); the raw bytes of scans and images are kept and
-decoded on ``load()``.
+Deskew: when the scans carry per-point time (see ``rosmsg``) and the poses come from the bag
+or a file, each scan is deskewed to its header stamp with a constant velocity taken from those
+poses over the sweep (``deskew=False`` turns it off). With ``pose_source='none'`` the points
+are returned as recorded.
+
+Streaming: the bag is read once at open time for stamps, tf, odometry and CameraInfo only;
+scans and images are read again from the bag, one message at a time, when a frame loads them
+(``bagstream``), so memory does not grow with the length of the bag.
 """
 from __future__ import annotations
 
 import logging
+import re
 from pathlib import Path
 
 import numpy as np
 
-from cloudvision_vps.geometry import Camera, Pose, interpolate_poses
+from cloudvision_vps.geometry import Camera, Pose
 
+from .bagstream import BagStreams, index_bag, open_reader
 from .common import nearest_index, read_tum_trajectory
 from .recording import Frame, LidarScan, Recording, RecordingError
-from .tf import TfBuffer, pose_from_ros
+from .rosmsg import decode_pointcloud2, deskew as deskew_scan, image_to_bytes, time_field
+from .tf import TfBuffer, Trajectory
 
 log = logging.getLogger(__name__)
 
@@ -36,235 +48,233 @@ CIMAGE = "sensor_msgs/msg/CompressedImage"
 INFO = "sensor_msgs/msg/CameraInfo"
 ODOM = "nav_msgs/msg/Odometry"
 TF = "tf2_msgs/msg/TFMessage"
-_PC2_TYPES = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: "f8"}
 
 
-def stamp(msg) -> float:
-    s = msg.header.stamp
-    return float(s.sec) + 1e-9 * float(s.nanosec)
+def _topics_arg(value) -> list[str] | None:
+    if value is None or value == "":
+        return None
+    if isinstance(value, str):
+        return [t.strip() for t in value.split(",") if t.strip()]
+    return list(value)
 
 
-def pointcloud2_to_xyzi(msg, where: str) -> tuple[np.ndarray, np.ndarray | None]:
-    """sensor_msgs/PointCloud2 -> ((N, 3) float32 finite points, (N,) float32 intensity|None)."""
-    fields = {f.name: f for f in msg.fields}
-    if not {"x", "y", "z"} <= set(fields):
-        raise RecordingError(where, f"PointCloud2 lacks x/y/z fields (has {sorted(fields)})")
-    end = ">" if msg.is_bigendian else "<"
-    names, formats, offsets = [], [], []
-    for n in ("x", "y", "z", "intensity"):
-        if n in fields:
-            f = fields[n]
-            if f.datatype not in _PC2_TYPES:
-                raise RecordingError(where, f"field {n} has unknown datatype {f.datatype}")
-            names.append(n)
-            formats.append(end + _PC2_TYPES[f.datatype])
-            offsets.append(f.offset)
-    dt = np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": msg.point_step})
-    n_pts = msg.width * msg.height
-    data = np.asarray(msg.data, dtype=np.uint8)
-    if n_pts == 0:
-        raise RecordingError(where, "scan is empty")
-    if msg.row_step * msg.height > data.size or msg.point_step * msg.width > msg.row_step:
-        raise RecordingError(where, f"PointCloud2 data has {data.size} bytes, header needs "
-                             f"{msg.row_step * msg.height}")
-    rows = data[: msg.row_step * msg.height].reshape(msg.height, msg.row_step)
-    rows = np.ascontiguousarray(rows[:, : msg.point_step * msg.width]).reshape(-1)
-    arr = rows.view(dt)
-    pts = np.stack([arr["x"], arr["y"], arr["z"]], -1).astype(np.float32)
-    ok = np.all(np.isfinite(pts), axis=1)
-    inten = arr["intensity"].astype(np.float32)[ok] if "intensity" in names else None
-    if not np.any(ok):
-        raise RecordingError(where, "scan has no finite points")
-    return pts[ok], inten
-
-
-def image_msg_to_bytes(msg, msgtype: str, where: str) -> bytes:
-    """Image -> PNG bytes (RGB/BGR/mono 8 bit); CompressedImage -> its encoded bytes."""
-    import cv2
-
-    if msgtype == CIMAGE:
-        return bytes(msg.data)
-    enc = msg.encoding.lower()
-    chans = {"rgb8": 3, "bgr8": 3, "mono8": 1, "rgba8": 4, "bgra8": 4}
-    if enc not in chans:
-        raise RecordingError(where, f"unsupported image encoding {msg.encoding!r}; valid: {sorted(chans)}")
-    c = chans[enc]
-    buf = np.asarray(msg.data, dtype=np.uint8)
-    if buf.size < msg.step * msg.height:
-        raise RecordingError(where, "image data shorter than step * height")
-    img = buf[: msg.step * msg.height].reshape(msg.height, msg.step)[:, : msg.width * c]
-    img = img.reshape(msg.height, msg.width, c) if c > 1 else img.reshape(msg.height, msg.width)
-    if enc.startswith("rgb"):
-        img = cv2.cvtColor(img, cv2.COLOR_RGBA2BGRA if c == 4 else cv2.COLOR_RGB2BGR)
-    ok, png = cv2.imencode(".png", img)
-    if not ok:
-        raise RecordingError(where, "cannot encode image as PNG")
-    return png.tobytes()
-
-
-def _pick_topic(conns, types: tuple[str, ...], given: str | None, what: str, path: Path) -> str | None:
-    cands = sorted({c.topic for c in conns if c.msgtype in types})
+def _pick_topics(conns, types, given: list[str] | None, what: str, path: Path,
+                 many: bool = False) -> list[str]:
+    have = {c.topic for c in conns}
     if given:
-        if given not in {c.topic for c in conns}:
-            raise RecordingError(path, f"topic {given!r} not in the bag (has {sorted({c.topic for c in conns})})")
+        for g in given:
+            if g not in have:
+                raise RecordingError(path, f"topic {g!r} not in the bag (has {sorted(have)})")
+        if len(given) > 1 and not many:
+            raise RecordingError(path, f"give one {what} topic, got {given}")
         return given
+    cands = sorted({c.topic for c in conns if c.msgtype in types})
     if len(cands) > 1:
-        raise RecordingError(path, f"several {what} topics {cands}: name one")
-    return cands[0] if cands else None
+        hint = " (several cameras: name them comma-separated)" if many else ""
+        raise RecordingError(path, f"several {what} topics {cands}: name one{hint}")
+    return cands
+
+
+def _namespace(topic: str) -> str:
+    t = topic[: -len("/compressed")] if topic.endswith("/compressed") else topic
+    return t.rsplit("/", 1)[0]
+
+
+def _label(topic: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_+=@,-]", "_", topic.strip("/")) or "camera"
+
+
+def _match_infos(img_topics, img_frames, info_msgs: dict, given, path) -> dict[str, str | None]:
+    """image topic -> its CameraInfo topic (None when there is none)."""
+    if given:
+        if len(given) != len(img_topics):
+            raise RecordingError(path, f"{len(given)} CameraInfo topics for {len(img_topics)} "
+                                 "image topics: give one per image topic, in the same order")
+        return dict(zip(img_topics, given))
+    out = {}
+    for topic in img_topics:
+        same_ns = [t for t in info_msgs if _namespace(t) == _namespace(topic)]
+        same_frame = [t for t, m in info_msgs.items()
+                      if m.header.frame_id.lstrip("/") == img_frames[topic].lstrip("/")]
+        if len(same_ns) == 1:
+            out[topic] = same_ns[0]
+        elif len(same_frame) == 1:
+            out[topic] = same_frame[0]
+        elif len(img_topics) == 1 and len(info_msgs) == 1:
+            out[topic] = next(iter(info_msgs))
+        else:
+            out[topic] = None
+    return out
+
+
+def _per_camera(value, topics: list[str], what: str, path: Path) -> dict:
+    """A single value (one camera only) or {topic: value} -> {topic: value or None}."""
+    if value is None:
+        return {t: None for t in topics}
+    if isinstance(value, dict):
+        unknown = set(value) - set(topics)
+        if unknown:
+            raise RecordingError(path, f"{what} given for topics not read: {sorted(unknown)}")
+        return {t: value.get(t) for t in topics}
+    if len(topics) > 1:
+        raise RecordingError(path, f"one {what} for {len(topics)} cameras: give {{topic: {what}}}")
+    return {topics[0]: value}
 
 
 def read_rosbag(
-    path: str | Path, cloud_topic: str | None = None, image_topic: str | None = None,
-    info_topic: str | None = None, odom_topic: str | None = None, pose_source: str = "auto",
-    world_frame: str | None = None, T_cam_lidar: Pose | None = None, camera: Camera | None = None,
-    max_dt: float = 0.05,
+    path: str | Path, cloud_topic: str | None = None, image_topic=None,
+    info_topic=None, odom_topic: str | None = None, pose_source: str = "auto",
+    world_frame: str | None = None, T_cam_lidar=None, camera=None,
+    max_dt: float = 0.05, deskew: bool = True,
 ) -> Recording:
-    from rosbags.highlevel import AnyReader
-    from rosbags.typesys import Stores, get_typestore
-
     path = Path(path)
     if not path.exists():
         raise RecordingError(path, "bag not found")
-    try:
-        reader = AnyReader([path], default_typestore=get_typestore(Stores.LATEST))
-        reader.open()
-    except Exception as exc:  # rosbags raises several unrelated types for unreadable bags
-        raise RecordingError(path, f"cannot open bag: {exc}") from None
+    reader = open_reader(path)
     try:
         conns = reader.connections
-        t_cloud = _pick_topic(conns, (CLOUD,), cloud_topic, "PointCloud2", path)
-        t_img = _pick_topic(conns, (IMAGE, CIMAGE), image_topic, "image", path)
-        t_info = _pick_topic(conns, (INFO,), info_topic, "CameraInfo", path)
-        t_odom = _pick_topic(conns, (ODOM,), odom_topic, "Odometry", path)
-        if t_cloud is None or t_img is None:
+        t_cloud = _pick_topics(conns, (CLOUD,), _topics_arg(cloud_topic), "PointCloud2", path)
+        t_imgs = _pick_topics(conns, (IMAGE, CIMAGE), _topics_arg(image_topic), "image", path, True)
+        infos = _topics_arg(info_topic)
+        t_odom = _pick_topics(conns, (ODOM,), _topics_arg(odom_topic), "Odometry", path)
+        if not t_cloud or not t_imgs:
             raise RecordingError(path, "bag needs a PointCloud2 and an image topic")
-        tf = TfBuffer()
-        clouds, images, odom, info, img_type = [], [], [], None, None
-        wanted = [c for c in conns if c.topic in {t_cloud, t_img, t_info, t_odom} or c.msgtype == TF]
-        for conn, _, raw in reader.messages(connections=wanted):
-            msg = reader.deserialize(raw, conn.msgtype)
-            if conn.msgtype == TF:
-                tf.add(msg.transforms, static=conn.topic.endswith("tf_static"))
-            elif conn.topic == t_cloud:
-                clouds.append((stamp(msg), msg.header.frame_id, raw, conn.msgtype))
-            elif conn.topic == t_img:
-                images.append((stamp(msg), msg.header.frame_id, raw, conn.msgtype))
-                img_type = conn.msgtype
-            elif conn.topic == t_info and info is None:
-                info = msg
-            elif conn.topic == t_odom:
-                odom.append((stamp(msg), msg.header.frame_id, msg.child_frame_id,
-                             pose_from_ros(msg.pose.pose.position, msg.pose.pose.orientation)))
-        decode = _decoder(reader.typestore, reader.is2)
+        t_cloud, t_odom = t_cloud[0], (t_odom[0] if t_odom else None)
+        types = {c.topic: c.msgtype for c in conns}
+        info_all = {c.topic for c in conns if c.msgtype == INFO} | set(infos or [])
+        tf, odom, info_msgs, first_img = TfBuffer(), Trajectory(), {}, {}
+
+        def on_small(topic, msgtype, msg):
+            if msgtype == TF:
+                tf.add(msg.transforms, static=topic.endswith("tf_static"))
+            elif topic == t_odom:
+                s = msg.header.stamp
+                if not odom.frames:
+                    odom.frames = (msg.header.frame_id, msg.child_frame_id)
+                odom.add_ros(float(s.sec) + 1e-9 * float(s.nanosec), msg.pose.pose.position,
+                             msg.pose.pose.orientation)
+            elif topic in info_all and topic not in info_msgs:
+                info_msgs[topic] = msg
+
+        small = {c.topic for c in conns if c.msgtype == TF} | info_all | ({t_odom} if t_odom else set())
+        index = index_bag(reader, {t: types[t] for t in [t_cloud, *t_imgs]}, small, on_small)
     finally:
         reader.close()
-    if not clouds:
+    streams = BagStreams(path, index)
+    scans = index[t_cloud]
+    if not len(scans):
         raise RecordingError(f"{path}:{t_cloud}", "no scans")
-    if not images:
-        raise RecordingError(f"{path}:{t_img}", "no images")
-    clouds.sort(key=lambda m: m[0])
-    images.sort(key=lambda m: m[0])
-    lidar_frame, cam_frame = clouds[0][1], images[0][1]
+    for t in t_imgs:
+        if not len(index[t]):
+            raise RecordingError(f"{path}:{t}", "no images")
+    lidar_frame = scans.frame_id
 
-    # ---- camera
-    if camera is None:
-        if info is None:
-            raise RecordingError(path, "no CameraInfo topic and no camera given")
-        try:
-            camera = Camera.from_ros_camera_info(info)
-        except ValueError as exc:
-            raise RecordingError(f"{path}:{t_info}", str(exc)) from None
-    # ---- extrinsic
-    if T_cam_lidar is None:
-        T_cam_lidar = tf.lookup(cam_frame, lidar_frame, None)
-        if T_cam_lidar is None:
-            raise RecordingError(path, f"no tf_static chain {cam_frame} <- {lidar_frame} and no "
-                                 "extrinsic given")
+    # ---- cameras and extrinsics, per image topic
+    img_frames = {t: index[t].frame_id for t in t_imgs}
+    info_of = _match_infos(t_imgs, img_frames, info_msgs, infos, path)
+    cams = _per_camera(camera, t_imgs, "camera", path)
+    extr = _per_camera(T_cam_lidar, t_imgs, "T_cam_lidar", path)
+    for t in t_imgs:
+        if cams[t] is None:
+            if info_of[t] is None or info_of[t] not in info_msgs:
+                raise RecordingError(path, f"no CameraInfo for {t} and no camera given")
+            try:
+                cams[t] = Camera.from_ros_camera_info(info_msgs[info_of[t]])
+            except ValueError as exc:
+                raise RecordingError(f"{path}:{info_of[t]}", str(exc)) from None
+        if extr[t] is None:
+            extr[t] = tf.lookup(img_frames[t], lidar_frame, None)
+            if extr[t] is None:
+                raise RecordingError(path, f"no tf_static chain {img_frames[t]} <- {lidar_frame} "
+                                     f"for {t} and no extrinsic given")
+
     # ---- LiDAR pose source: t -> T_world_lidar (None outside its time range)
     if pose_source == "auto":
-        pose_source = "odom" if odom else ("tf" if world_frame else "none")
+        pose_source = "odom" if len(odom) else ("tf" if world_frame else "none")
     pose_at = None
     if pose_source == "odom":
-        if not odom:
+        if not len(odom):
             raise RecordingError(path, "pose source 'odom' but no Odometry messages")
-        odom.sort(key=lambda m: m[0])
-        child = odom[0][2]
+        child = odom.frames[1]
         T_child_lidar = Pose.identity() if child == lidar_frame else tf.lookup(child, lidar_frame, None)
         if T_child_lidar is None:
             raise RecordingError(path, f"no tf_static chain {child} <- {lidar_frame} for the odometry")
-        pose_at = _trajectory_lookup(np.array([o[0] for o in odom]),
-                                     [o[3] @ T_child_lidar for o in odom])
+        pose_at = odom.then(T_child_lidar)
     elif pose_source == "tf":
         if not world_frame:
             raise RecordingError(path, "pose source 'tf' needs a world frame")
         pose_at = lambda t: tf.lookup(world_frame, lidar_frame, t)  # noqa: E731
     elif pose_source != "none":
         tp, traj = read_tum_trajectory(Path(pose_source))
-        pose_at = _trajectory_lookup(tp, traj)
+        pose_at = Trajectory.from_poses(tp, traj).at
 
-    # ---- pair each scan with its nearest image
-    t_scan = np.array([c[0] for c in clouds])
-    t_img_arr = np.array([m[0] for m in images])
-    j, dt = nearest_index(t_img_arr, t_scan)
-    T_lidar_cam = T_cam_lidar.inverse()
-    frames, dropped = [], 0
-    for k, (ts, _, raw, mt) in enumerate(clouds):
-        if dt[k] > max_dt:
-            log.info("%s: scan at %.6f has no image within %.3f s; skipped", path, ts, max_dt)
+    # ---- per-point time: from the first scan's fields; the first images decode (or the
+    # encoding is refused now rather than half-way through a build)
+    tfield = time_field(streams.message(t_cloud, 0))
+    for t in t_imgs:
+        image_to_bytes(streams.message(t, 0), index[t].msgtype == CIMAGE, f"{path}:{t}")
+    deskew_with = pose_at if (deskew and tfield and pose_at is not None) else None
+
+    # ---- one LidarScan per scan, one frame per scan and camera
+    pairs = {t: nearest_index(index[t].stamps, scans.stamps) for t in t_imgs}
+    single = len(t_imgs) == 1
+    frames, dropped, unpaired = [], 0, 0
+    for k, ts in enumerate(scans.stamps):
+        ts = float(ts)
+        T_wl = pose_at(ts) if pose_at is not None else None
+        if pose_at is not None and T_wl is None:
+            dropped += 1
             continue
-        ti, _, iraw, imt = images[j[k]]
-        T_wl = T_wc = None
-        if pose_at is not None:
-            T_wl, T_wl_img = pose_at(ts), pose_at(ti)
-            if T_wl is None or T_wl_img is None:
-                dropped += 1
+        where_c = f"{path}:{t_cloud}@{ts:.6f}"
+        load = _cloud_loader(streams, t_cloud, k, ts, where_c, deskew_with)
+        for t in t_imgs:
+            j, dt = pairs[t][0][k], pairs[t][1][k]
+            if dt > max_dt:
+                unpaired += 1
                 continue
-            T_wc = T_wl_img @ T_lidar_cam
-        where_c, where_i = f"{path}:{t_cloud}@{ts:.6f}", f"{path}:{t_img}@{ti:.6f}"
-        frames.append(Frame(
-            name=f"{ti:.6f}.{'jpg' if imt == CIMAGE else 'png'}", camera=camera,
-            load_image=_lazy_image(decode, iraw, imt, where_i), T_world_cam=T_wc, timestamp=ti,
-            lidar=LidarScan(load=_lazy_cloud(decode, raw, mt, where_c), T_cam_lidar=T_cam_lidar,
-                            timestamp=ts, T_world_lidar=T_wl, source=where_c),
-        ))
+            ti = float(index[t].stamps[j])
+            T_wc = None
+            if pose_at is not None:
+                T_wl_img = pose_at(ti)
+                if T_wl_img is None:
+                    dropped += 1
+                    continue
+                T_wc = T_wl_img @ extr[t].inverse()
+            # the frames of one scan (one per camera) share its loader: one scan, read once
+            scan = LidarScan(load=load, T_cam_lidar=extr[t], timestamp=ts, T_world_lidar=T_wl,
+                             source=where_c)
+            ext = "jpg" if index[t].msgtype == CIMAGE else "png"
+            name = f"{ti:.6f}.{ext}" if single else f"{_label(t)}/{ti:.6f}.{ext}"
+            frames.append(Frame(
+                name=name, camera=cams[t], T_world_cam=T_wc, timestamp=ti, lidar=scan,
+                load_image=_image_loader(streams, t, int(j), index[t].msgtype == CIMAGE,
+                                         f"{path}:{t}@{ti:.6f}"),
+            ))
+    if unpaired:
+        log.info("%s: %d scan/camera pairs have no image within %.3f s; skipped", path, unpaired, max_dt)
     if dropped:
         log.info("%s: %d frames outside the %s poses' time range; skipped", path, dropped, pose_source)
     if not frames:
         raise RecordingError(path, f"no scan has an image within {max_dt} s")
     return Recording(frames, str(path), "rosbag", {
-        "cloud_topic": t_cloud, "image_topic": t_img, "pose_source": pose_source,
-        "lidar_frame": lidar_frame, "camera_frame": cam_frame,
+        "cloud_topic": t_cloud, "image_topic": t_imgs[0] if single else list(t_imgs),
+        "pose_source": pose_source, "lidar_frame": lidar_frame,
+        "camera_frame": img_frames[t_imgs[0]] if single else [img_frames[t] for t in t_imgs],
+        "point_time_field": tfield, "deskew": bool(deskew_with),
+        "num_scans": len(scans), "tf_samples": tf.num_samples(),
     })
 
 
-def _trajectory_lookup(times: np.ndarray, poses: list[Pose], slack: float = 1e-3):
-    """t -> pose interpolated on SE(3), or None more than ``slack`` s outside the samples."""
-    order = np.argsort(times, kind="stable")
-    times = np.asarray(times, np.float64)[order]
-    poses = [poses[k] for k in order]
-    keep = np.concatenate([[True], np.diff(times) > 0])
-    times, poses = times[keep], [p for p, k in zip(poses, keep) if k]
+def _cloud_loader(streams: BagStreams, topic: str, k: int, ts: float, where: str, pose_at):
+    def load():
+        c = decode_pointcloud2(streams.message(topic, k), where, stamp=ts)
+        pts = c.points
+        if pose_at is not None and c.times is not None:
+            pts = deskew_scan(pts, ts + c.times, pose_at, ts, where)
+        return pts, c.intensity
 
-    def at(t: float) -> Pose | None:
-        if t < times[0] - slack or t > times[-1] + slack:
-            return None
-        if len(times) == 1:
-            return poses[0]
-        return interpolate_poses(times, poses, [float(np.clip(t, times[0], times[-1]))])[0]
-
-    return at
+    return load
 
 
-def _decoder(typestore, is2: bool):
-    """(raw, msgtype) -> message, with the bag's own types (kept after the reader closes)."""
-    if is2:
-        return typestore.deserialize_cdr
-    return typestore.deserialize_ros1
-
-
-def _lazy_cloud(decode, raw, msgtype, where):
-    return lambda: pointcloud2_to_xyzi(decode(raw, msgtype), where)
-
-
-def _lazy_image(decode, raw, msgtype, where):
-    return lambda: image_msg_to_bytes(decode(raw, msgtype), msgtype, where)
+def _image_loader(streams: BagStreams, topic: str, j: int, compressed: bool, where: str):
+    return lambda: image_to_bytes(streams.message(topic, j), compressed, where)[0]

@@ -4,123 +4,146 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cloudvision_vps.geometry import Pose, interpolate_poses, so3_exp
+from cloudvision_vps.geometry import Camera, Pose, interpolate_poses, so3_exp
 from cloudvision_vps.mapstore.readers import RecordingError, read_recording
 
 from synth import CAM, T_CAM_LIDAR, Room, trajectory
 
 # base_link -> velodyne (static), odom -> base_link (odometry / dynamic tf)
 T_BASE_LIDAR = Pose(so3_exp(np.array([0, 0, 0.1])), [0.3, 0.0, 0.5])
+TF = "tf2_msgs/msg/TFMessage"
+PC2 = "sensor_msgs/msg/PointCloud2"
 
 
-def _msgs(ts, version: int):
-    """Message builders for the typestore in use."""
-    T = ts.types
-    Time = T["builtin_interfaces/msg/Time"]
-    Header = T["std_msgs/msg/Header"]
+class Bag:
+    """A bag written with rosbags: ``kind`` 'ros1', 'sqlite' (ROS2) or 'mcap' (ROS2)."""
 
-    def header(t, frame):
-        kw = dict(stamp=Time(sec=int(t), nanosec=int(round((t % 1) * 1e9))), frame_id=frame)
-        if version == 1:
+    def __init__(self, path, kind: str):
+        from rosbags.typesys import Stores, get_typestore
+
+        self.v = 1 if kind == "ros1" else 2
+        self.ts = get_typestore(Stores.ROS1_NOETIC if self.v == 1 else Stores.ROS2_HUMBLE)
+        if self.v == 1:  # noetic's store lacks tf2_msgs: register it as ROS 1 defines it
+            from rosbags.typesys import get_types_from_msg
+
+            self.ts.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms", TF))
+            from rosbags.rosbag1 import Writer
+
+            self.writer, self.ser = Writer(path), self.ts.serialize_ros1
+        else:
+            from rosbags.rosbag2 import StoragePlugin, Writer
+
+            plugin = StoragePlugin.MCAP if kind == "mcap" else StoragePlugin.SQLITE3
+            self.writer, self.ser = Writer(path, version=9, storage_plugin=plugin), self.ts.serialize_cdr
+        self.T = self.ts.types
+        self.conns = {}
+
+    def __enter__(self):
+        self.writer.open()
+        return self
+
+    def __exit__(self, *exc):
+        self.writer.close()
+
+    def write(self, topic: str, msgtype: str, t: float, msg) -> None:
+        if topic not in self.conns:
+            self.conns[topic] = self.writer.add_connection(topic, msgtype, typestore=self.ts)
+        self.writer.write(self.conns[topic], int(round(t * 1e9)), self.ser(msg, msgtype))
+
+    # ---- message builders
+    def header(self, t, frame):
+        kw = dict(stamp=self.T["builtin_interfaces/msg/Time"](sec=int(t), nanosec=int(round((t % 1) * 1e9))),
+                  frame_id=frame)
+        if self.v == 1:
             kw["seq"] = 0
-        return Header(**kw)
+        return self.T["std_msgs/msg/Header"](**kw)
 
-    def vec(p):
-        return T["geometry_msgs/msg/Vector3"](x=float(p[0]), y=float(p[1]), z=float(p[2]))
+    def vec(self, p):
+        return self.T["geometry_msgs/msg/Vector3"](x=float(p[0]), y=float(p[1]), z=float(p[2]))
 
-    def quat(P):
+    def quat(self, P):
         q = P.quat_xyzw()
-        return T["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2], w=q[3])
+        return self.T["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2], w=q[3])
 
-    def tf(t, parent, child, P):
-        return T["geometry_msgs/msg/TransformStamped"](
-            header=header(t, parent), child_frame_id=child,
-            transform=T["geometry_msgs/msg/Transform"](translation=vec(P.t), rotation=quat(P)))
+    def tf(self, t, pairs):
+        """pairs: [(parent, child, T_parent_child)] -> TFMessage."""
+        T = self.T
+        return T[TF](transforms=[T["geometry_msgs/msg/TransformStamped"](
+            header=self.header(t, p), child_frame_id=c,
+            transform=T["geometry_msgs/msg/Transform"](translation=self.vec(P.t), rotation=self.quat(P)))
+            for p, c, P in pairs])
 
-    def cloud(t, pts):
-        F = T["sensor_msgs/msg/PointField"]
-        fields = [F(name=n, offset=4 * k, datatype=7, count=1) for k, n in enumerate("xyz")]
-        fields.append(F(name="intensity", offset=12, datatype=7, count=1))
-        data = np.hstack([pts, np.full((len(pts), 1), 0.5, np.float32)]).astype("<f4").view(np.uint8).ravel()
-        return T["sensor_msgs/msg/PointCloud2"](
-            header=header(t, "velodyne"), height=1, width=len(pts), fields=fields, is_bigendian=False,
-            point_step=16, row_step=16 * len(pts), data=data, is_dense=True)
+    def cloud(self, t, pts, frame="velodyne", times=None, tfield="t", tdtype=(6, "<u4")):
+        """x y z intensity (f4) [+ per-point time ``tfield`` of PointField type tdtype]."""
+        F = self.T["sensor_msgs/msg/PointField"]
+        cols = [("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("intensity", "<f4")]
+        fields = [F(name=n, offset=4 * k, datatype=7, count=1) for k, (n, _) in enumerate(cols)]
+        if times is not None:
+            cols.append((tfield, tdtype[1]))
+            fields.append(F(name=tfield, offset=16, datatype=tdtype[0], count=1))
+        rec = np.zeros(len(pts), np.dtype({"names": [c[0] for c in cols], "formats": [c[1] for c in cols],
+                                           "offsets": [4 * k for k in range(len(cols))], "itemsize": 24}))
+        rec["x"], rec["y"], rec["z"], rec["intensity"] = pts[:, 0], pts[:, 1], pts[:, 2], 0.5
+        if times is not None:
+            rec[tfield] = times
+        return self.T[PC2](header=self.header(t, frame), height=1, width=len(pts), fields=fields,
+                           is_bigendian=False, point_step=24, row_step=24 * len(pts),
+                           data=rec.view(np.uint8).ravel(), is_dense=True)
 
-    def image(t, rgb):
-        h, w = rgb.shape[:2]
-        return T["sensor_msgs/msg/Image"](header=header(t, "camera_optical"), height=h, width=w,
-                                          encoding="rgb8", is_bigendian=0, step=3 * w,
-                                          data=rgb.reshape(-1).copy())
+    def image(self, t, frame, data: np.ndarray, encoding: str, step: int | None = None):
+        h, w = data.shape[:2]
+        row = data.reshape(h, -1).view(np.uint8)
+        step = step or row.shape[1]
+        buf = np.zeros((h, step), np.uint8)
+        buf[:, : row.shape[1]] = row
+        return self.T["sensor_msgs/msg/Image"](header=self.header(t, frame), height=h, width=w,
+                                               encoding=encoding, is_bigendian=0, step=step,
+                                               data=buf.reshape(-1))
 
-    def info(t):
-        d = CAM.to_ros_camera_info()
-        up = (lambda k: k.upper()) if version == 1 else (lambda k: k.lower())
-        kw = {up("d"): np.array(d["D"], float), up("k"): np.array(d["K"], float),
-              up("r"): np.array(d["R"], float), up("p"): np.array(d["P"], float)}
-        RoI = T["sensor_msgs/msg/RegionOfInterest"]
-        return T["sensor_msgs/msg/CameraInfo"](
-            header=header(t, "camera_optical"), height=CAM.height, width=CAM.width,
+    def cimage(self, t, frame, data: bytes, fmt: str):
+        return self.T["sensor_msgs/msg/CompressedImage"](header=self.header(t, frame), format=fmt,
+                                                         data=np.frombuffer(data, np.uint8).copy())
+
+    def info(self, t, frame, cam: Camera):
+        d = cam.to_ros_camera_info()
+        up = (lambda k: k.upper()) if self.v == 1 else (lambda k: k.lower())
+        kw = {up(k): np.array(d[k], float) for k in ("D", "K", "R", "P")}
+        RoI = self.T["sensor_msgs/msg/RegionOfInterest"]
+        return self.T["sensor_msgs/msg/CameraInfo"](
+            header=self.header(t, frame), height=cam.height, width=cam.width,
             distortion_model="plumb_bob", binning_x=0, binning_y=0,
             roi=RoI(x_offset=0, y_offset=0, height=0, width=0, do_rectify=False), **kw)
 
-    def odom(t, P):
-        G = T
+    def odom(self, t, P, child="base_link"):
+        G = self.T
         pose = G["geometry_msgs/msg/PoseWithCovariance"](
             pose=G["geometry_msgs/msg/Pose"](position=G["geometry_msgs/msg/Point"](
-                x=P.t[0], y=P.t[1], z=P.t[2]), orientation=quat(P)), covariance=np.zeros(36))
+                x=P.t[0], y=P.t[1], z=P.t[2]), orientation=self.quat(P)), covariance=np.zeros(36))
         tw = G["geometry_msgs/msg/TwistWithCovariance"](
-            twist=G["geometry_msgs/msg/Twist"](linear=vec([0, 0, 0]), angular=vec([0, 0, 0])),
+            twist=G["geometry_msgs/msg/Twist"](linear=self.vec([0, 0, 0]), angular=self.vec([0, 0, 0])),
             covariance=np.zeros(36))
-        return G["nav_msgs/msg/Odometry"](header=header(t, "odom"), child_frame_id="base_link",
-                                           pose=pose, twist=tw)
-
-    return tf, cloud, image, info, odom
+        return G["nav_msgs/msg/Odometry"](header=self.header(t, "odom"), child_frame_id=child,
+                                          pose=pose, twist=tw)
 
 
 def write_bag(path, version: int, room: Room, n: int = 4):
     """-> true T_world_cam at each image stamp (images 10 ms after the scans)."""
-    from rosbags.typesys import Stores, get_typestore
-
-    ts = get_typestore(Stores.ROS1_NOETIC if version == 1 else Stores.ROS2_HUMBLE)
-    if version == 1:  # noetic's store lacks tf2_msgs: register it as ROS 1 defines it
-        from rosbags.typesys import get_types_from_msg
-
-        ts.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms",
-                                       "tf2_msgs/msg/TFMessage"))
-    tf, cloud, image, info, odom = _msgs(ts, version)
-    if version == 1:
-        from rosbags.rosbag1 import Writer
-
-        writer, ser = Writer(path), ts.serialize_ros1
-    else:
-        from rosbags.rosbag2 import Writer
-
-        writer, ser = Writer(path, version=9), ts.serialize_cdr
-    TF = "tf2_msgs/msg/TFMessage"
     T_wc = trajectory(n)
     T_base_cam = T_BASE_LIDAR @ T_CAM_LIDAR.inverse()
-    with writer:
-        c = {
-            "cloud": writer.add_connection("/velodyne_points", "sensor_msgs/msg/PointCloud2", typestore=ts),
-            "image": writer.add_connection("/camera/image_raw", "sensor_msgs/msg/Image", typestore=ts),
-            "info": writer.add_connection("/camera/camera_info", "sensor_msgs/msg/CameraInfo", typestore=ts),
-            "odom": writer.add_connection("/odom", "nav_msgs/msg/Odometry", typestore=ts),
-            "tfs": writer.add_connection("/tf_static", TF, typestore=ts),
-        }
-        static = ts.types[TF](transforms=[tf(0.0, "base_link", "velodyne", T_BASE_LIDAR),
-                                          tf(0.0, "base_link", "camera_optical", T_base_cam)])
-        writer.write(c["tfs"], 1, ser(static, TF))
-        rng = np.random.default_rng(0)
+    rng = np.random.default_rng(0)
+    with Bag(path, "ros1" if version == 1 else "sqlite") as b:
+        b.write("/tf_static", TF, 1e-9, b.tf(0.0, [("base_link", "velodyne", T_BASE_LIDAR),
+                                                  ("base_link", "camera_optical", T_base_cam)]))
         for i, T in enumerate(T_wc):
             t = 10.0 + 0.1 * i
             T_world_lidar = T @ T_CAM_LIDAR
-            ns = int(t * 1e9)
-            writer.write(c["odom"], ns, ser(odom(t, T_world_lidar @ T_BASE_LIDAR.inverse()), "nav_msgs/msg/Odometry"))
-            writer.write(c["cloud"], ns, ser(cloud(t, room.scan(T_world_lidar)), "sensor_msgs/msg/PointCloud2"))
-            writer.write(c["info"], ns, ser(info(t), "sensor_msgs/msg/CameraInfo"))
+            b.write("/odom", "nav_msgs/msg/Odometry", t, b.odom(t, T_world_lidar @ T_BASE_LIDAR.inverse()))
+            b.write("/velodyne_points", PC2, t, b.cloud(t, room.scan(T_world_lidar)))
+            b.write("/camera/camera_info", "sensor_msgs/msg/CameraInfo", t, b.info(t, "camera_optical", CAM))
             # the image at the same pose (a static rig between samples), 10 ms later in time
             rgb = rng.integers(0, 255, (CAM.height, CAM.width, 3), np.uint8)
-            writer.write(c["image"], ns + 10_000_000, ser(image(t + 0.01, rgb), "sensor_msgs/msg/Image"))
+            b.write("/camera/image_raw", "sensor_msgs/msg/Image", t + 0.01,
+                    b.image(t + 0.01, "camera_optical", rgb, "rgb8"))
     return T_wc
 
 
@@ -136,6 +159,7 @@ def test_bag_odometry_and_tf_static(tmp_path, room, version):
     rec = read_recording(path, "rosbag")
     # the last image (10 ms after the last odometry message) has no pose: dropped
     assert rec.metadata["pose_source"] == "odom" and len(rec) == 3 and rec.kind == "lidar"
+    assert rec.metadata["point_time_field"] is None and rec.metadata["deskew"] is False
     assert rec.frames[0].camera == CAM
     times = 10.0 + 0.1 * np.arange(len(T_true))
     for f, T in zip(rec.frames, T_true):
@@ -169,3 +193,107 @@ def test_bag_flags_and_errors(tmp_path, room):
         read_recording(tmp_path / "missing.bag", "rosbag")
     with pytest.raises(RecordingError, match="no scan has an image within 0.001 s"):
         read_recording(path, "rosbag", max_dt=0.001)
+
+
+# ----------------------------------------------------------------------------- tf buffer
+def test_tf_lookup_sorts_once_and_interpolates(room):
+    """60k samples added out of order: lookups match interpolate_poses, and the samples are
+    sorted once, not per lookup (the O(log n) path)."""
+    from types import SimpleNamespace as NS
+
+    from cloudvision_vps.mapstore.readers.tf import TfBuffer
+
+    n = 60_000
+    times = 100.0 + 0.01 * np.arange(n)
+    poses = [Pose(so3_exp(np.array([0.0, 0.0, 0.001 * i])), [0.01 * i, 0.0, 0.0]) for i in range(0, n, 1)]
+
+    def tr(t, P):
+        q = P.quat_xyzw()
+        return NS(header=NS(frame_id="odom", stamp=NS(sec=int(t), nanosec=int(round((t % 1) * 1e9)))),
+                  child_frame_id="base_link",
+                  transform=NS(translation=NS(x=P.t[0], y=P.t[1], z=P.t[2]),
+                               rotation=NS(x=q[0], y=q[1], z=q[2], w=q[3])))
+
+    buf = TfBuffer()
+    order = np.random.default_rng(0).permutation(n)
+    buf.add([tr(times[k], poses[k]) for k in order], static=False)
+    track = buf.dynamic[("odom", "base_link")]
+    q = [100.123, 250.005, 699.985]
+    expect = interpolate_poses(times, poses, q)
+    first = None
+    for t, E in zip(q, expect):
+        got = buf.lookup("odom", "base_link", t)
+        assert got.distance(E)[0] < 1e-6 and got.distance(E)[1] < 1e-4
+        inv = buf.lookup("base_link", "odom", t)
+        assert (inv @ got).distance(Pose.identity())[0] < 1e-9
+        first = first or track.arrays()
+        assert track.arrays() is first  # sorted once, kept
+    assert buf.lookup("odom", "base_link", times[-1] + 0.5) is None  # no extrapolation
+    assert buf.lookup("odom", "base_link", times[-1] + 5e-4) is not None  # within the slack
+
+
+# ----------------------------------------------------------------------------- deskew
+OMEGA = 2.0                    # rad/s yaw: 0.2 rad during one 0.1 s sweep
+VEL = np.array([1.0, 0.3, 0])  # m/s
+
+
+def _T_world_lidar(t):
+    return Pose(so3_exp(np.array([0, 0, OMEGA * (t - 10.0)])), np.array([-2.0, -0.5, 1.4]) + VEL * (t - 10.0))
+
+
+def _rotating_scan(room, t0, groups=36, per=10, beams=32):
+    """A 0.1 s sweep started at t0: azimuth group g is fired at t0 + 0.1 g / groups from the
+    pose at that time. -> (points in the LiDAR frame at their firing time, firing times)."""
+    el = np.radians(np.linspace(-25, 25, beams))
+    pts, times = [], []
+    for g in range(groups):
+        tg = t0 + 0.1 * g / groups
+        az = np.radians(360.0 * (g * per + np.arange(per)) / (groups * per))
+        E, A = np.meshgrid(el, az)
+        d = np.stack([np.cos(E) * np.cos(A), np.cos(E) * np.sin(A), np.sin(E)], -1).reshape(-1, 3)
+        T = _T_world_lidar(tg)
+        r = room.cast(T.t, d @ T.R.T)
+        ok = np.isfinite(r)
+        pts.append((d[ok] * r[ok, None]).astype(np.float32))
+        times.append(np.full(ok.sum(), tg))
+    return np.concatenate(pts), np.concatenate(times)
+
+
+# (time field, PointField datatype, numpy type, stamp at sweep start/end, value of a point)
+STYLES = {
+    "ouster_t_ns": ("t", (6, "<u4"), "start", lambda tp, ts: np.round((tp - ts) * 1e9)),
+    "velodyne_time_rel_s": ("time", (7, "<f4"), "end", lambda tp, ts: tp - ts),
+    "hesai_timestamp_abs_s": ("timestamp", (8, "<f8"), "start", lambda tp, ts: tp),
+}
+
+
+@pytest.mark.parametrize("style,kind", [("ouster_t_ns", "ros1"), ("velodyne_time_rel_s", "sqlite"),
+                                        ("hesai_timestamp_abs_s", "mcap")])
+def test_deskew_rotating_scan_with_per_point_time(tmp_path, room, style, kind):
+    tfield, tdtype, at, value = STYLES[style]
+    path = tmp_path / ("rec.bag" if kind == "ros1" else "rec")
+    starts = [10.0, 10.1, 10.2]
+    with Bag(path, kind) as b:
+        b.write("/tf_static", TF, 1e-9, b.tf(0.0, [("velodyne", "camera_optical", T_CAM_LIDAR.inverse())]))
+        for t in np.arange(9.9, 10.45, 0.01):  # 100 Hz odometry of the LiDAR itself
+            b.write("/odom", "nav_msgs/msg/Odometry", t, b.odom(t, _T_world_lidar(t), child="velodyne"))
+        for t0 in starts:
+            pts, tp = _rotating_scan(room, t0)
+            ts = t0 if at == "start" else t0 + 0.1
+            b.write("/lidar/points", PC2, ts, b.cloud(ts, pts, times=value(tp, ts), tfield=tfield, tdtype=tdtype))
+            b.write("/camera/camera_info", "sensor_msgs/msg/CameraInfo", ts, b.info(ts, "camera_optical", CAM))
+            b.write("/camera/image_raw", "sensor_msgs/msg/Image", ts,
+                    b.image(ts, "camera_optical", np.full((CAM.height, CAM.width, 3), 99, np.uint8), "rgb8"))
+    rec = read_recording(path, "rosbag")
+    assert rec.metadata["point_time_field"] == tfield and rec.metadata["deskew"] is True
+    raw = read_recording(path, "rosbag", deskew=False)
+    assert raw.metadata["deskew"] is False and len(rec) == len(raw) == 3
+    for f, g in zip(rec.frames, raw.frames):
+        T = f.lidar.T_world_lidar
+        assert T.distance(_T_world_lidar(f.lidar.timestamp))[0] < 1e-6
+        fixed = np.percentile(room.distance(T.transform(f.lidar.load()[0])), 99)
+        skewed = np.percentile(room.distance(T.transform(g.lidar.load()[0])), 99)
+        # odometry interpolates on a straight line, deskew follows the constant twist (an
+        # arc): a few mm apart over a 0.1 s sweep; the skew itself is tens of centimetres
+        assert fixed < 0.01, fixed
+        assert skewed > 0.1, skewed
