@@ -8,7 +8,8 @@
         if result.localized:
             publish(result.to_ros(frame_id="map"))           # PoseWithCovarianceStamped-shaped
 
-Light on purpose: numpy and httpx only (no OpenCV, torch or server libraries). The
+Light on purpose: numpy, httpx and Pillow (JPEG queries) only (no OpenCV, torch or
+server libraries). Queries go as JPEG quality 90 unless ``image_format="png"``. The
 exception tree is documented in ``cloudvision_vps.client.errors``.
 """
 from cloudvision_vps.geometry import Camera, Pose
@@ -31,12 +32,12 @@ from .errors import (
     TimeoutError,
     TransportError,
 )
-from .imaging import encode_png
+from .imaging import encode_jpeg, encode_png
 from .models import Job, LocalizationResult, MapInfo, Prior
 
 __all__ = [
     "Client", "AsyncClient", "Camera", "Pose", "Prior", "LocalizationResult", "MapInfo", "Job",
-    "RetryPolicy", "DEFAULT_TIMEOUT", "encode_png",
+    "RetryPolicy", "DEFAULT_TIMEOUT", "encode_png", "encode_jpeg",
     "CloudVisionError", "TransportError", "ConnectError", "TimeoutError", "APIError",
     "AuthenticationError", "PermissionDeniedError", "NotFoundError", "PayloadTooLargeError",
     "InvalidInputError", "OverloadedError", "ServerError", "JobFailedError", "JobTimeoutError",

@@ -29,7 +29,7 @@ from .errors import (
     APIError, ConnectError, JobFailedError, JobTimeoutError, TimeoutError, TransportError,
     error_for_status,
 )
-from .imaging import ImageInput, encode_image
+from .imaging import DEFAULT_JPEG_QUALITY, ImageInput, encode_image
 from .models import Job, LocalizationResult, MapInfo, Prior
 
 log = logging.getLogger(__name__)
@@ -256,9 +256,10 @@ class Operations:
     # ----------------------------------------------------------------- localize
     def localize(self, map_id: str, image: ImageInput, camera: "Camera | Mapping[str, Any]",
                  prior: "Prior | Mapping[str, Any] | None", timestamp: float | None,
-                 top_k: int | None) -> Op:
+                 top_k: int | None, image_format: str = "jpeg",
+                 jpeg_quality: int = DEFAULT_JPEG_QUALITY) -> Op:
         request = build_localize_request(camera, prior, timestamp, top_k)
-        filename, data, content_type = encode_image(image)
+        filename, data, content_type = encode_image(image, image_format, jpeg_quality)
         send = Send("POST", f"{_map_path(map_id)}/localize",
                     files={"image": (filename, data, content_type)},
                     data={"request": json.dumps(request)})

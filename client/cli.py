@@ -17,6 +17,7 @@ from cloudvision_vps.geometry import PARAM_NAMES, Camera
 
 from . import errors
 from .clients import Client
+from .imaging import DEFAULT_JPEG_QUALITY, IMAGE_FORMATS
 from .posesfile import format_pose_line
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
@@ -71,7 +72,7 @@ def _collect_images(paths: list[str]) -> list[Path]:
 
 
 def _image_size(path: Path) -> tuple[int, int]:
-    from cloudvision_vps.mapstore.format.imagefile import image_size  # numpy-free header sniffing
+    from cloudvision_vps.geometry.imagefile import image_size  # header sniffing, no decoding
 
     return image_size(path.read_bytes())  # ValueError: not a PNG/JPEG or a damaged header
 
@@ -164,7 +165,9 @@ def cmd_localize(args: argparse.Namespace) -> int:
             try:
                 w, h = (args.width, args.height) if args.width else _image_size(path)
                 camera = parse_camera_spec(args.camera, w, h)
-                r = client.localize(args.map, path, camera, top_k=args.top_k)
+                r = client.localize(args.map, path, camera, top_k=args.top_k,
+                                    image_format=args.image_format,
+                                    jpeg_quality=args.jpeg_quality)
             except (errors.InvalidInputError, errors.PayloadTooLargeError, ValueError) as exc:
                 failures.append((path.name, str(exc)))  # this image is bad; go on
                 continue
@@ -224,5 +227,10 @@ def register(cli) -> None:
     p.add_argument("--height", type=int, default=None, help="image height (default: from the file)")
     p.add_argument("--out", required=True, help="output poses file")
     p.add_argument("--top-k", type=int, default=None, help="retrieved references to try")
+    p.add_argument("--image-format", choices=IMAGE_FORMATS, default="jpeg",
+                   help="jpeg: PNG files are sent as JPEG of --jpeg-quality (about 7x smaller), "
+                        "JPEG files as they are; png: every file as it is (lossless)")
+    p.add_argument("--jpeg-quality", type=int, default=DEFAULT_JPEG_QUALITY, metavar="Q",
+                   help="JPEG quality 1..100")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     _connection_args(p)

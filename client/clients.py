@@ -25,7 +25,7 @@ from cloudvision_vps.geometry import Camera
 from ._core import (
     DEFAULT_TIMEOUT, FileBody, Op, Operations, ProgressCallback, RetryPolicy, Send, Sleep,
 )
-from .imaging import ImageInput
+from .imaging import DEFAULT_JPEG_QUALITY, ImageInput
 from .models import Job, LocalizationResult, MapInfo, Prior
 
 __all__ = ["Client", "AsyncClient"]
@@ -123,12 +123,17 @@ class Client(_BaseClient):
 
     def localize(self, map_id: str, image: ImageInput, camera: Camera | Mapping[str, Any],
                  prior: Prior | Mapping[str, Any] | None = None,
-                 timestamp: float | None = None, top_k: int | None = None) -> LocalizationResult:
+                 timestamp: float | None = None, top_k: int | None = None, *,
+                 image_format: str = "jpeg",
+                 jpeg_quality: int = DEFAULT_JPEG_QUALITY) -> LocalizationResult:
         """Localize one image: a path, PNG/JPEG bytes, or an (H, W, 3) uint8 RGB array.
 
+        Arrays and PNG files go as JPEG of ``jpeg_quality`` unless ``image_format="png"``
+        (lossless; files then go as they are); JPEG files are never re-encoded.
         A query that cannot be localized is not an error: ``result.localized`` is False.
         """
-        return self._run(self._ops.localize(map_id, image, camera, prior, timestamp, top_k))
+        return self._run(self._ops.localize(map_id, image, camera, prior, timestamp, top_k,
+                                            image_format, jpeg_quality))
 
     # ----------------------------------------------------------------- lifetime
     def close(self) -> None:
@@ -197,8 +202,10 @@ class AsyncClient(_BaseClient):
                        camera: Camera | Mapping[str, Any],
                        prior: Prior | Mapping[str, Any] | None = None,
                        timestamp: float | None = None,
-                       top_k: int | None = None) -> LocalizationResult:
-        return await self._run(self._ops.localize(map_id, image, camera, prior, timestamp, top_k))
+                       top_k: int | None = None, *, image_format: str = "jpeg",
+                       jpeg_quality: int = DEFAULT_JPEG_QUALITY) -> LocalizationResult:
+        return await self._run(self._ops.localize(map_id, image, camera, prior, timestamp, top_k,
+                                                  image_format, jpeg_quality))
 
     # ----------------------------------------------------------------- lifetime
     async def aclose(self) -> None:

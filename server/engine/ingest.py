@@ -19,17 +19,11 @@ log = logging.getLogger(__name__)
 
 def decode_image(data: bytes, camera: Camera, name: str) -> np.ndarray:
     """Encoded PNG/JPEG bytes -> (H, W, 3) uint8 RGB, checked against the camera size."""
-    import cv2
+    from cloudvision_vps.geometry.imagefile import decode_image as decode
 
     if not data:
         raise ValueError(f"image {name!r}: no image data (read the map with load_images=True)")
-    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
-    if img is None:
-        raise ValueError(f"image {name!r}: cannot decode the image data")
-    if (img.shape[1], img.shape[0]) != (camera.width, camera.height):
-        raise ValueError(f"image {name!r} is {img.shape[1]}x{img.shape[0]}, "
-                         f"its camera {camera.width}x{camera.height}")
-    return np.ascontiguousarray(img[:, :, ::-1])
+    return decode(data, f"image {name!r}", size=camera.size)
 
 
 def _check_map(map_data) -> None:

@@ -2,7 +2,6 @@
 shape the answer (docs/api.md "Localize"). Blocking parts run in a worker thread."""
 from __future__ import annotations
 
-import json
 import logging
 import time
 from dataclasses import dataclass
@@ -43,11 +42,24 @@ def _pydantic_message(exc: ValidationError) -> str:
     return "; ".join(parts)
 
 
+# bounds of the request part (a camera, a prior and options nest 3 levels deep)
+REQUEST_MAX_BYTES = 64 * 1024
+REQUEST_MAX_DEPTH = 8
+# a camera is refused unless its intrinsics describe a possible camera of its image size:
+# focal lengths 0.01..1000 x the longer side (fields of view ~178 deg to 0.06 deg), fx/fy
+# within 1:10, principal point within one image size of the image, distortion |k| <= 1000
+_FOCAL_RANGE = (1e-2, 1e3)
+_MAX_FOCAL_RATIO = 10.0
+_MAX_DISTORTION = 1e3
+
+
 def parse_query(text: str | bytes) -> Query:
     """The ``request`` part (JSON) -> Query; raises InvalidQuery."""
+    from ..core.jsonlimits import loads_limited
+
     try:
-        doc = json.loads(text)
-    except (ValueError, UnicodeDecodeError) as exc:
+        doc = loads_limited(text, REQUEST_MAX_BYTES, REQUEST_MAX_DEPTH, nonfinite=True)
+    except ValueError as exc:
         raise InvalidQuery("invalid_input", f"request: not valid JSON ({exc})") from None
     if not isinstance(doc, dict):
         raise InvalidQuery("invalid_input", "request: must be a JSON object")
@@ -62,21 +74,55 @@ def parse_query(text: str | bytes) -> Query:
         camera = Camera(req.camera.model, req.camera.width, req.camera.height, req.camera.params)
     except ValueError as exc:
         raise InvalidQuery("invalid_camera", f"request.camera: {exc}") from None
+    check_camera(camera)
     prior = None
     if req.prior is not None:
         q = req.prior.rotation
         qv = np.array([q.x, q.y, q.z, q.w])
         if not 0.5 < np.linalg.norm(qv) < 1.5:
             raise InvalidQuery("invalid_input", "request.prior.rotation: not a unit quaternion")
-        prior = PriorSpec(Pose.from_quat_xyzw(qv, req.prior.translation),
-                          req.prior.sigma_translation_m, req.prior.sigma_rotation_deg)
+        t = np.asarray(req.prior.translation)
+        if not np.all(np.abs(t) < 1e9) or not (1e-9 < req.prior.sigma_translation_m < 1e9) \
+                or not (1e-9 < req.prior.sigma_rotation_deg <= 360):
+            raise InvalidQuery("invalid_input", "request.prior: translation within 1e9 m, "
+                               "sigma_translation_m in (1e-9, 1e9), sigma_rotation_deg in "
+                               "(1e-9, 360] please")
+        prior = PriorSpec(Pose.from_quat_xyzw(qv, t), req.prior.sigma_translation_m,
+                          req.prior.sigma_rotation_deg)
     options = req.options.model_dump(exclude_none=True) if req.options else {}
     return Query(req, camera, prior, options)
 
 
-def check_image_header(data: bytes, camera: Camera, max_pixels: int) -> None:
+def check_camera(camera: Camera) -> None:
+    """Refuse intrinsics no camera of this image size can have (InvalidQuery)."""
+    w, h = camera.width, camera.height
+    side = max(w, h)
+    fx, fy = camera.fx, camera.fy
+    lo, hi = _FOCAL_RANGE
+    if not (lo * side <= fx <= hi * side and lo * side <= fy <= hi * side):
+        raise InvalidQuery("invalid_camera", f"request.camera: focal length {fx:.6g}, {fy:.6g} "
+                           f"px is implausible for a {w}x{h} image (allowed: {lo:g} to {hi:g} "
+                           f"times the longer side)")
+    if max(fx, fy) > _MAX_FOCAL_RATIO * min(fx, fy):
+        raise InvalidQuery("invalid_camera", f"request.camera: fx/fy = {fx / fy:.4g} is beyond "
+                           f"1:{_MAX_FOCAL_RATIO:g}")
+    cx, cy = camera.c
+    if not (-w <= cx <= 2 * w and -h <= cy <= 2 * h):
+        raise InvalidQuery("invalid_camera", f"request.camera: principal point ({cx:.6g}, "
+                           f"{cy:.6g}) is more than one image size outside the {w}x{h} image")
+    n_core = 3 if camera.model.startswith(("SIMPLE_", "RADIAL")) else 4
+    dist = camera.params[n_core:]
+    if dist.size and np.max(np.abs(dist)) > _MAX_DISTORTION:
+        raise InvalidQuery("invalid_camera", f"request.camera: distortion coefficients must be "
+                           f"within +-{_MAX_DISTORTION:g}")
+
+
+def check_image_header(data: bytes, camera: Camera, max_pixels: int, min_side: int = 16,
+                       max_aspect: float = 20.0) -> tuple[int, int]:
     """Refuse an image before decoding it: unknown kind, damaged header, more pixels than
-    ``max_pixels`` (decompression bombs) or a size different from the camera's."""
+    ``max_pixels`` (decompression bombs), a size different from the camera's, a side under
+    ``min_side`` or an aspect ratio beyond ``max_aspect`` (the engine's coarsest feature map
+    needs a few pixels on each side). -> (width, height)."""
     from cloudvision_vps.mapstore.format.imagefile import image_size
 
     try:
@@ -91,21 +137,24 @@ def check_image_header(data: bytes, camera: Camera, max_pixels: int) -> None:
     if (w, h) != (camera.width, camera.height):
         raise InvalidQuery("invalid_image", f"image: is {w}x{h}, camera says "
                                             f"{camera.width}x{camera.height}")
+    if min(w, h) < min_side:
+        raise InvalidQuery("invalid_image", f"image: {w}x{h} is too small (at least {min_side} "
+                                            "pixels on each side)")
+    if max(w, h) > max_aspect * min(w, h):
+        raise InvalidQuery("invalid_image", f"image: {w}x{h} is too elongated (aspect ratio at "
+                                            f"most {max_aspect:g}:1)")
+    return w, h
 
 
 def decode_image(data: bytes, camera: Camera) -> np.ndarray:
     """Encoded PNG/JPEG -> (H, W, 3) uint8 RGB; raises InvalidQuery when it does not decode
     to the camera's size."""
-    import cv2  # heavy: only on the serving path
+    from cloudvision_vps.geometry.imagefile import decode_image as decode
 
-    buf = np.frombuffer(data, dtype=np.uint8)
-    bgr = cv2.imdecode(buf, cv2.IMREAD_COLOR)
-    if bgr is None:
-        raise InvalidQuery("invalid_image", "image: could not be decoded as PNG or JPEG")
-    if bgr.shape[:2] != (camera.height, camera.width):
-        raise InvalidQuery("invalid_image", f"image: decodes to {bgr.shape[1]}x{bgr.shape[0]}, "
-                                            f"camera says {camera.width}x{camera.height}")
-    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+    try:
+        return decode(data, "image", size=camera.size)
+    except ValueError as exc:
+        raise InvalidQuery("invalid_image", f"{exc} (the camera's size)") from None
 
 
 def run_query(engine: Engine, prepared_getter, map_id: str, image: bytes, query: Query) -> Any:

@@ -66,7 +66,7 @@ def test_localize_writes_poses_file(use_fake, capsys, toy_map_dir, tmp_path):
     (imgs / "broken.png").write_bytes(b"GIF89a not a png")
     out_file = tmp_path / "poses.txt"
     code, out, err = run(capsys, "localize", "--map", map_id, "--camera", "PINHOLE:50,50,20,15",
-                         str(imgs), "--out", str(out_file), "-q")
+                         str(imgs), "--out", str(out_file), "-q", "--image-format", "png")
     assert code == 0 and "localized 2/4" in out
     assert "tiny.png: too few inliers" in err and "broken.png" in err
     lines = out_file.read_text().splitlines()

@@ -74,7 +74,8 @@ def test_localize_path_bytes_array_round_trip(make_client, fake, toy_map_dir):
     for image, nbytes, fname in ((rgb, len(png), "image.png"), (png, len(png), "image.png"),
                                  (path, path.stat().st_size, path.name)):
         prior = Prior(Pose.from_quat_xyzw([0, 0, 0, 1], [1, 2, 3]), 0.5, 5.0)
-        r = robot.localize(map_id, image, CAMERA, prior=prior, timestamp=12.25, top_k=3)
+        r = robot.localize(map_id, image, CAMERA, prior=prior, timestamp=12.25, top_k=3,
+                           image_format="png")  # lossless: sent as is (JPEG: test_models.py)
         sent = state.localize_requests[-1]
         assert sent["filename"] == fname
         assert sent["request"]["camera"] == CAMERA.to_dict()

@@ -124,11 +124,12 @@ def test_upload_ingest_localize_round_trip(clients, server, toy_map_dir):
     images = _db_images(toy_map_dir)
     for k, im in enumerate(images[:3]):
         image = im.data if k == 0 else (toy_map_dir / "images" / im.name)
-        if k == 2:  # an RGB array, PNG-encoded by the SDK
+        if k == 2:  # an RGB array, PNG-encoded by the SDK (image_format='png')
             import cv2
             image = cv2.imdecode(np.frombuffer(im.data, np.uint8), cv2.IMREAD_COLOR)[..., ::-1].copy()
         prior = Prior(im.T_map_cam, 0.5, 10.0)
-        r = robot.localize(job.map_id, image, im.camera, prior=prior, timestamp=100.5 + k, top_k=4)
+        r = robot.localize(job.map_id, image, im.camera, prior=prior, timestamp=100.5 + k, top_k=4,
+                           image_format="png")  # the lookup engine matches pixels exactly
         assert r.localized and r.references == [im.name] and r.timestamp == 100.5 + k
         np.testing.assert_allclose(r.matrix, im.T_map_cam.matrix(), atol=1e-9)
         assert r.covariance.shape == (6, 6) and r.num_points == 77 and r.request_id
@@ -197,7 +198,7 @@ def test_async_client_against_the_real_app(server, toy_map_dir):
                                backoff=0) as c:
             job = await c.wait_for_job(await c.upload_map(toy_map_dir), timeout=30, poll=0.02)
             results = await asyncio.gather(*[
-                c.localize(job.map_id, im.data, im.camera, timestamp=float(i))
+                c.localize(job.map_id, im.data, im.camera, timestamp=float(i), image_format="png")
                 for i, im in enumerate(images)])
             return job, results, await c.list_maps()
 

@@ -99,3 +99,60 @@ def test_encode_png_rejects_bad_arrays():
         encode_png(np.zeros((2, 2, 4), np.uint8))
     with pytest.raises(ValueError, match="empty"):
         encode_png(np.zeros((0, 2, 3), np.uint8))
+
+
+def _decode(data: bytes) -> np.ndarray:
+    from cloudvision_vps.geometry.imagefile import decode_image
+
+    return decode_image(data)
+
+
+def test_encode_image_jpeg_by_default_png_on_request(tmp_path):
+    from cloudvision_vps.client.imaging import encode_image
+    from cloudvision_vps.geometry.imagefile import image_size
+
+    y, x = np.mgrid[0:48, 0:64]
+    rgb = np.stack([x * 4, y * 5, (x + y) * 2], axis=-1).astype(np.uint8)  # smooth: JPEG-friendly
+    name, data, ctype = encode_image(rgb)
+    assert (name, ctype, data[:3]) == ("image.jpg", "image/jpeg", b"\xff\xd8\xff")
+    assert image_size(data) == (64, 48)
+    assert np.abs(_decode(data).astype(int) - rgb).mean() < 3  # q90: close, not exact
+    assert len(encode_image(rgb, quality=30)[1]) < len(data)
+    name, png, ctype = encode_image(rgb, "png")
+    assert (name, ctype) == ("image.png", "image/png") and np.array_equal(_decode(png), rgb)
+    # a PNG file is transcoded to JPEG by default, sent as is with "png"
+    f = tmp_path / "frame.png"
+    f.write_bytes(png)
+    name, data, ctype = encode_image(f)
+    assert (name, ctype) == ("frame.jpg", "image/jpeg") and image_size(data) == (64, 48)
+    assert encode_image(f, "png") == ("frame.png", png, "image/png")
+    # a JPEG file is never re-encoded
+    jpg = encode_image(rgb)[1]
+    assert encode_image(jpg) == ("image.jpg", jpg, "image/jpeg")
+    assert encode_image(jpg, quality=10)[1] == jpg
+
+
+def test_encode_image_rejects_bad_options():
+    from cloudvision_vps.client.imaging import encode_image
+
+    rgb = np.zeros((4, 4, 3), np.uint8)
+    with pytest.raises(ValueError, match="image_format"):
+        encode_image(rgb, "webp")
+    for q in (0, 101, 90.5, True):
+        with pytest.raises(ValueError, match="quality"):
+            encode_image(rgb, quality=q)
+    with pytest.raises(ValueError, match="not a PNG or JPEG"):
+        encode_image(b"GIF89a....")
+
+
+def test_decode_image_checks_size_and_data():
+    from cloudvision_vps.geometry.imagefile import decode_image
+
+    png = encode_png(np.zeros((3, 4, 3), np.uint8))
+    assert decode_image(png, size=(4, 3)).shape == (3, 4, 3)
+    with pytest.raises(ValueError, match="q.png: decodes to 4x3, expected 5x3"):
+        decode_image(png, "q.png", size=(5, 3))
+    with pytest.raises(ValueError, match="no image data"):
+        decode_image(b"")
+    with pytest.raises(ValueError, match="could not be decoded"):
+        decode_image(png[:30] + b"\0" * 20)

@@ -24,12 +24,9 @@ class Row(Protocol):
 
 def decode_image(data: bytes, where: str = "image") -> np.ndarray:
     """Encoded PNG/JPEG bytes -> (H, W, 3) uint8 RGB; ValueError naming ``where`` if undecodable."""
-    import cv2
+    from cloudvision_vps.geometry.imagefile import decode_image as decode
 
-    bgr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
-    if bgr is None:
-        raise ValueError(f"{where}: cannot decode the image data")
-    return np.ascontiguousarray(bgr[:, :, ::-1])
+    return decode(data, where)
 
 
 def check_query(image_rgb: np.ndarray, camera: Camera) -> np.ndarray:
