@@ -74,3 +74,31 @@ def test_runner_missing_map_is_an_error(plane_world):
     qs = read_robot_run(plane_world / "robot")
     with pytest.raises(ValueError, match="'raw' map"):
         evaluate(["raw"], qs, {"lidar": None, "raw": None})
+
+
+def test_explicit_7scenes_queries_are_evaluated_whole(plane_world, tmp_path, capsys):
+    """--queries with a 7-Scenes folder: every frame is a query (no --db-step split of it)."""
+    q = tmp_path / "frames"
+    q.mkdir()
+    for k in range(7):
+        np.savetxt(q / f"frame-{k:06d}.pose.txt", np.eye(4))
+        cv2.imwrite(str(q / f"frame-{k:06d}.color.png"), np.full((480, 640, 3), 30 * k, np.uint8))
+    out = tmp_path / "res"
+    rc = main(["eval", "--map", str(plane_world / "map"), "--queries", str(q), "--queries-format",
+               "7scenes", "--db-step", "2", "--rows", "retrieval", "--retriever", "thumbnail",
+               "--out", str(out)])
+    assert rc == 0
+    assert "evaluating 7 queries" in capsys.readouterr().out
+    assert json.loads((out / "results.json").read_text())["rows"][0]["summary"]["n"] == 7
+
+
+def test_gt_file_queries_need_a_camera(plane_world, tmp_path, capsys):
+    gt = plane_world / "robot" / "poses.txt"
+    base = ["eval", "--map", str(plane_world / "map"), "--queries", str(plane_world / "robot" / "images"),
+            "--gt", str(gt), "--rows", "sift", "--retriever", "thumbnail", "--out", str(tmp_path / "r")]
+    assert main(base) == 2 and "--camera" in capsys.readouterr().err
+    cam = P.CAMERA
+    spec = f"{cam.model}:" + ",".join(str(float(x)) for x in cam.params)
+    assert main(base + ["--camera", spec]) == 0
+    data = json.loads((tmp_path / "r" / "results.json").read_text())
+    assert data["rows"][0]["summary"]["n"] == 5 and data["rows"][0]["summary"]["failed"] == 1

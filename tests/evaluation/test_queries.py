@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from cloudvision_vps.evaluation.queries import (
-    QuerySetError, read_7scenes_queries, read_queries, read_robot_run, seven_scenes_split,
+    QuerySetError, read_7scenes_queries, read_negatives, read_pose_file_queries, read_queries,
+    read_robot_run, seven_scenes_split,
 )
 from cloudvision_vps.geometry import Camera, Pose, so3_exp
 
@@ -85,3 +86,55 @@ def test_7scenes_projects_rotations(tmp_path):
     assert len(qs) == 12 - 2  # 0 and 10 are database frames
     assert np.linalg.det(qs.queries[0].T_map_cam.R) == pytest.approx(1.0, abs=1e-12)
     assert np.allclose(qs.queries[0].T_map_cam.R, so3_exp([0.2, -0.1, 0.3]), atol=1e-9)
+
+
+def _seven_scenes(folder, n=12):
+    T = np.eye(4)
+    for k in range(n):
+        np.savetxt(folder / f"frame-{k:06d}.pose.txt", T)
+        cv2.imwrite(str(folder / f"frame-{k:06d}.color.png"), np.zeros((48, 64, 3), np.uint8))
+
+
+def test_explicit_7scenes_query_set_is_read_whole(tmp_path):
+    _seven_scenes(tmp_path)
+    qs = read_7scenes_queries(tmp_path, step=None)
+    assert len(qs) == 12  # no database split of a folder given as the query set
+    qs = read_7scenes_queries(tmp_path, step=None, exclude_names={"frame-000003.color.png"})
+    assert len(qs) == 11 and qs.metadata["excluded_database_frames"] == ["frame-000003.color.png"]
+    with pytest.raises(QuerySetError, match="no query frames"):
+        read_7scenes_queries(tmp_path, step=None, exclude_names={f"frame-{k:06d}" for k in range(12)})
+
+
+def test_pose_file_queries(tmp_path):
+    (tmp_path / "rgb").mkdir()
+    cam = Camera.pinhole(64, 48, 50.0, 50.0, 31.5, 23.5)
+    T = Pose(so3_exp([0.0, 0.3, 0.0]), [1.0, 2.0, 3.0])
+    for name in ("a.png", "b.jpg", "rgb/123.456.jpg"):
+        cv2.imwrite(str(tmp_path / name), np.full((48, 64, 3), 7, np.uint8))
+    (tmp_path / "rgb.txt").write_text("# tum\n123.456 rgb/123.456.jpg\n")
+    pose = " ".join(map(str, [*T.t, *T.quat_xyzw()]))
+    gt = tmp_path / "gt.txt"
+    gt.write_text(f"# name tx ty tz qx qy qz qw\na.png {pose}\nb {pose}\n123.456 {pose}\n")
+    qs = read_pose_file_queries(tmp_path, gt, cam)
+    assert [q.image_path.name for q in qs.queries] == ["a.png", "b.jpg", "123.456.jpg"]
+    assert np.allclose(qs.queries[2].T_map_cam.R, T.R) and np.allclose(qs.queries[1].T_map_cam.t, T.t)
+    assert qs.queries[0].load_rgb().shape == (48, 64, 3)
+    gt.write_text(f"c.png {pose}\n")
+    with pytest.raises(QuerySetError, match="line 1: no image 'c.png'"):
+        read_pose_file_queries(tmp_path, gt, cam)
+    gt.write_text("a.png 1 2 3\n")
+    with pytest.raises(QuerySetError, match="line 1: expected"):
+        read_pose_file_queries(tmp_path, gt, cam)
+    with pytest.raises(QuerySetError, match="not found"):
+        read_pose_file_queries(tmp_path, tmp_path / "none.txt", cam)
+
+
+def test_negatives(tmp_path):
+    _seven_scenes(tmp_path, 5)
+    cv2.imwrite(str(tmp_path / "frame-000000.depth.png"), np.zeros((48, 64), np.uint16))
+    cam = Camera.pinhole(64, 48, 50.0, 50.0, 31.5, 23.5)
+    qs = read_negatives(tmp_path, cam)
+    assert len(qs) == 5 and all(q.T_map_cam is None for q in qs.queries)
+    assert len(read_negatives(tmp_path, cam, 2)) == 2
+    with pytest.raises(QuerySetError, match="no images"):
+        read_negatives(tmp_path / "rgb" if (tmp_path / "rgb").mkdir() is None else tmp_path, cam)

@@ -1,4 +1,10 @@
-"""``cloudvision eval``: the paper's Table I on a map + query set, a world folder or 7-Scenes.
+"""``cloudvision eval``: the paper's Table I on a map + query set, a world folder, 7-Scenes or
+a TUM RGB-D sequence (the tum-fr1-rpy protocol).
+
+    cloudvision eval --tum ../shared/data/tum-fr1-rpy --out /tmp/x/tum
+    cloudvision eval --tum DIR --camera PINHOLE:525,525,319.5,239.5      # another colour camera
+    cloudvision eval --map M --queries IMAGES --gt poses.txt --camera MODEL:p1,...
+    cloudvision eval --7scenes DIR --negatives ../shared/data/tum-fr1-rpy  # + cross-map negatives
 
 Imports here are light; the evaluation modules are imported inside the command function.
 """
@@ -25,9 +31,30 @@ def register(cli) -> None:
                      "scout/ (into --maps-dir), queries from robot/")
     src.add_argument("--7scenes", dest="sevenscenes", type=Path, metavar="DIR",
                      help="7-Scenes folder: maps from every --db-step-th frame, queries = the others")
+    src.add_argument("--tum", type=Path, metavar="DIR",
+                     help="TUM RGB-D folder with map_frames.txt, db_frames.txt, queries_gt.txt "
+                          "(the tum-fr1-rpy protocol): map, database and queries from those "
+                          "(default rows: retrieval, ours, sift)")
     p.add_argument("--raw-map", type=Path, help="raw-scan map folder for the 'raw' row (with --map)")
-    p.add_argument("--queries", type=Path, help="query set: a robot run folder or a 7-Scenes folder")
+    p.add_argument("--queries", type=Path, help="query set, evaluated whole: a robot run folder, a "
+                   "7-Scenes folder (frames that are database images of the map left out, said "
+                   "so), or an image folder with --gt")
     p.add_argument("--queries-format", default="auto", choices=("auto", "robot", "7scenes"))
+    p.add_argument("--gt", type=Path, metavar="FILE",
+                   help="ground-truth poses of the --queries images: 'name tx ty tz qx qy qz qw' "
+                        "lines, camera-to-map (TUM form; name = file name, name without extension "
+                        "or rgb.txt timestamp); needs --camera")
+    p.add_argument("--camera", metavar="MODEL:p1,...",
+                   help="query colour camera, COLMAP model and order (--gt: required; --tum: "
+                        "default TUM's published FULL_OPENCV freiburg1 calibration, e.g. "
+                        "PINHOLE:525,525,319.5,239.5 for the nominal one)")
+    p.add_argument("--negatives", type=Path, metavar="DIR",
+                   help="images of another place (a folder, a TUM or 7-Scenes sequence): each row's "
+                        "localized rate on them is reported (should be 0)")
+    p.add_argument("--negatives-camera", metavar="MODEL:p1,...",
+                   help="camera of --negatives (default: TUM freiburg1 for a TUM folder, the "
+                        "7-Scenes pinhole for a 7-Scenes folder; else required)")
+    p.add_argument("--max-negatives", type=int, default=50, help="negatives evaluated (evenly spread)")
     p.add_argument("--rows", default=None,
                    help=f"comma-separated rows (default: all the given maps allow). {ROW_HELP}")
     p.add_argument("--out", type=Path, default=Path("eval-results"), help="output folder")
@@ -88,26 +115,38 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         maps, queries, source = _load(args, requested, maps_dir, build_opts)
     except (QuerySetError, FileNotFoundError, ValueError) as exc:
         raise CommandError(str(exc)) from None
-    keys = requested or [k for k in ROWS if maps.get(ROWS[k]) is not None]
+    default_rows = ["retrieval", "ours", "sift"] if args.tum else list(ROWS)
+    keys = requested or [k for k in default_rows if maps.get(ROWS[k]) is not None]
     missing = [k for k in keys if maps.get(ROWS[k]) is None]
     if missing:
         raise CommandError(f"row(s) {missing} need a raw-scan map: give --raw-map (or use --world/--7scenes)")
     queries = queries.head(args.max_queries)
-    print(f"evaluating {len(queries)} queries ({queries.format}, {queries.source}); rows: {', '.join(keys)}")
+    try:
+        negatives = _negatives(args)
+    except (QuerySetError, ValueError) as exc:
+        raise CommandError(str(exc)) from None
+    left_out = queries.metadata.get("excluded_database_frames")
+    if left_out:
+        print(f"{len(left_out)} frames of {queries.source} are database images of the map: not "
+              f"queries ({', '.join(left_out[:3])}{', ...' if len(left_out) > 3 else ''})")
+    print(f"evaluating {len(queries)} queries ({queries.format}, {queries.source}); rows: {', '.join(keys)}"
+          + (f"; {len(negatives)} negatives ({negatives.source})" if negatives else ""))
 
     def progress(key: str, i: int, n: int) -> None:
         if i == n or i % max(1, n // 10) == 0:
             print(f"  {key}: {i}/{n}", flush=True)
 
     try:
-        rows = evaluate(keys, queries, maps, opts, progress)
+        rows = evaluate(keys, queries, maps, opts, progress, negatives=negatives)
     except (ValueError, LookupError) as exc:
         raise CommandError(str(exc)) from None
     from .results import markdown_table, write_outputs
 
     meta = {
         "source": source, "queries": queries.source, "query_format": queries.format,
-        "num_queries": len(queries), "rows": keys, "retriever": args.retriever,
+        "num_queries": len(queries), "query_metadata": queries.metadata, "rows": keys,
+        "retriever": args.retriever, "camera": args.camera,
+        "negatives": None if negatives is None else {"source": negatives.source, "n": len(negatives)},
         "engine_options": opts.engine_options, "sift_options": opts.sift, "sfm_options": opts.sfm,
         "build_options": build_opts,
         "maps": {k: {"points": m.num_points, "images": m.num_images, "source": m.metadata.get("source")}
@@ -116,6 +155,12 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     paths = write_outputs(rows, args.out, meta)
     print()
     print(markdown_table(rows))
+    print()
+    from .results import detail_table, trust_table
+
+    print(detail_table(rows))
+    print()
+    print(trust_table(rows))
     print()
     print(f"wrote {paths['table']}, {paths['json']}, {paths['plot']}")
     return 0
@@ -131,6 +176,12 @@ def _load(args, requested, maps_dir: Path, build_opts: dict):
 
         maps, queries = world_maps(args.world, maps_dir, kinds, build_opts, args.rebuild)
         return maps, queries, str(args.world)
+    if args.tum:
+        from .maps import TUM_FR1_CAMERA, tum_maps
+
+        maps, queries = tum_maps(args.tum, maps_dir, kinds if requested else ("lidar",),
+                                 args.camera or TUM_FR1_CAMERA, build_opts, args.rebuild)
+        return maps, queries, str(args.tum)
     if args.sevenscenes:
         from .maps import seven_scenes_maps
 
@@ -146,9 +197,60 @@ def _load(args, requested, maps_dir: Path, build_opts: dict):
         maps = {"lidar": read_map(args.map), "raw": read_map(args.raw_map) if args.raw_map else None}
     except MapFormatError as exc:
         raise CommandError(f"cannot read the map: {exc}") from None
+    if args.gt is not None:
+        from .queries import read_pose_file_queries
+
+        if not args.camera:
+            raise CommandError("--gt needs --camera MODEL:p1,... (the query camera)")
+        return maps, read_pose_file_queries(args.queries, args.gt, _camera(args.camera, args.queries),
+                                            "poses"), str(args.map)
     kw = {}
     fmt = args.queries_format
     if fmt in ("7scenes", "auto"):
-        kw = {"step": args.db_step, "exclude_names": {im.name for im in maps["lidar"].images}}
+        # an explicit query set is evaluated whole (no --db-step split of it)
+        kw = {"step": None, "exclude_names": {im.name for im in maps["lidar"].images}}
     queries = read_queries(args.queries, fmt, **kw)
     return maps, queries, str(args.map)
+
+
+def _first_image(folder: Path) -> Path:
+    from .queries import IMAGE_EXTS, QuerySetError, _tum_rgb_list
+
+    tum = _tum_rgb_list(folder)
+    if tum:
+        return next(iter(tum.values()))
+    root = folder / "rgb" if (folder / "rgb").is_dir() else folder
+    for p in sorted(root.iterdir()) if root.is_dir() else []:
+        if p.suffix.lower() in IMAGE_EXTS:
+            return p
+    raise QuerySetError(folder, "no images (.png / .jpg)")
+
+
+def _camera(spec: str, folder: Path):
+    """A camera spec with the size of the folder's first image."""
+    from cloudvision_vps.mapstore.readers import RecordingError
+    from cloudvision_vps.mapstore.readers.common import image_size, parse_camera_spec
+
+    try:
+        return parse_camera_spec(spec, *image_size(_first_image(folder)), "--camera")
+    except RecordingError as exc:
+        raise ValueError(str(exc)) from None
+
+
+def _negatives(args):
+    """The --negatives set (None without one)."""
+    if args.negatives is None:
+        return None
+    from .maps import TUM_FR1_CAMERA
+    from .queries import SEVEN_SCENES_COLOR, read_negatives
+
+    spec = args.negatives_camera
+    if spec is None:
+        if (args.negatives / "rgb.txt").is_file():
+            spec = TUM_FR1_CAMERA
+        elif any(args.negatives.glob("frame-*.color.*")):
+            spec = "PINHOLE:" + ",".join(str(x) for x in SEVEN_SCENES_COLOR)
+        else:
+            raise ValueError(f"--negatives {args.negatives}: neither a TUM nor a 7-Scenes folder; "
+                             "give --negatives-camera MODEL:p1,...")
+    return read_negatives(args.negatives, _camera(spec, args.negatives), args.max_negatives)

@@ -1,4 +1,5 @@
-"""Build (or reuse) the maps a Table I run needs, from a synthetic world or a 7-Scenes folder.
+"""Build (or reuse) the maps a Table I run needs, from a synthetic world, a 7-Scenes folder or
+a TUM RGB-D sequence with the tum-fr1-rpy protocol files.
 
 - world folder: the LiDAR map and the raw-scan map from ``DIR/scout`` (KITTI layout), queries
   from ``DIR/robot``;
@@ -16,7 +17,14 @@ import logging
 import time
 from pathlib import Path
 
-from .queries import QuerySet, read_7scenes_queries, read_robot_run, seven_scenes_frames, seven_scenes_split
+import hashlib
+
+import numpy as np
+
+from .queries import (
+    QuerySet, read_7scenes_queries, read_pose_file_queries, read_robot_run, seven_scenes_frames,
+    seven_scenes_split,
+)
 
 log = logging.getLogger(__name__)
 
@@ -92,3 +100,70 @@ def seven_scenes_maps(folder: str | Path, maps_dir: str | Path, kinds=("lidar", 
 def _frame_number(name: str) -> int:
     stem = Path(name).name.split(".")[0]  # frame-000150
     return int(stem.split("-")[-1])
+
+
+#: TUM's published calibration of the freiburg1 colour camera (distorted raw images), COLMAP order.
+TUM_FR1_CAMERA = ("FULL_OPENCV:517.306408,516.469215,318.643040,255.313989,"
+                  "0.262383,-0.953104,-0.005358,0.002628,1.163314,0,0,0")
+TUM_PROTOCOL_FILES = ("map_frames.txt", "db_frames.txt", "queries_gt.txt")
+
+
+def tum_maps_dir(maps_dir: str | Path, camera_spec: str) -> Path:
+    """Where ``tum_maps`` keeps its maps for one colour camera (maps differ by camera)."""
+    model = camera_spec.split(":", 1)[0].lower()
+    return Path(maps_dir) / f"tum-{model}-{hashlib.sha1(camera_spec.encode()).hexdigest()[:8]}"
+
+
+def _times(path: Path) -> np.ndarray:
+    try:
+        return np.atleast_1d(np.loadtxt(path, dtype=np.float64, comments="#", usecols=0))
+    except ValueError as exc:
+        raise ValueError(f"{path}: expected one timestamp per line ({exc})") from None
+
+
+def _frames_at(rec, path: Path) -> list[int]:
+    """Indices of the recording's frames at the timestamps of ``path`` (one a line)."""
+    stamps = np.array([f.timestamp for f in rec.frames])
+    want = _times(path)
+    idx = [int(np.argmin(np.abs(stamps - t))) for t in want]
+    off = [float(abs(stamps[i] - t)) for i, t in zip(idx, want)]
+    if max(off) > 1e-4:
+        k = int(np.argmax(off))
+        raise ValueError(f"{path}: timestamp {want[k]:.6f} is not a frame of the (selected) "
+                         "recording (no depth within 20 ms, no pose, or not a map frame)")
+    return idx
+
+
+def tum_maps(folder: str | Path, maps_dir: str | Path, kinds=("lidar",),
+             camera_spec: str = TUM_FR1_CAMERA, build_options: dict | None = None,
+             rebuild: bool = False) -> tuple[dict, QuerySet]:
+    """-> ({"lidar": MapData, ...}, the queries of ``queries_gt.txt``) for a TUM RGB-D folder
+    holding the protocol files (see the module doc)."""
+    from cloudvision_vps.mapstore.readers import read_recording
+    from cloudvision_vps.mapstore.readers.common import image_size, parse_camera_spec
+
+    root = Path(folder)
+    for name in TUM_PROTOCOL_FILES:
+        if not (root / name).is_file():
+            raise FileNotFoundError(f"{root / name}: not found (the TUM protocol needs "
+                                    f"{', '.join(TUM_PROTOCOL_FILES)})")
+    probe = read_recording(root, "tum-rgbd")
+    w, h = image_size(probe.frames[0].image_path)
+    camera = parse_camera_spec(camera_spec, w, h, "camera")
+    rec = read_recording(root, "tum-rgbd", camera=camera)
+    idx = _frames_at(rec, root / "map_frames.txt")
+    rec = rec.subset(idx)
+    db = _frames_at(rec, root / "db_frames.txt")
+    out = tum_maps_dir(maps_dir, camera_spec)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "db_list.txt").write_text("".join(f"{rec.frames[i].name}\n" for i in db))
+    opts = {"db_list": str(out / "db_list.txt"), **(build_options or {})}
+    maps = {k: _build(rec, k, out / k, opts, rebuild) for k in kinds}
+    queries = read_pose_file_queries(root, root / "queries_gt.txt", camera, fmt="tum")
+    db_names = {Path(im.name).stem for im in maps[kinds[0]].images}
+    clash = [q.name for q in queries.queries if Path(q.name).stem in db_names]
+    if clash:
+        raise ValueError(f"{root / 'queries_gt.txt'}: {clash[:3]} are database images of the map")
+    queries.metadata.update(camera=camera_spec, map_frames=len(idx),
+                            database_images=maps[kinds[0]].num_images)
+    return maps, queries

@@ -1,4 +1,5 @@
-"""Query sets with ground truth: a synthetic robot run and the 7-Scenes split.
+"""Query sets with ground truth: a synthetic robot run, the 7-Scenes split, any image folder
+with a poses file, and images without ground truth (negatives: queries from another place).
 
 Robot run (what ``cloudvision world generate`` writes under ``DIR/robot``):
 
@@ -12,6 +13,10 @@ shared redkitchen frames), the queries are all the other frames. The colour came
 nominal PINHOLE 525 / 525 / 320 / 240 (7-Scenes gives no colour calibration). Ground-truth
 rotations drift off SO(3) (det down to ~0.9995): each one is projected onto SO(3) here, before
 any error is computed.
+
+Poses file (``read_pose_file_queries``): ``name tx ty tz qx qy qz qw`` lines, camera-to-map
+(TUM's trajectory form; ``#`` comments). ``name`` is an image file of the folder (with or
+without its extension), or a timestamp of the folder's TUM ``rgb.txt``. The camera is given.
 """
 from __future__ import annotations
 
@@ -46,7 +51,7 @@ class Query:
     name: str
     image_path: Path
     camera: Camera
-    T_map_cam: Pose
+    T_map_cam: Pose | None  # None: no ground truth (a negative: the place is not in the map)
 
     def load_rgb(self) -> np.ndarray:
         """The image as (H, W, 3) uint8 RGB; QuerySetError if it cannot be read."""
@@ -59,7 +64,7 @@ class QuerySet:
 
     queries: list[Query]
     source: str
-    format: str  # "robot" | "7scenes"
+    format: str  # "robot" | "7scenes" | "poses" | "negatives"
     metadata: dict = field(default_factory=dict)
 
     def __len__(self) -> int:
@@ -168,20 +173,24 @@ def seven_scenes_split(numbers: list[int], step: int = 10) -> tuple[list[int], l
 
 
 def read_7scenes_queries(
-    folder: str | Path, step: int = 10, exclude_names: set[str] | None = None
+    folder: str | Path, step: int | None = 10, exclude_names: set[str] | None = None
 ) -> QuerySet:
-    """The 7-Scenes query split of ``folder`` (see the module doc).
+    """The 7-Scenes query split of ``folder`` (see the module doc); ``step=None``: every frame
+    of the folder is a query (an explicit query set, evaluated whole).
 
     ``exclude_names``: database image names of the map actually used (e.g. ``frame-000150.color.png``
-    or ``frame-000150``); a query whose frame is among them raises QuerySetError, because a
-    database image used as a query would make the numbers meaningless.
+    or ``frame-000150``). With a ``step``, a query whose frame is among them raises
+    QuerySetError, because a database image used as a query would make the numbers
+    meaningless; with ``step=None`` those frames are left out and listed in
+    ``metadata["excluded_database_frames"]`` (the caller reports them).
     """
     frames = seven_scenes_frames(folder)
-    _, query_numbers = seven_scenes_split([n for n, _ in frames], step)
+    numbers = [n for n, _ in frames]
+    query_numbers = numbers if step is None else seven_scenes_split(numbers, step)[1]
     wanted = set(query_numbers)
     camera = Camera.pinhole(*SEVEN_SCENES_SIZE, *SEVEN_SCENES_COLOR)
     excluded = {_frame_stem(n) for n in (exclude_names or set())}
-    queries = []
+    queries, left_out = [], []
     for n, pose_file in frames:
         if n not in wanted:
             continue
@@ -193,10 +202,17 @@ def read_7scenes_queries(
         if image is None:
             raise QuerySetError(pose_file.with_name(f"{stem}.color.png"), "missing colour image")
         if stem in excluded:
+            if step is None:
+                left_out.append(image.name)
+                continue
             raise QuerySetError(image, "query frame is also a database image of the map")
         queries.append(Query(image.name, image, camera, read_7scenes_pose(pose_file)))
-    return QuerySet(queries, str(Path(folder)), "7scenes",
-                    {"database_step": step, "database_frames": sorted(set(n for n, _ in frames) - wanted)})
+    if not queries:
+        raise QuerySetError(folder, "no query frames (all are database images of the map)")
+    meta = {"database_step": step, "database_frames": sorted(set(numbers) - wanted)}
+    if step is None:
+        meta["excluded_database_frames"] = left_out
+    return QuerySet(queries, str(Path(folder)), "7scenes", meta)
 
 
 def _frame_stem(name: str) -> str:
@@ -204,6 +220,81 @@ def _frame_stem(name: str) -> str:
     base = Path(name).name
     m = re.match(r"^(frame-\d+)", base)
     return m.group(1) if m else base.split(".")[0]
+
+
+# --------------------------------------------------------------------------- poses file
+IMAGE_EXTS = (".png", ".jpg", ".jpeg")
+
+
+def _tum_rgb_list(folder: Path) -> dict[str, Path]:
+    """timestamp text -> image path of a TUM ``rgb.txt`` in ``folder`` (empty without one)."""
+    lst = folder / "rgb.txt"
+    out: dict[str, Path] = {}
+    if lst.is_file():
+        for line in lst.read_text().splitlines():
+            parts = line.split()
+            if len(parts) >= 2 and not parts[0].startswith("#"):
+                out[parts[0]] = folder / parts[1]
+    return out
+
+
+def _resolve_image(folder: Path, name: str, tum: dict[str, Path]) -> Path | None:
+    for cand in [folder / name, *(folder / f"{name}{e}" for e in IMAGE_EXTS)]:
+        if cand.is_file():
+            return cand
+    return tum.get(name)
+
+
+def read_pose_file_queries(folder: str | Path, poses_file: str | Path, camera: Camera,
+                           fmt: str = "poses") -> QuerySet:
+    """Queries = the images of ``folder`` named in ``poses_file`` (``name tx ty tz qx qy qz qw``,
+    camera-to-map, see the module doc), all seen by ``camera``; every listed image is a query."""
+    root, poses_file = Path(folder), Path(poses_file)
+    if not root.is_dir():
+        raise QuerySetError(root, "query folder not found")
+    if not poses_file.is_file():
+        raise QuerySetError(poses_file, "poses file not found")
+    tum = _tum_rgb_list(root)
+    queries = []
+    for lineno, line in enumerate(poses_file.read_text().splitlines(), 1):
+        line = line.strip()
+        if not line or line.startswith("#"):
+            continue
+        parts = line.split()
+        if len(parts) != 8:
+            raise QuerySetError(
+                poses_file, f"line {lineno}: expected 'name tx ty tz qx qy qz qw', got {len(parts)} fields")
+        try:
+            v = np.array([float(x) for x in parts[1:]])
+            T = Pose.from_quat_xyzw(v[3:], v[:3])
+        except ValueError as exc:
+            raise QuerySetError(poses_file, f"line {lineno}: {exc}") from None
+        image = _resolve_image(root, parts[0], tum)
+        if image is None:
+            raise QuerySetError(poses_file, f"line {lineno}: no image {parts[0]!r} in {root} "
+                                "(file name, name without extension, or rgb.txt timestamp)")
+        queries.append(Query(parts[0], image, camera, T))
+    if not queries:
+        raise QuerySetError(poses_file, "no poses")
+    return QuerySet(queries, str(root), fmt, {"poses_file": str(poses_file)})
+
+
+# --------------------------------------------------------------------------- negatives
+def read_negatives(folder: str | Path, camera: Camera, max_images: int | None = None) -> QuerySet:
+    """Images without ground truth (queries from a place that is not in the map): every
+    image of ``folder`` (of ``folder/rgb`` for a TUM sequence, the ``*.color.*`` frames of a
+    7-Scenes sequence), sorted by name, ``max_images`` of them evenly spread."""
+    root = Path(folder)
+    if (root / "rgb").is_dir():
+        root = root / "rgb"
+    if not root.is_dir():
+        raise QuerySetError(folder, "negatives folder not found")
+    files = sorted(p for p in root.iterdir() if p.suffix.lower() in IMAGE_EXTS and
+                   not p.name.endswith((".depth.png",)))
+    if not files:
+        raise QuerySetError(root, "no images (.png / .jpg)")
+    qs = QuerySet([Query(p.name, p, camera, None) for p in files], str(root), "negatives")
+    return qs.head(max_images)
 
 
 def read_queries(folder: str | Path, fmt: str = "auto", **kwargs) -> QuerySet:

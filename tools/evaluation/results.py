@@ -11,6 +11,15 @@ A row that retrieves nothing for a query counts that query as a retrieval miss.
 
 Latency: wall-clock time of the row's ``localize`` call alone (the query image is decoded
 before the clock starts; map ingest is not included).
+
+Trust (``trust``): a *wrong-but-localized* query has a pose more than ``WRONG_T_M`` metres or
+``WRONG_R_DEG`` degrees off; its rate is over the localized queries. The precision-recall
+curve sweeps a threshold over the row's reported confidence (``confidence_of``: the engine's
+``confidence``, SIFT + PnP's inlier count, the retrieval score): a query is accepted when it is
+localized with a confidence >= the threshold; precision = accepted and right (within the wrong
+threshold) / accepted, recall = accepted and right / all queries. Negatives (images of another
+place) are all wrong: their localized rate is reported, and each curve point counts the
+negatives accepted at its threshold.
 """
 from __future__ import annotations
 
@@ -26,6 +35,8 @@ from cloudvision_vps.geometry import Pose, RECALL_THRESHOLDS, pose_errors, recal
 
 RETRIEVAL_MAX_T_M = 2.0
 RETRIEVAL_MAX_R_DEG = 30.0
+WRONG_T_M = 0.25  # a localized pose further off than this (or WRONG_R_DEG) is a false positive
+WRONG_R_DEG = 5.0
 
 
 @dataclass
@@ -42,7 +53,9 @@ class QueryRecord:
 
     @property
     def errors(self) -> tuple[float, float]:
-        """(translation m, rotation deg); (inf, inf) for a failed query."""
+        """(translation m, rotation deg); (inf, inf) for a failed query or a negative."""
+        if self.T_map_cam_true is None:
+            return float("inf"), float("inf")
         return pose_errors(self.T_map_cam_est, self.T_map_cam_true)
 
     def to_json(self) -> dict:
@@ -54,7 +67,7 @@ class QueryRecord:
             "error_t_m": et if math.isfinite(et) else None,
             "error_r_deg": er if math.isfinite(er) else None,
             "T_map_cam_est": _pose_json(est) if est is not None else None,
-            "T_map_cam_true": _pose_json(self.T_map_cam_true),
+            "T_map_cam_true": _pose_json(self.T_map_cam_true) if self.T_map_cam_true else None,
             "latency_ms": self.latency_ms,
             "top1": self.top1,
             "top1_correct": self.top1_correct,
@@ -71,10 +84,12 @@ class RowResult:
     records: list[QueryRecord]
     map_points: int | None = None  # points in the row's 3D map (None: the row uses none)
     metadata: dict = field(default_factory=dict)
+    negatives: list[QueryRecord] | None = None  # records on images of another place
 
     def summary(self, thresholds: Sequence[tuple[float, float]] = RECALL_THRESHOLDS) -> dict:
-        """Table I numbers for this row (see ``summarise``)."""
-        return summarise(self.records, self.map_points, thresholds)
+        """Table I numbers for this row (see ``summarise``) and its ``trust`` numbers."""
+        return {**summarise(self.records, self.map_points, thresholds),
+                "trust": trust(self.records, self.negatives)}
 
 
 def retrieval_correct(T_db: Pose, T_query: Pose, max_t_m: float = RETRIEVAL_MAX_T_M,
@@ -111,6 +126,76 @@ def summarise(records: Sequence[QueryRecord], map_points: int | None = None,
     }
 
 
+def confidence_of(record: QueryRecord) -> tuple[float, str]:
+    """(confidence, what it is) of a record: ``info["confidence"]`` (the engine), else
+    ``num_inliers`` (SIFT + PnP), else ``score`` (retrieval); (nan, "none") without any."""
+    for key in ("confidence", "num_inliers", "score"):
+        v = record.info.get(key)
+        if v is not None and isinstance(v, (int, float, np.integer, np.floating)):
+            return float(v), key
+    return float("nan"), "none"
+
+
+def _is_wrong(record: QueryRecord) -> bool:
+    et, er = record.errors
+    return bool(et > WRONG_T_M or er > WRONG_R_DEG)
+
+
+def pr_curve(records: Sequence[QueryRecord], negatives: Sequence[QueryRecord] | None = None) -> list[dict]:
+    """Precision-recall over the confidence (see the module doc): one point per distinct
+    confidence of a localized query, highest first, with ``threshold``, ``accepted``,
+    ``right``, ``precision``, ``recall`` and ``negatives_accepted``."""
+    loc = [r for r in records if r.T_map_cam_est is not None]
+    conf = np.array([confidence_of(r)[0] for r in loc], dtype=np.float64)
+    conf = np.where(np.isfinite(conf), conf, -np.inf)
+    right = np.array([not _is_wrong(r) for r in loc], dtype=bool)
+    neg = np.array([confidence_of(r)[0] for r in (negatives or []) if r.T_map_cam_est is not None])
+    neg = np.where(np.isfinite(neg), neg, -np.inf)
+    n = max(len(records), 1)
+    points = []
+    for thr in np.unique(conf)[::-1]:
+        acc = conf >= thr
+        k, good = int(acc.sum()), int((acc & right).sum())
+        points.append({"threshold": float(thr), "accepted": k, "right": good,
+                       "precision": good / k, "recall": good / n,
+                       "negatives_accepted": int((neg >= thr).sum())})
+    return points
+
+
+def recall_at_precision(curve: Sequence[dict], precision: float) -> tuple[float, float | None]:
+    """(highest recall with precision >= ``precision`` and no negative accepted, its
+    threshold); (0, None) if no threshold reaches it."""
+    ok = [p for p in curve if p["precision"] >= precision and p["negatives_accepted"] == 0]
+    if not ok:
+        return 0.0, None
+    best = max(ok, key=lambda p: (p["recall"], p["threshold"]))
+    return best["recall"], best["threshold"]
+
+
+def trust(records: Sequence[QueryRecord], negatives: Sequence[QueryRecord] | None = None) -> dict:
+    """False-positive numbers of a row (see the module doc)."""
+    loc = [r for r in records if r.T_map_cam_est is not None]
+    wrong = [r.name for r in loc if _is_wrong(r)]
+    kinds = {confidence_of(r)[1] for r in loc} or {"none"}
+    curve = pr_curve(records, negatives)
+    out = {
+        "wrong_threshold": {"t_m": WRONG_T_M, "r_deg": WRONG_R_DEG},
+        "localized": len(loc),
+        "wrong_localized": len(wrong),
+        "wrong_localized_rate": len(wrong) / len(loc) if loc else 0.0,
+        "wrong_names": wrong,
+        "confidence": "/".join(sorted(kinds)),
+        "pr_curve": curve,
+        "recall_at_precision": {f"{p:g}": dict(zip(("recall", "threshold"), recall_at_precision(curve, p)))
+                                for p in (1.0, 0.995, 0.99)},
+    }
+    if negatives is not None:
+        k = sum(r.T_map_cam_est is not None for r in negatives)
+        out["negatives"] = {"n": len(negatives), "localized": k,
+                            "localized_rate": k / len(negatives) if negatives else 0.0}
+    return out
+
+
 # --------------------------------------------------------------------------- writers
 COLUMNS = (
     "Method", "Median transl. (cm)", "Median rot. (deg)", "(5 cm, 2°) %", "(5 cm, 5°) %",
@@ -138,6 +223,44 @@ def markdown_table(rows: Sequence[RowResult]) -> str:
     return "\n".join(lines)
 
 
+def detail_table(rows: Sequence[RowResult]) -> str:
+    """Every recall of the real benchmarks, the localized and wrong-but-localized counts."""
+    keys = [("1cm_1deg", "(1 cm, 1°)"), ("2cm_2deg", "(2 cm, 2°)"), ("5cm_2deg", "(5 cm, 2°)"),
+            ("5cm_5deg", "(5 cm, 5°)")]
+    head = (["Method", "Median t (cm)", "Median R (deg)"] + [f"{lab} %" for _, lab in keys]
+            + ["Localized", f"Wrong (> {WRONG_T_M * 100:g} cm / {WRONG_R_DEG:g}°)", "p50 latency (ms)"])
+    lines = ["| " + " | ".join(head) + " |", "|" + "|".join(["---"] + ["---:"] * (len(head) - 1)) + "|"]
+    for row in rows:
+        s = row.summary()
+        tr = s["trust"]
+        cells = ([row.label, _num(s["median_t_cm"], 2), _num(s["median_r_deg"], 3)]
+                 + [_num(100 * s["recall"].get(k, float("nan")), 1) for k, _ in keys]
+                 + [f"{tr['localized']}/{s['n']}",
+                    f"{tr['wrong_localized']} ({100 * tr['wrong_localized_rate']:.1f} %)",
+                    _num(s["p50_latency_ms"], 1)])
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def trust_table(rows: Sequence[RowResult]) -> str:
+    """False positives per row: wrong-but-localized, negatives, recall at a precision."""
+    head = ["Method", "Confidence", "Wrong-but-localized", "Negatives localized",
+            "Recall @ precision 1.0 (thr)", "@ 0.995 (thr)", "@ 0.99 (thr)"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "|".join(["---"] * len(head)) + "|"]
+    for row in rows:
+        tr = trust(row.records, row.negatives)
+        neg = tr.get("negatives")
+        cells = [row.label, tr["confidence"],
+                 f"{tr['wrong_localized']}/{tr['localized']} ({100 * tr['wrong_localized_rate']:.1f} %)",
+                 "-" if neg is None else f"{neg['localized']}/{neg['n']}"]
+        for p in ("1", "0.995", "0.99"):
+            r = tr["recall_at_precision"][p]
+            thr = "-" if r["threshold"] is None else f"{r['threshold']:.3g}"
+            cells.append(f"{100 * r['recall']:.1f} % ({thr})")
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def _millions(x: float) -> str:
     """3 decimals, or 3 significant digits for maps under 10 000 points."""
     return f"{x:.3f}" if x >= 0.01 or x == 0 else f"{x:.3g}"
@@ -160,11 +283,16 @@ def results_json(rows: Sequence[RowResult], metadata: dict | None = None) -> dic
             "retrieval_recall1": f"top-1 database camera within {RETRIEVAL_MAX_T_M} m and "
                                  f"{RETRIEVAL_MAX_R_DEG} deg of the query's true pose",
             "latency": "wall-clock time of the localize call (decoded image in, pose out)",
+            "wrong_localized": f"localized with an error > {WRONG_T_M} m or > {WRONG_R_DEG} deg; rate over "
+                               "the localized queries",
+            "pr_curve": "threshold over the confidence: accepted = localized with confidence >= it; "
+                        "precision = right / accepted, recall = right / all queries",
         },
         "rows": [
             {"key": r.key, "label": r.label, "map_points": r.map_points,
              "metadata": _jsonable(r.metadata), "summary": _jsonable(r.summary()),
-             "queries": [q.to_json() for q in r.records]}
+             "queries": [q.to_json() for q in r.records],
+             "negatives": None if r.negatives is None else [q.to_json() for q in r.negatives]}
             for r in rows
         ],
     }
@@ -175,7 +303,8 @@ def write_outputs(rows: Sequence[RowResult], out: str | Path, metadata: dict | N
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     paths = {"table": out / "table.md", "json": out / "results.json", "plot": out / "cdf.png"}
-    paths["table"].write_text(markdown_table(rows) + "\n")
+    paths["table"].write_text(markdown_table(rows) + "\n\n" + detail_table(rows) + "\n\n"
+                              + trust_table(rows) + "\n")
     paths["json"].write_text(json.dumps(results_json(rows, metadata), indent=1, allow_nan=False) + "\n")
     plot_cdf(rows, paths["plot"])
     return paths

@@ -4,6 +4,8 @@
 
 Each row is built (its map ingested), run over every query, and dropped before the next one,
 so only one prepared map is in memory at a time. Queries are decoded before the clock starts.
+With ``negatives`` (images of another place), each row also runs on those, right after its
+queries: any pose it returns there is a false positive.
 """
 from __future__ import annotations
 
@@ -63,7 +65,9 @@ def run_row(row, queries: QuerySet, db_poses: dict[str, Pose],
         refs = info.get("references") or []
         top1 = refs[0] if refs else None
         correct = None
-        if top1 is not None and top1 in db_poses:
+        if q.T_map_cam is None:  # a negative: no ground truth, no retrieval verdict
+            pass
+        elif top1 is not None and top1 in db_poses:
             correct = retrieval_correct(db_poses[top1], q.T_map_cam)
         elif refs or "references" in info:
             correct = False
@@ -112,11 +116,12 @@ def build_row(key: str, maps: dict, options: EvalOptions, cache: dict):
 
 
 def evaluate(keys: Sequence[str], queries: QuerySet, maps: dict, options: EvalOptions | None = None,
-             progress: Callable[[str, int, int], None] | None = None) -> list[RowResult]:
-    """Build and run each row of ``keys`` (in table order) on ``queries``.
+             progress: Callable[[str, int, int], None] | None = None,
+             negatives: QuerySet | None = None) -> list[RowResult]:
+    """Build and run each row of ``keys`` (in table order) on ``queries`` (and ``negatives``).
 
     ``maps``: {"lidar": MapData, "raw": MapData | None}. Returns one RowResult per row, with
-    ``metadata`` holding the ingest time.
+    ``metadata`` holding the ingest time and ``negatives`` the records on the negatives.
     """
     options = options or EvalOptions()
     order = [k for k in ROWS if k in set(keys)]
@@ -130,6 +135,8 @@ def evaluate(keys: Sequence[str], queries: QuerySet, maps: dict, options: EvalOp
         db = {im.name: im.T_map_cam for im in maps[ROWS[key]].images}
         res = run_row(row, queries, db, (lambda i, n, k=key: progress(k, i, n)) if progress else None)
         res.metadata["ingest_s"] = ingest_s
+        if negatives is not None and len(negatives):
+            res.negatives = run_row(row, negatives, {}, None).records
         if key == "sfm":
             res.metadata["sfm_build"] = cache["sfm_map"].metadata.get("build")
         results.append(res)
