@@ -297,3 +297,132 @@ def test_deskew_rotating_scan_with_per_point_time(tmp_path, room, style, kind):
         # arc): a few mm apart over a 0.1 s sweep; the skew itself is tens of centimetres
         assert fixed < 0.01, fixed
         assert skewed > 0.1, skewed
+
+
+# ----------------------------------------------------------------------------- encodings, cameras
+def _smooth_bgr(h, w):
+    """A smooth colour image (demosaicing and chroma subsampling leave it nearly intact)."""
+    y, x = np.mgrid[0:h, 0:w].astype(np.float64)
+    return np.stack([40 + 150 * x / w, 60 + 120 * y / h, 200 - 100 * (x + y) / (w + h)], -1).astype(np.uint8)
+
+
+def _encodings(bgr):
+    """encoding -> (Image kwargs or CompressedImage bytes, expected decode, grey?, tolerance)."""
+    import cv2
+
+    gray = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY)
+    rgb = np.ascontiguousarray(bgr[..., ::-1])
+    bayer = np.zeros(gray.shape, np.uint8)  # RGGB: R at (0,0), G at (0,1)/(1,0), B at (1,1)
+    bayer[0::2, 0::2], bayer[0::2, 1::2] = rgb[0::2, 0::2, 0], rgb[0::2, 1::2, 1]
+    bayer[1::2, 0::2], bayer[1::2, 1::2] = rgb[1::2, 0::2, 1], rgb[1::2, 1::2, 2]
+    return {
+        "rgb8": (dict(data=rgb, encoding="rgb8"), bgr, False, 0),
+        "bgr8": (dict(data=bgr, encoding="bgr8", step=3 * bgr.shape[1] + 16), bgr, False, 0),  # padded rows
+        "mono8": (dict(data=gray, encoding="mono8"), gray, True, 0),
+        "mono16": (dict(data=gray.astype(np.uint16) * 257, encoding="mono16"), gray, True, 1),
+        "bayer_rggb8": (dict(data=bayer, encoding="bayer_rggb8"), bgr, False, 6),
+        "yuv422": (dict(data=cv2.cvtColor(bgr, cv2.COLOR_BGR2YUV_UYVY), encoding="yuv422"), bgr, False, 6),
+        "jpeg": (cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, 95])[1].tobytes(), bgr, False, 4),
+        "png": (cv2.imencode(".png", bgr)[1].tobytes(), bgr, False, 0),
+    }
+
+
+def _cam_extrinsic(k):
+    return Pose(so3_exp(np.array([0.0, 0.0, 0.3 * k])) @ T_CAM_LIDAR.R, [0.05 * k, -0.1, 0.02])
+
+
+@pytest.mark.parametrize("kind", ["ros1", "mcap"])
+def test_image_encodings_one_camera_each(tmp_path, room, kind):
+    """Eight cameras, one per encoding, each with its own CameraInfo (own size and focal) and
+    tf_static extrinsic, read as one recording: frames per scan and camera."""
+    import cv2
+
+    path = tmp_path / ("rec.bag" if kind == "ros1" else "rec")
+    encs = _encodings(_smooth_bgr(120, 160))
+    topics, cams = {}, {}
+    with Bag(path, kind) as b:
+        statics = []
+        for k, enc in enumerate(encs):
+            ns = f"/cam_{enc}"
+            topics[enc] = f"{ns}/image_raw" + ("/compressed" if enc in ("jpeg", "png") else "")
+            cams[enc] = Camera.pinhole(160, 120, 100.0 + k, 100.0 + k, 79.5, 59.5)
+            statics.append(("velodyne", f"{ns[1:]}_optical", _cam_extrinsic(k).inverse()))
+        b.write("/tf_static", TF, 1e-9, b.tf(0.0, statics))
+        for i, T_wc in enumerate(trajectory(3)):  # odometry past the last image
+            t = 10.0 + 0.1 * i
+            b.write("/odom", "nav_msgs/msg/Odometry", t, b.odom(t, T_wc @ T_CAM_LIDAR, child="velodyne"))
+        for i in range(2):
+            t = 10.0 + 0.1 * i
+            b.write("/velodyne_points", PC2, t, b.cloud(t, room.scan(trajectory(2)[i] @ T_CAM_LIDAR)))
+            for k, (enc, (src, _, _, _)) in enumerate(encs.items()):
+                ns, frame = f"/cam_{enc}", f"cam_{enc}_optical"
+                b.write(f"{ns}/camera_info", "sensor_msgs/msg/CameraInfo", t, b.info(t, frame, cams[enc]))
+                ti = t + 0.002 * k
+                if isinstance(src, bytes):
+                    b.write(topics[enc], "sensor_msgs/msg/CompressedImage", ti, b.cimage(ti, frame, src, enc))
+                else:
+                    b.write(topics[enc], "sensor_msgs/msg/Image", ti, b.image(ti, frame, **src))
+    with pytest.raises(RecordingError, match="several image topics .* comma-separated"):
+        read_recording(path, "rosbag")
+    rec = read_recording(path, "rosbag", image_topic=",".join(topics.values()))
+    assert len(rec) == 2 * len(encs) and rec.kind == "lidar" and rec.has_poses
+    assert len({f.name for f in rec.frames}) == len(rec)
+    for f in rec.frames:
+        enc = next(e for e in encs if f.name.startswith(f"cam_{e}_"))
+        src, expect, grey, tol = encs[enc]
+        assert f.camera == cams[enc], enc
+        k = list(encs).index(enc)
+        assert f.lidar.T_cam_lidar.distance(_cam_extrinsic(k))[0] < 1e-6
+        img = cv2.imdecode(np.frombuffer(f.load_image(), np.uint8), cv2.IMREAD_UNCHANGED)
+        assert img.shape == expect.shape and img.dtype == np.uint8, enc
+        err = np.abs(img.astype(int) - expect.astype(int))
+        assert np.mean(err) <= tol, (enc, np.mean(err))
+        if enc == "bayer_rggb8":  # the colour channels are not swapped (R/B mix-ups are common)
+            assert abs(int(img[:, :, 2].mean()) - int(expect[:, :, 2].mean())) < 8
+    # the frames of one scan share its loader; the build accumulates each scan once
+    assert all(rec.frames[i].lidar.same_scan(rec.frames[0].lidar) for i in range(len(encs)))
+    assert not rec.frames[len(encs)].lidar.same_scan(rec.frames[0].lidar)
+
+
+def test_unsupported_encoding_is_refused_at_open(tmp_path, room):
+    path = tmp_path / "rec"
+    with Bag(path, "sqlite") as b:
+        b.write("/velodyne_points", PC2, 10.0, b.cloud(10.0, room.scan(trajectory(1)[0] @ T_CAM_LIDAR)))
+        b.write("/camera/image_raw", "sensor_msgs/msg/Image", 10.0,
+                b.image(10.0, "cam", np.zeros((4, 4, 3), np.uint8), "hsv8"))
+    with pytest.raises(RecordingError, match="unsupported image encoding 'hsv8'"):
+        read_recording(path, "rosbag", camera=CAM, T_cam_lidar=T_CAM_LIDAR)
+
+
+# ----------------------------------------------------------------------------- streaming
+def test_scans_are_read_from_the_bag_when_loaded(tmp_path, room):
+    """The recording keeps stamps, not message bytes: once the modules are imported, opening
+    the bag leaves a small fraction of its scan data on the Python heap (one message or
+    decompressed chunk per topic); scans load right in any order."""
+    import tracemalloc
+
+    path = tmp_path / "rec.bag"
+    n = 60
+    truth = {}
+    with Bag(path, "ros1") as b:
+        b.write("/tf_static", TF, 1e-9, b.tf(0.0, [("velodyne", "camera_optical", T_CAM_LIDAR.inverse())]))
+        rng = np.random.default_rng(1)
+        for i in range(n):
+            t = 10.0 + 0.1 * i
+            pts = rng.normal(0, 5, (20_000, 3)).astype(np.float32)
+            truth[round(t, 6)] = pts
+            b.write("/lidar", PC2, t, b.cloud(t, pts))
+            b.write("/camera/image_raw", "sensor_msgs/msg/Image", t,
+                    b.image(t, "camera_optical", np.zeros((120, 160, 3), np.uint8), "rgb8"))
+    scan_bytes = n * 20_000 * 24
+    read_recording(path, "rosbag", camera=CAM)  # imports, type stores
+    tracemalloc.start()
+    rec = read_recording(path, "rosbag", camera=CAM)
+    held, _ = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    assert held < scan_bytes / 5, (held, scan_bytes)
+    assert len(rec) == n and not rec.has_poses
+    for k in [5, 6, 7, 59, 0, 3, 3, 58]:  # forwards, backwards, repeated
+        f = rec.frames[k]
+        pts, _ = f.lidar.load()
+        assert np.array_equal(pts, truth[round(f.lidar.timestamp, 6)])
