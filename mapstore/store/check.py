@@ -10,6 +10,9 @@ Findings of the local store:
   marking the map ``unhealthy``);
 - ``unfinished_job``: a queued or running job (the server resumes or fails it at start; not
   changed here).
+
+The check sees the store through ``CheckedLocalStore`` (its records API and its folders), so
+this module imports nothing of ``local`` (``LocalMapStore.check`` calls it).
 """
 from __future__ import annotations
 
@@ -17,14 +20,26 @@ import logging
 import os
 import shutil
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import Iterable, Protocol
 
-from .base import ACTIVE_JOB_STATES, MAP_SUBDIR, PREPARED_SUBDIR, CheckFinding
-
-if TYPE_CHECKING:
-    from .local import LocalMapStore
+from .base import ACTIVE_JOB_STATES, MAP_SUBDIR, PREPARED_SUBDIR, CheckFinding, JobRecord, MapRecord
 
 logger = logging.getLogger(__name__)
+
+
+class CheckedLocalStore(Protocol):
+    """What the check reads and fixes: ``MapStore`` records and the store's folders."""
+
+    maps_dir: Path
+    staging_dir: Path
+    uploads_dir: Path
+    trash_dir: Path
+
+    def list_maps(self) -> list[MapRecord]: ...
+
+    def list_jobs(self, states: Iterable[str] | None = None) -> list[JobRecord]: ...
+
+    def set_map_state(self, map_id: str, state: str, message: str = "") -> MapRecord: ...
 
 
 def _remove(path: Path) -> None:
@@ -34,7 +49,7 @@ def _remove(path: Path) -> None:
         path.unlink()
 
 
-def check_local_store(store: "LocalMapStore", fix: bool = False) -> list[CheckFinding]:
+def check_local_store(store: CheckedLocalStore, fix: bool = False) -> list[CheckFinding]:
     maps = {m.map_id: m for m in store.list_maps()}
     active = store.list_jobs(ACTIVE_JOB_STATES)
     active_maps = {j.map_id for j in active}

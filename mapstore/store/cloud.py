@@ -49,9 +49,10 @@ from .base import (
     StoreError,
     is_valid_id,
 )
+from .cloud_check import Publication, check_cloud_store
+from .pg import NOW, Database
 from .scratch import LocalScratch
 from .scratch import check_id as _check_id
-from .pg import NOW, Database
 from .s3 import BlobIntegrityError, BlobStore, folder_manifest
 
 logger = logging.getLogger(__name__)
@@ -503,9 +504,15 @@ class CloudMapStore(LocalScratch, MapStore):
                 logger.warning("store heartbeat failed: %s", exc)
 
     # ---------------------------------------------------------------- housekeeping
-    def check(self, fix: bool = False) -> list[CheckFinding]:
-        from .cloud_check import check_cloud_store
+    def publications(self) -> list[Publication]:
+        """Every map's state and published generation (prefix + manifest files), for checks."""
+        with self.db.tx() as cur:
+            cur.execute("SELECT map_id, state, prefix, manifest FROM cloudvision_maps "
+                        "ORDER BY map_id")
+            return [Publication(r["map_id"], r["state"], r["prefix"],
+                                frozenset(r["manifest"] or {})) for r in cur.fetchall()]
 
+    def check(self, fix: bool = False) -> list[CheckFinding]:
         return check_cloud_store(self, fix=fix)
 
 

@@ -10,28 +10,56 @@ interrupted downloads leave behind.
 - ``missing_files``: a ready map whose published objects are not all there (fixed by marking
   it ``unhealthy``);
 - ``unfinished_job``: a queued or running job (reported, not changed).
+
+The check sees the store through ``CheckedCloudStore``: its records API (``publications``
+included: where each map's published generation lives; no SQL here), its object store and its
+cache folders, so this module imports nothing of ``cloud`` (``CloudMapStore.check`` calls it).
 """
 from __future__ import annotations
 
 import logging
 import os
 import shutil
+from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import Iterable, Protocol
 
-from .base import ACTIVE_JOB_STATES, CheckFinding
-
-if TYPE_CHECKING:
-    from .cloud import CloudMapStore
+from .base import ACTIVE_JOB_STATES, CheckFinding, JobRecord, MapRecord
+from .s3 import BlobStore
 
 logger = logging.getLogger(__name__)
 
 
-def check_cloud_store(store: "CloudMapStore", fix: bool = False) -> list[CheckFinding]:
+@dataclass(frozen=True)
+class Publication:
+    """Where a map's published files are: ``prefix`` (the generation its record points at,
+    None before the first publish) and ``files`` (the relative paths its manifest lists)."""
+
+    map_id: str
+    state: str
+    prefix: str | None
+    files: frozenset[str]
+
+
+class CheckedCloudStore(Protocol):
+    """What the check reads and fixes: the records, the objects, the local cache folders."""
+
+    blobs: BlobStore
+    maps_dir: Path
+    staging_dir: Path
+    uploads_dir: Path
+    tmp_dir: Path
+
+    def publications(self) -> list[Publication]: ...
+
+    def list_jobs(self, states: Iterable[str] | None = None) -> list[JobRecord]: ...
+
+    def set_map_state(self, map_id: str, state: str, message: str = "") -> MapRecord: ...
+
+
+def check_cloud_store(store: CheckedCloudStore, fix: bool = False) -> list[CheckFinding]:
     blobs = store.blobs
-    with store.db.tx() as cur:
-        cur.execute("SELECT map_id, state, prefix, manifest FROM cloudvision_maps")
-        rows = {r["map_id"]: r for r in cur.fetchall()}
+    rows = {p.map_id: p for p in store.publications()}
     active = store.list_jobs(ACTIVE_JOB_STATES)
     active_maps = {j.map_id for j in active}
     active_sources = {os.path.realpath(j.source) for j in active if j.source}
@@ -46,22 +74,22 @@ def check_cloud_store(store: "CloudMapStore", fix: bool = False) -> list[CheckFi
             continue
         for gen in blobs.list_children(blobs.map_prefix(map_id)):
             prefix = f"{blobs.map_prefix(map_id)}{gen}/"
-            if prefix == row["prefix"] and row["state"] != "failed":
+            if prefix == row.prefix and row.state != "failed":
                 continue
-            if row["state"] == "ingesting" and map_id in active_maps:
+            if row.state == "ingesting" and map_id in active_maps:
                 continue  # a publish in progress
             findings.append((CheckFinding(
                 "partial_folder", f"s3://{blobs.bucket}/{prefix}",
-                f"generation the {row['state']} map does not point at"), prefix))
+                f"generation the {row.state} map does not point at"), prefix))
 
     for record_id, row in rows.items():
-        if row["state"] != "ready" or not row["prefix"]:
+        if row.state != "ready" or not row.prefix:
             continue
-        have = {k[len(row["prefix"]):] for k in blobs.list_keys(row["prefix"])}
-        missing = sorted(set(row["manifest"] or {}) - have)
+        have = {k[len(row.prefix):] for k in blobs.list_keys(row.prefix)}
+        missing = sorted(row.files - have)
         if missing:
             finding = CheckFinding(
-                "missing_files", f"s3://{blobs.bucket}/{row['prefix']}",
+                "missing_files", f"s3://{blobs.bucket}/{row.prefix}",
                 f"{len(missing)} published file(s) missing, e.g. {missing[0]}")
             if fix:
                 store.set_map_state(record_id, "unhealthy", finding.detail)
@@ -70,7 +98,7 @@ def check_cloud_store(store: "CloudMapStore", fix: bool = False) -> list[CheckFi
 
     for folder in sorted(store.maps_dir.iterdir()):
         row = rows.get(folder.name)
-        if row is None or row["state"] not in ("ready", "unhealthy"):
+        if row is None or row.state not in ("ready", "unhealthy"):
             findings.append((CheckFinding("orphan_folder", str(folder),
                                           "cached map that is gone or not ready"), folder))
     for folder in sorted(store.staging_dir.iterdir()):

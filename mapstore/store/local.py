@@ -26,6 +26,8 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterable, Iterator
 
+from cloudvision_vps.mapstore.format.atomic import fsync_dir
+
 from .base import (
     ACTIVE_JOB_STATES,
     JOB_STATES,
@@ -41,6 +43,7 @@ from .base import (
     StoreError,
     is_valid_id,
 )
+from .check import check_local_store
 from .scratch import LocalScratch
 from .scratch import check_id as _check_id
 
@@ -76,19 +79,6 @@ def folder_size(path: Path) -> int:
             except OSError:
                 pass
     return total
-
-
-def _fsync_dir(path: Path) -> None:
-    try:
-        fd = os.open(path, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
 
 
 class LocalMapStore(LocalScratch, MapStore):
@@ -190,7 +180,7 @@ class LocalMapStore(LocalScratch, MapStore):
             self._remove_folder(target, map_id)
         size = folder_size(staging)
         os.replace(staging, target)
-        _fsync_dir(self.maps_dir)
+        fsync_dir(self.maps_dir)
         bounds = None
         if summary.bounds_min is not None and summary.bounds_max is not None:
             bounds = json.dumps({"min": list(summary.bounds_min), "max": list(summary.bounds_max)})
@@ -302,8 +292,6 @@ class LocalMapStore(LocalScratch, MapStore):
 
     # ---------------------------------------------------------------- housekeeping
     def check(self, fix: bool = False) -> list[CheckFinding]:
-        from .check import check_local_store
-
         return check_local_store(self, fix=fix)
 
 
