@@ -171,9 +171,16 @@ class Camera:
         return cam
 
     @classmethod
-    def from_ros_camera_info(cls, msg: Any) -> "Camera":
+    def from_ros_camera_info(cls, msg: Any, rectified: bool = False) -> "Camera":
         """From a ``sensor_msgs/CameraInfo`` (a message object or a dict with ``width``,
-        ``height``, ``K``/``k``, ``D``/``d``, ``distortion_model``)."""
+        ``height``, ``K``/``k``, ``D``/``d``, ``distortion_model``, ``P``/``p``).
+
+        ``rectified=False``: the camera of the raw ``image_raw`` topic (K and D).
+        ``rectified=True``: the camera of ``image_rect`` (image_proc's output, undistorted
+        and rectified): PINHOLE with P's fx', fy', cx', cy' and no distortion; P's Tx, Ty
+        (the stereo baseline of a right camera) are a pose offset, not intrinsics, and are
+        ignored here. ROS pixel coordinates have the top-left pixel's centre at (0, 0), like
+        this project's, so no shift."""
 
         def get(*names, default=None):
             for n in names:
@@ -182,6 +189,16 @@ class Camera:
                 if not isinstance(msg, Mapping) and hasattr(msg, n):
                     return getattr(msg, n)
             return default
+
+        if rectified:
+            P = np.asarray(get("P", "p", default=()), dtype=np.float64).reshape(-1)
+            if P.size != 12:
+                raise ValueError(f"CameraInfo P must have 12 entries, got {P.size}")
+            if P[0] == 0 or P[5] == 0:
+                raise ValueError("CameraInfo P is uncalibrated (P[0] or P[5] == 0)")
+            if abs(P[1]) > 1e-9:
+                raise ValueError("skewed projection (P[1] != 0) is not supported")
+            return cls("PINHOLE", get("width"), get("height"), [P[0], P[5], P[2], P[6]])
 
         K = np.asarray(get("K", "k", default=()), dtype=np.float64).reshape(-1)
         if K.size != 9:
