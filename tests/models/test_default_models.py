@@ -87,17 +87,38 @@ def test_global_contract_and_discrimination(glob):
     assert same @ d[0] > max(same @ d[1], same @ d[2]) + 0.2
 
 
+def _initializers(path) -> dict[str, np.ndarray]:
+    import onnx
+    from onnx import numpy_helper
+
+    return {t.name: numpy_helper.to_array(t) for t in onnx.load(str(path)).graph.initializer}
+
+
 def test_fresh_build_matches_shipped(tmp_path, image_96x128):
+    """A rebuild on this machine gives the shipped weights, whichever CPU built them.
+
+    Tolerance, and why it holds across CPUs and BLAS builds: the build is bit-stable by
+    construction (tools/models/images.py, build.py): 8-bit training crops made with integer
+    arithmetic only, the fit in float64, the weights rounded to float32 at export. The only
+    remaining differences are float64 summation orders (~1e-16 relative), which change a
+    float32 weight only where it sits on a rounding boundary: at most a few ulps, measured
+    as 12 of 13 tensors bit-identical and the 13th within 1 ulp after 1-ulp noise on every
+    float64 feature. The outputs of both files then run through the same onnxruntime here.
+    """
     from cloudvision_vps.models.build import build_all
 
     paths = build_all(tmp_path, seed=0)
     for path in paths:
         shipped = registry.WEIGHTS_DIR / path.name
         assert registry.read_model_info(path) == registry.read_model_info(shipped)
+        fresh, ref = _initializers(path), _initializers(shipped)
+        assert fresh.keys() == ref.keys()
+        for name in fresh:
+            np.testing.assert_array_max_ulp(fresh[name], ref[name], maxulp=4)
         a = run_onnx(onnx_session(path), image_96x128)
         b = run_onnx(onnx_session(shipped), image_96x128)
         for name in a:
-            np.testing.assert_allclose(a[name], b[name], atol=1e-5, err_msg=name)
+            np.testing.assert_allclose(a[name], b[name], atol=1e-6, err_msg=name)
 
 
 def test_build_depends_on_seed(tmp_path, image_96x128):

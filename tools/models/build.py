@@ -89,13 +89,17 @@ def build_cnn(out_dir: Path, seed: int, conf=None, work_dir: Path | None = None)
 
 
 def _local_features(backbone, images: np.ndarray, batch: int = 64) -> np.ndarray:
+    """(N, C, h, w) float64 local features of float32 ``images``, computed in float64."""
+    import copy
+
     import torch
 
+    backbone = copy.deepcopy(backbone).double()
     chunks = []
     with torch.no_grad():
         for i in range(0, len(images), batch):
-            chunks.append(backbone(torch.from_numpy(images[i:i + batch])).numpy())
-    return np.concatenate(chunks)  # (N, C, h, w)
+            chunks.append(backbone(torch.from_numpy(images[i:i + batch]).double()).numpy())
+    return np.concatenate(chunks)
 
 
 def build_global(out_dir: Path, seed: int, conf: GlobalBuildConfig = GlobalBuildConfig()) -> Path:
@@ -110,23 +114,26 @@ def build_global(out_dir: Path, seed: int, conf: GlobalBuildConfig = GlobalBuild
     rng = np.random.default_rng(seed)
     backbone = FilterBankLocal(conf.stride, conf.sigmas).eval()
     images = augmented_crops(conf.num_images, conf.image_hw, seed)
+    # The fit runs in float64 from 8-bit images, so that the exported float32 weights come out
+    # the same on any CPU (float32 convolutions differ in their last bits between SIMD builds).
     feats = _local_features(backbone, images)                     # (N, C, h, w), unit norm
     n, c = feats.shape[:2]
     flat = feats.reshape(n, c, -1).transpose(0, 2, 1)             # (N, hw, C)
     pick = np.stack([rng.choice(flat.shape[1], conf.samples_per_image, replace=False)
                      for _ in range(n)])
-    samples = np.take_along_axis(flat, pick[..., None], axis=1).reshape(-1, c).astype(np.float64)
+    samples = np.take_along_axis(flat, pick[..., None], axis=1).reshape(-1, c)
     centers = kmeans(samples, conf.num_clusters, seed, conf.kmeans_iterations)   # (K, C)
     alpha = assignment_sharpness(samples, centers)
     logger.info("k-means: %d samples, K=%d, alpha=%.2f", len(samples), conf.num_clusters, alpha)
 
-    head = GlobalHead(c, conf.num_clusters, whiten_dim=None, score_bias=True)
+    head = GlobalHead(c, conf.num_clusters, whiten_dim=None, score_bias=True).double()
     with torch.no_grad():
         head.netvlad.score_proj.weight.copy_(torch.tensor(2 * alpha * centers[:, :, None]))
         head.netvlad.score_proj.bias.copy_(torch.tensor(-alpha * np.sum(centers ** 2, 1)))
         head.netvlad.centers.copy_(torch.tensor(centers.T))
-        vlad = head(torch.from_numpy(feats)).numpy().astype(np.float64)          # (N, C*K)
+        vlad = head(torch.from_numpy(feats)).numpy()                              # (N, C*K)
     weight, bias = pca_whitening(vlad, conf.whiten_dim)
+    head = head.float()  # exported in float32: the float64 fit rounds to the same weights
     whitened = GlobalHead(c, conf.num_clusters, whiten_dim=conf.whiten_dim, score_bias=True)
     whitened.netvlad.load_state_dict(head.netvlad.state_dict())
     with torch.no_grad():
