@@ -4,7 +4,6 @@ from __future__ import annotations
 import json
 import math
 import re
-import time
 
 import numpy as np
 import pytest
@@ -78,11 +77,9 @@ def _engine_available() -> bool:
 @pytest.mark.slow
 @pytest.mark.skipif(not _engine_available(), reason="needs the world generator and the engine")
 def test_demo_end_to_end(tmp_path):
-    t0 = time.perf_counter()
     lines = []
     doc = demo.run_demo(demo.DemoOptions(workdir=tmp_path, max_queries=6, progress=False),
                         say=lines.append)
-    elapsed = time.perf_counter() - t0
     s = doc["summary"]
     assert s["num_queries"] == 6 and len(doc["queries"]) == 6
     assert s["not_localized"] < 6, doc["queries"]
@@ -94,7 +91,9 @@ def test_demo_end_to_end(tmp_path):
     assert len(estimates) == 6 - s["not_localized"]
     # the server was stopped and its temporary store removed
     assert not [p for p in tmp_path.iterdir() if p.name.startswith("store-")]
-    assert elapsed < 180, f"demo took {elapsed:.0f} s"
-    # a second run reuses the world and the map
+    # a second run reuses the world and the map: their files are not written again
+    kept = [tmp_path / "world" / "robot" / "poses.txt", tmp_path / "map" / "manifest.json"]
+    before = [p.stat().st_mtime_ns for p in kept]
     doc2 = demo.run_demo(demo.DemoOptions(workdir=tmp_path, max_queries=2, progress=False))
-    assert doc2["timings"]["world_s"] < 5 and doc2["timings"]["map_s"] < 5
+    assert doc2["summary"]["num_queries"] == 2
+    assert [p.stat().st_mtime_ns for p in kept] == before

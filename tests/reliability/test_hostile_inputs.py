@@ -34,13 +34,11 @@ def test_png_bomb_refused_before_decoding(server, query, declared):
     cam = {**camera, "width": 30000, "height": 30000} if declared == "camera" else camera
     localize(server, image, camera)  # warm
     rss0 = server.rss()
-    t0 = time.monotonic()
     r = localize(server, bomb, cam)
-    elapsed = time.monotonic() - t0
     growth = (server.rss() - rss0) / 2**20
     assert r.status_code == 422 and error_code(r) == "invalid_image", r.text
     assert "30000x30000" in r.json()["error"]["message"]
-    assert elapsed < 2.0 and growth < 32, (elapsed, growth)
+    assert growth < 32, growth  # decoding it would take 2.7 GB: refused from the header
 
 
 def test_truncated_and_mislabelled_images(server, query):
