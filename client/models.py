@@ -188,8 +188,29 @@ class LocalizationResult:
         except (KeyError, TypeError, ValueError) as exc:
             raise ValueError(f"malformed localization result: {exc}") from None
 
-    def to_ros(self, frame_id: str = "map") -> dict[str, Any]:
+    def to_dict(self) -> dict[str, Any]:
+        """The wire (JSON) form, as the server sent it: ``from_dict(r.to_dict()) == r``
+        up to float formatting."""
+        return {
+            "status": self.status, "request_id": self.request_id, "map_id": self.map_id,
+            "timestamp": self.timestamp,
+            "T_map_cam": None if self.T_map_cam is None else pose_to_wire(self.T_map_cam),
+            "covariance": None if self.covariance is None
+            else [float(v) for v in self.covariance.reshape(-1)],
+            "confidence": self.confidence, "references": list(self.references),
+            "num_points": self.num_points, "timings_ms": dict(self.timings_ms),
+            "message": self.message,
+        }
+
+    def to_ros(self, frame_id: str = "map", T_base_cam: Pose | None = None) -> dict[str, Any]:
         """A dict shaped like ``geometry_msgs/PoseWithCovarianceStamped``.
+
+        The pose is the camera's optical frame in ``frame_id``, or with ``T_base_cam`` (the
+        camera's mounting: camera optical frame -> robot base, e.g. the static tf
+        ``base_link`` <- ``camera_optical_frame``) the robot base's pose
+        ``T_map_base = T_map_cam · T_base_cam⁻¹``, what ``robot_localization`` / AMCL-style
+        consumers expect. The covariance needs no other change: the API's perturbation acts
+        on the left (in the map frame), so it is the same for the base as for the camera.
 
         The stamp is the echoed image timestamp (zero when none was sent). The covariance is
         converted to ROS's convention (position additive in ``frame_id``, rotation about its
@@ -199,6 +220,10 @@ class LocalizationResult:
             raise ValueError(f"no pose to convert: status is {self.status!r} ({self.message})")
         T = self.T_map_cam
         assert T is not None
+        if T_base_cam is not None:
+            if not isinstance(T_base_cam, Pose):
+                raise TypeError(f"T_base_cam must be a Pose, got {type(T_base_cam).__name__}")
+            T = T @ T_base_cam.inverse()  # T_map_base
         q = T.quat_xyzw()
         sec, nanosec = 0, 0
         if self.timestamp is not None:

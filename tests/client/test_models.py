@@ -156,3 +156,44 @@ def test_decode_image_checks_size_and_data():
         decode_image(b"")
     with pytest.raises(ValueError, match="could not be decoded"):
         decode_image(png[:30] + b"\0" * 20)
+
+
+def test_to_ros_of_the_base_frame_and_its_covariance():
+    """T_base_cam gives the base's pose; sampled T_true_cam = exp(δ) T_map_cam moves the base
+    by the same δ, so the base's ROS covariance describes the base's spread."""
+    rng = np.random.default_rng(2)
+    T_map_cam = Pose.from_quat_xyzw([0.1, -0.3, 0.2, 0.9], [8.0, -5.0, 1.5])
+    # a camera 0.3 m ahead and 1.2 m up on the base, optical frame (z forward = base x)
+    T_base_cam = Pose.from_matrix(np.array([[0, 0, 1, 0.3], [-1, 0, 0, 0], [0, -1, 0, 1.2],
+                                            [0, 0, 0, 1]], float))
+    A = rng.normal(size=(6, 6)) * np.array([0.02] * 3 + [0.01] * 3)
+    cov = A @ A.T + np.diag([1e-4] * 3 + [1e-5] * 3)
+    r = _result(T_map_cam, cov)
+    msg = r.to_ros(T_base_cam=T_base_cam)
+    T_map_base = T_map_cam @ T_base_cam.inverse()
+    p, o = msg["pose"]["pose"]["position"], msg["pose"]["pose"]["orientation"]
+    np.testing.assert_allclose([p["x"], p["y"], p["z"]], T_map_base.t)
+    np.testing.assert_allclose([o["x"], o["y"], o["z"], o["w"]], T_map_base.quat_xyzw())
+    errs = []
+    for d in rng.multivariate_normal(np.zeros(6), cov, size=20000):
+        Tb = (Pose.exp(d) @ T_map_cam) @ T_base_cam.inverse()
+        errs.append(np.concatenate([Tb.t - T_map_base.t, so3_log(Tb.R @ T_map_base.R.T)]))
+    empirical = np.cov(np.array(errs).T)
+    ros = np.array(msg["pose"]["covariance"]).reshape(6, 6)
+    scale = np.sqrt(np.outer(np.diag(empirical), np.diag(empirical)))
+    assert np.abs(ros - empirical).max() / scale.max() < 0.05
+    with pytest.raises(TypeError, match="Pose"):
+        r.to_ros(T_base_cam=np.eye(4))
+
+
+def test_result_to_dict_round_trips():
+    T = Pose.exp(np.array([1.0, 2.0, 3.0, 0.1, 0.2, 0.3]))
+    r = _result(T, np.eye(6) * 1e-4)
+    back = LocalizationResult.from_dict(r.to_dict())
+    np.testing.assert_allclose(back.matrix, r.matrix)
+    np.testing.assert_allclose(back.covariance, r.covariance)
+    assert (back.status, back.confidence, back.references, back.timestamp) == \
+        (r.status, r.confidence, r.references, r.timestamp)
+    import json
+
+    json.dumps(r.to_dict())  # JSON-able
