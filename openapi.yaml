@@ -419,6 +419,12 @@ paths:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Not Found
+        '408':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Request Timeout
         '409':
           content:
             application/json:
@@ -840,6 +846,7 @@ components:
       additionalProperties: false
       properties:
         model:
+          maxLength: 32
           title: Model
           type: string
         width:

@@ -19,6 +19,7 @@ from .api.schemas import LocalizeRequest
 from .core.auth import KeyRing
 from .core.errors import install_error_handlers
 from .core.logging import RequestIdMiddleware
+from .core.middleware import AdmissionMiddleware, CatchAllMiddleware
 from .core.metrics import Metrics
 from .core.settings import Settings, get_settings, unknown_env_names
 from .services.container import Services
@@ -55,7 +56,9 @@ def create_app(settings: Settings | None = None,
                     "(docs/api.md).",
     )
     app.state.services = services
-    app.add_middleware(RequestIdMiddleware)
+    app.add_middleware(CatchAllMiddleware)  # innermost: a 500 keeps the connection
+    app.add_middleware(AdmissionMiddleware, services=services)  # before any body or auth
+    app.add_middleware(RequestIdMiddleware)  # outermost: every answer has its id
     install_error_handlers(app)
     app.include_router(probes.router)
     for module in (maps, jobs, localize):

@@ -35,8 +35,10 @@ def cmd_serve(args: argparse.Namespace) -> int:
     if args.workers is not None:
         overrides["workers"] = args.workers
     settings = _settings(args, **overrides)
+    from .core.protocol import UVICORN_HTTP  # malformed requests get the JSON error body
+
     common = dict(host=settings.host, port=settings.port, proxy_headers=False,
-                  server_header=False)
+                  server_header=False, http=UVICORN_HTTP)
     if settings.workers == 1 and args.app == DEFAULT_APP:
         from .app import create_app
 

@@ -64,8 +64,10 @@ def main() -> None:
         return engine
 
     app = create_app(Settings(), engine_factory=factory)
+    from cloudvision_vps.server.core.protocol import UVICORN_HTTP
+
     uvicorn.run(app, host="127.0.0.1", port=args.port, log_config=None, log_level="debug",
-                server_header=False)
+                server_header=False, http=UVICORN_HTTP)
 
 
 if __name__ == "__main__":

@@ -147,6 +147,8 @@ def _check_against_manifest(zf: zipfile.ZipFile, files: list[zipfile.ZipInfo], w
         sizes = {rel: int(e["size"]) for rel, e in listed.items()}
     except (ValueError, KeyError, TypeError, AttributeError, zipfile.BadZipFile) as exc:
         raise MapFormatError(where, f"{L.MANIFEST} is unreadable: {exc!r}") from None
+    except RecursionError:
+        raise MapFormatError(where, f"{L.MANIFEST} is unreadable: nested too deeply") from None
     for name, i in by_name.items():
         if name == L.MANIFEST:
             continue

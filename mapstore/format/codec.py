@@ -90,6 +90,8 @@ def read_json(path: Path, file: str) -> Any:
         raise MapFormatError(file, f"not UTF-8: {exc}") from None
     except (ValueError, OSError) as exc:
         raise MapFormatError(file, f"invalid JSON: {exc}") from None
+    except RecursionError:
+        raise MapFormatError(file, "invalid JSON: nested too deeply") from None
 
 
 def _refuse_constant(name: str):

@@ -1,4 +1,5 @@
-"""Dependencies of the routes, as ``Annotated`` aliases."""
+"""Dependencies of the routes, as ``Annotated`` aliases. All are ``async`` (cheap, never
+blocking): a plain ``def`` dependency would cost a thread hop per request."""
 from __future__ import annotations
 
 from typing import Annotated
@@ -12,7 +13,7 @@ from ..core.errors import ApiError
 from ..services.container import Services
 
 
-def get_services(request: Request) -> Services:
+async def get_services(request: Request) -> Services:
     services: Services = request.app.state.services
     if services.store is None:
         raise ApiError(503, "not_ready", f"service not ready: {services.not_ready_reason}")
@@ -33,7 +34,7 @@ def _presented_key(request: Request) -> str | None:
 
 
 def require_role(role: str):
-    def dependency(request: Request) -> Principal:
+    async def dependency(request: Request) -> Principal:
         services: Services = request.app.state.services
         principal = services.keyring.authenticate(_presented_key(request))
         if principal is None:
@@ -53,13 +54,13 @@ ScoutKey = Annotated[Principal, Depends(require_role("scout"))]
 AdminKey = Annotated[Principal, Depends(require_role("admin"))]
 
 
-def valid_map_id(map_id: Annotated[str, Path(description="map id")]) -> str:
+async def valid_map_id(map_id: Annotated[str, Path(description="map id")]) -> str:
     if not is_valid_id(map_id):
         raise ApiError(404, "map_not_found", "map not found")  # never echo or touch the fs
     return map_id
 
 
-def valid_job_id(job_id: Annotated[str, Path(description="job id")]) -> str:
+async def valid_job_id(job_id: Annotated[str, Path(description="job id")]) -> str:
     if not is_valid_id(job_id):
         raise ApiError(404, "job_not_found", "job not found")
     return job_id

@@ -2,9 +2,9 @@
 from __future__ import annotations
 
 import math
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field
 
 from cloudvision_vps.mapstore.store import JobRecord, MapRecord
 
@@ -75,60 +75,65 @@ class MapCreated(BaseModel):
 
 
 # ----------------------------------------------------------------------------- localize
-def _finite(v: float, what: str) -> float:
-    if not math.isfinite(v):
-        raise ValueError(f"{what} must be finite")
+def _number(v: Any) -> Any:
+    """JSON numbers only: no booleans (``true`` is not 1) and no numeric strings."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise ValueError("must be a JSON number")
     return v
+
+
+def _finite_number(v: Any) -> float:
+    v = _number(v)
+    if not math.isfinite(v):
+        raise ValueError("must be a finite number")
+    return float(v)
+
+
+def _integer(v: Any) -> int:
+    v = _number(v)
+    if isinstance(v, float) and not (math.isfinite(v) and v.is_integer()):
+        raise ValueError("must be an integer")
+    return int(v)
+
+
+Number = Annotated[float, BeforeValidator(_finite_number)]
+Integer = Annotated[int, BeforeValidator(_integer)]
 
 
 class CameraIn(BaseModel):
     model_config = ConfigDict(extra="forbid")
-    model: str
-    width: int = Field(gt=0, le=65535)
-    height: int = Field(gt=0, le=65535)
-    params: list[float] = Field(max_length=16)
+    model: str = Field(max_length=32)
+    width: Integer = Field(gt=0, le=65535)
+    height: Integer = Field(gt=0, le=65535)
+    params: list[Number] = Field(max_length=16)
 
 
 class Quaternion(BaseModel):
     model_config = ConfigDict(extra="forbid")
-    x: float
-    y: float
-    z: float
-    w: float
-
-    @field_validator("x", "y", "z", "w")
-    @classmethod
-    def _fin(cls, v: float) -> float:
-        return _finite(v, "quaternion component")
+    x: Number
+    y: Number
+    z: Number
+    w: Number
 
 
 class PriorIn(BaseModel):
     model_config = ConfigDict(extra="forbid")
-    translation: list[float] = Field(min_length=3, max_length=3)
+    translation: list[Number] = Field(min_length=3, max_length=3)
     rotation: Quaternion
-    sigma_translation_m: float = Field(gt=0)
-    sigma_rotation_deg: float = Field(gt=0)
-
-    @field_validator("translation")
-    @classmethod
-    def _fin(cls, v: list[float]) -> list[float]:
-        return [_finite(x, "prior translation") for x in v]
-
-    @field_validator("sigma_translation_m", "sigma_rotation_deg")
-    @classmethod
-    def _fin_sigma(cls, v: float) -> float:
-        return _finite(v, "prior sigma")
+    sigma_translation_m: Number = Field(gt=0)
+    sigma_rotation_deg: Number = Field(gt=0)
 
 
 class LocalizeOptions(BaseModel):
     model_config = ConfigDict(extra="forbid")
-    top_k: int | None = Field(None, ge=1, le=50, description="references retrieved")
+    top_k: Annotated[int, Field(ge=1, le=50), BeforeValidator(_integer)] | None = Field(
+        None, description="references retrieved")
 
 
 class LocalizeRequest(BaseModel):
     model_config = ConfigDict(extra="forbid")
     camera: CameraIn
-    timestamp: float | None = None
+    timestamp: Number | None = None
     prior: PriorIn | None = None
     options: LocalizeOptions | None = None
 

@@ -16,9 +16,12 @@ logger = logging.getLogger(__name__)
 
 _CODE_BY_STATUS = {
     400: "bad_request", 401: "unauthorized", 403: "forbidden", 404: "not_found",
-    405: "method_not_allowed", 409: "conflict", 413: "payload_too_large",
+    405: "method_not_allowed", 408: "request_timeout", 409: "conflict", 413: "payload_too_large",
     415: "unsupported_media_type", 422: "invalid_input", 503: "not_ready",
 }
+
+
+_MAX_MESSAGE = 500
 
 
 class ApiError(Exception):
@@ -30,6 +33,15 @@ class ApiError(Exception):
         self.headers = headers or {}
 
 
+def printable(text: str, limit: int = _MAX_MESSAGE) -> str:
+    """A message safe to send: valid UTF-8 (a lone surrogate from the client's JSON is
+    escaped), at most ``limit`` characters."""
+    text = str(text)
+    if len(text) > limit:
+        text = text[:limit] + "..."
+    return text.encode("utf-8", "backslashreplace").decode("utf-8")
+
+
 def request_id_of(request: Request) -> str:
     return getattr(request.state, "request_id", "") or ""
 
@@ -37,7 +49,7 @@ def request_id_of(request: Request) -> str:
 def error_response(request: Request, status: int, code: str, message: str,
                    headers: dict | None = None) -> JSONResponse:
     rid = request_id_of(request)
-    body = {"error": {"code": code, "message": message, "request_id": rid}}
+    body = {"error": {"code": code, "message": printable(message), "request_id": rid}}
     return JSONResponse(body, status_code=status,
                         headers={**(headers or {}), "X-Request-ID": rid})
 

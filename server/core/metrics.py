@@ -20,6 +20,9 @@ class Metrics:
         self.inflight = Gauge(
             "cloudvision_localize_inflight", "Localize requests in flight",
             registry=self.registry)
+        self.pending = Gauge(
+            "cloudvision_localize_pending", "Localize requests admitted (body being read, "
+            "waiting or running)", registry=self.registry)
         self.loaded_maps = Gauge(
             "cloudvision_loaded_maps", "Prepared maps loaded in memory", registry=self.registry)
         self.loaded_bytes = Gauge(

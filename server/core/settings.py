@@ -33,8 +33,25 @@ class Settings(BaseSettings):
 
     max_upload_bytes: int = Field(4 * 2**30, gt=0, description="map archive upload limit")
     max_image_bytes: int = Field(32 * 2**20, gt=0, description="encoded query image limit")
-    max_image_pixels: int = Field(40_000_000, gt=0, description="decoded image limit (W * H)")
-    max_inflight: int = Field(8, ge=1, description="localize requests in flight; then 503")
+    max_image_pixels: int = Field(4096 * 4096, gt=0, description="decoded image limit (W * H)")
+    min_image_side: int = Field(16, ge=1, description="query images: pixels on each side")
+    max_image_aspect: float = Field(20.0, ge=1, description="query images: longer / shorter")
+    decode_memory_bytes: int = Field(
+        256 * 2**20, gt=0, description="memory of the query images being decoded at once "
+                                       "(14 bytes per pixel counted); then 503")
+    max_inflight: int = Field(8, ge=1, description="localize requests holding a slot (body "
+                                                   "received, waiting for or in a worker); "
+                                                   "then 503")
+    max_pending: int = Field(32, ge=1, description="localize requests inside the server "
+                                                   "(reading their body included); then 503 "
+                                                   "before the body is read")
+    localize_body_timeout_s: float = Field(
+        5.0, gt=0, description="a localize body must arrive within this many seconds plus "
+                               "its size / localize_min_body_rate; then 408")
+    localize_min_body_rate: int = Field(32 * 1024, gt=0,
+                                        description="bytes/s a localize body must keep up")
+    localize_queue_timeout_s: float = Field(
+        10.0, gt=0, description="a localize request waiting longer for a worker gets 503")
     localize_workers: int = Field(2, ge=1, description="threads running decode + localize")
     ingest_workers: int = Field(1, ge=1, description="threads running ingest jobs")
     workers: int = Field(1, ge=1, description="server processes on one socket (serve --workers)")
@@ -43,6 +60,10 @@ class Settings(BaseSettings):
     map_cache_bytes: int = Field(4 * 2**30, gt=0, description="memory budget of loaded maps")
     preload_maps: bool = Field(True, description="load ready maps at start (readyz waits)")
     retry_after_s: int = Field(1, ge=1, description="Retry-After of 503 overloaded")
+    orphan_upload_age_s: float = Field(
+        3600.0, gt=0, description="an upload file no job uses is removed once this old "
+                                  "(at start, then every orphan_sweep_s)")
+    orphan_sweep_s: float = Field(600.0, gt=0, description="how often orphan uploads are swept")
     engine: dict[str, Any] = Field(
         default_factory=dict, description="JSON keyword arguments of the engine's EngineConfig")
 

@@ -41,6 +41,29 @@ class InflightLimiter:
             self.metrics.inflight.set(self.current)
 
 
+class DecodeBudget:
+    """Bytes of query images being decoded at once, at most ``limit``; a request that would
+    go over is refused (503), never queued. Used from the event loop only."""
+
+    BYTES_PER_PIXEL = 14  # a 16-bit RGBA decode (8) + the BGR (3) and RGB (3) copies
+
+    def __init__(self, limit: int):
+        self.limit = int(limit)
+        self.current = 0
+
+    def cost(self, width: int, height: int) -> int:
+        return self.BYTES_PER_PIXEL * int(width) * int(height)
+
+    def try_acquire(self, nbytes: int) -> bool:
+        if self.current + nbytes > self.limit and self.current > 0:
+            return False  # one image alone may use the whole budget (its size was checked)
+        self.current += nbytes
+        return True
+
+    def release(self, nbytes: int) -> None:
+        self.current = max(0, self.current - nbytes)
+
+
 @dataclass
 class Services:
     settings: Settings
@@ -51,6 +74,7 @@ class Services:
     cache: MapCache | None = None
     ingest: IngestService | None = None
     limiter: InflightLimiter | None = None
+    decode_budget: DecodeBudget | None = None
     localize_pool: ThreadPoolExecutor | None = None
     coordinator: JobCoordinator | None = None  # embedded store: which process runs jobs
     ready: bool = False
@@ -71,6 +95,7 @@ class Services:
             self.store, self.engine, s.ingest_workers, max_unpacked_bytes=4 * s.max_upload_bytes,
             metrics=self.metrics, runs_jobs=None if lock_path is None else self.is_job_leader)
         self.limiter = InflightLimiter(s.max_inflight, self.metrics)
+        self.decode_budget = DecodeBudget(s.decode_memory_bytes)
         self.localize_pool = ThreadPoolExecutor(max_workers=s.localize_workers,
                                                 thread_name_prefix="localize")
         if lock_path is None:  # jobs coordinate by leases: every process runs its own

@@ -67,7 +67,7 @@ def parse_query(text: str | bytes) -> Query:
     try:
         req = LocalizeRequest.model_validate(doc)
     except ValidationError as exc:
-        camera_only = all(str(e.get("loc", ("",))[0]) == "camera" for e in exc.errors())
+        camera_only = all(str((e.get("loc") or ("",))[0]) == "camera" for e in exc.errors())
         code = "invalid_camera" if camera_only and isinstance(camera_doc, dict) else "invalid_input"
         raise InvalidQuery(code, f"request: {_pydantic_message(exc)}") from None
     try:

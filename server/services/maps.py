@@ -55,6 +55,9 @@ class MapCache:
         with self._lock:
             return list(self._entries)
 
+    def is_loaded(self, map_id: str) -> bool:
+        return map_id in self._entries  # a dict lookup: no lock needed for a hint
+
     @property
     def loaded_bytes(self) -> int:
         with self._lock:

@@ -111,7 +111,11 @@ class FakeEngine:
 
     def localize(self, prepared, image_rgb, camera, prior=None, options=None):
         assert image_rgb.dtype == np.uint8 and image_rgb.shape == (camera.height, camera.width, 3)
-        self.calls.append({"prior": prior, "options": options})
+        self.calls.append({"prior": prior, "options": options, "camera": camera})
+        # the real dense net scales the camera to each feature map (unequal factors)
+        for stride in (4, 8, 16):
+            fw, fh = -(-camera.width // stride), -(-camera.height // stride)
+            camera.scaled(fw / camera.width, fh / camera.height)
         if self.gate is not None:
             assert self.gate.wait(10)
         if self.fail_localize:

@@ -2,6 +2,7 @@
 ``python tests/server/serve_fake.py PORT``; settings come from CLOUDVISION_* variables."""
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
@@ -14,5 +15,10 @@ from cloudvision_vps.server.core.settings import Settings  # noqa: E402
 from server.fakes import FakeEngine  # noqa: E402
 
 if __name__ == "__main__":
-    app = create_app(Settings(), engine_factory=lambda s: FakeEngine())
-    uvicorn.run(app, host="127.0.0.1", port=int(sys.argv[1]), log_level="warning")
+    from cloudvision_vps.server.core.protocol import UVICORN_HTTP
+
+    # FAKE_FAIL_LOCALIZE=1: every localize raises inside the engine (a 500)
+    engine = FakeEngine(fail_localize=os.environ.get("FAKE_FAIL_LOCALIZE") == "1")
+    app = create_app(Settings(), engine_factory=lambda s: engine)
+    uvicorn.run(app, host="127.0.0.1", port=int(sys.argv[1]), log_level="warning",
+                http=UVICORN_HTTP)

@@ -96,7 +96,8 @@ def test_decompression_bomb_refused_before_decoding(client, ready_map, monkeypat
     # a real PNG header declaring 10000 x 10000 pixels (100 MP), body irrelevant
     png = bytearray(query_image())
     png[16:24] = (10000).to_bytes(4, "big") + (10000).to_bytes(4, "big")
-    cam = {**CAMERA.to_dict(), "width": 10000, "height": 10000}
+    cam = {**CAMERA.to_dict(), "width": 10000, "height": 10000,
+           "params": [8000.0, 8000.0, 4999.5, 4999.5]}
     r = localize(client, ready_map, bytes(png), {"camera": cam})
     assert_error(r, 422, "invalid_image")
     assert "limit" in r.json()["error"]["message"]

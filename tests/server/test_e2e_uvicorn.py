@@ -12,7 +12,7 @@ from pathlib import Path
 import httpx
 import pytest
 
-from cloudvision_vps.demo import stop_process
+from cloudvision_vps.localserver import stop_process
 
 from .fakes import API_KEYS, CAMERA, KEYS, query_image
 
@@ -116,5 +116,66 @@ def test_uvicorn_round_trip_real_engine(tmp_path, archive):
     try:
         body = _round_trip(base, archive, query_image(value=2), CAMERA.to_dict(), timeout=60)
         assert {"decode", "total"} <= set(body["timings_ms"])
+    finally:
+        stop_process(proc)
+
+
+def _http(sock: socket.socket, raw: bytes) -> tuple[int, dict, bytes]:
+    """Send one request on ``sock``; -> status, headers (lower-case), body (Content-Length)."""
+    sock.sendall(raw)
+    buf = b""
+    while b"\r\n\r\n" not in buf:
+        chunk = sock.recv(65536)
+        assert chunk, f"connection closed: {buf!r}"
+        buf += chunk
+    head, _, body = buf.partition(b"\r\n\r\n")
+    lines = head.decode("latin-1").split("\r\n")
+    headers = dict(line.split(": ", 1) for line in lines[1:])
+    headers = {k.lower(): v for k, v in headers.items()}
+    while len(body) < int(headers.get("content-length", 0)):
+        chunk = sock.recv(65536)
+        assert chunk, "connection closed mid-body"
+        body += chunk
+    return int(lines[0].split()[1]), headers, body
+
+
+def _raw_localize(map_id: str) -> bytes:
+    req = httpx.Request("POST", f"http://127.0.0.1/v1/maps/{map_id}/localize",
+                        headers={"Authorization": f"Bearer {KEYS['robot']}"},
+                        files={"image": ("q.png", query_image(), "image/png")},
+                        data={"request": json.dumps({"camera": CAMERA.to_dict()})})
+    head = f"POST {req.url.raw_path.decode()} HTTP/1.1\r\nHost: 127.0.0.1\r\n"
+    head += "".join(f"{k}: {v}\r\n" for k, v in req.headers.items() if k.lower() != "host")
+    return head.encode() + b"\r\n" + req.read()
+
+
+def test_a_500_keeps_the_connection_and_bad_headers_get_the_error_body(tmp_path, archive):
+    port = _free_port()
+    proc, base = _start([sys.executable, str(HERE / "serve_fake.py"), str(port)],
+                        tmp_path / "store", port, FAKE_FAIL_LOCALIZE="1")
+    try:
+        scout = {"Authorization": f"Bearer {KEYS['scout']}",
+                 "Content-Type": "application/octet-stream"}
+        r = httpx.post(f"{base}/v1/maps", content=archive.read_bytes(), headers=scout)
+        map_id = r.json()["map_id"]
+        t0 = time.monotonic()
+        while httpx.get(f"{base}/v1/maps/{map_id}", headers=scout).json()["state"] != "ready":
+            assert time.monotonic() - t0 < 30
+            time.sleep(0.05)
+        with socket.create_connection(("127.0.0.1", port), timeout=10) as sock:
+            status, headers, body = _http(sock, _raw_localize(map_id))
+            assert status == 500 and json.loads(body)["error"]["code"] == "internal"
+            assert headers.get("connection") != "close"
+            # the same connection answers the next request
+            status, _, body = _http(sock, b"GET /healthz HTTP/1.1\r\nHost: x\r\n\r\n")
+            assert status == 200 and json.loads(body) == {"status": "ok"}
+        for bad in (b"X-Bad: a\x00b", b"X-Bad: a\rb", b"X Bad: c"):
+            with socket.create_connection(("127.0.0.1", port), timeout=10) as sock:
+                status, headers, body = _http(
+                    sock, b"GET /healthz HTTP/1.1\r\nHost: x\r\n" + bad + b"\r\n\r\n")
+                err = json.loads(body)["error"]
+                assert status == 400 and err["code"] == "bad_request", (bad, body)
+                assert err["request_id"] == headers["x-request-id"], headers
+                assert headers["content-type"] == "application/json"
     finally:
         stop_process(proc)
