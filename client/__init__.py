@@ -21,6 +21,7 @@ from .errors import (
     AuthenticationError,
     CloudVisionError,
     ConnectError,
+    InvalidArgumentError,
     InvalidInputError,
     JobFailedError,
     JobTimeoutError,
@@ -38,7 +39,7 @@ from .models import Job, LocalizationResult, MapInfo, Prior
 __all__ = [
     "Client", "AsyncClient", "Camera", "Pose", "Prior", "LocalizationResult", "MapInfo", "Job",
     "RetryPolicy", "DEFAULT_TIMEOUT", "encode_png", "encode_jpeg",
-    "CloudVisionError", "TransportError", "ConnectError", "TimeoutError", "APIError",
+    "CloudVisionError", "InvalidArgumentError", "TransportError", "ConnectError", "TimeoutError", "APIError",
     "AuthenticationError", "PermissionDeniedError", "NotFoundError", "PayloadTooLargeError",
     "InvalidInputError", "OverloadedError", "ServerError", "JobFailedError", "JobTimeoutError",
 ]

@@ -26,8 +26,8 @@ from cloudvision_vps.geometry import Camera
 
 from .archive import pack_folder
 from .errors import (
-    APIError, ConnectError, JobFailedError, JobTimeoutError, TimeoutError, TransportError,
-    error_for_status,
+    APIError, ConnectError, InvalidArgumentError, JobFailedError, JobTimeoutError, TimeoutError,
+    TransportError, error_for_status,
 )
 from .imaging import DEFAULT_JPEG_QUALITY, ImageInput, encode_image
 from .models import Job, LocalizationResult, MapInfo, Prior
@@ -97,9 +97,9 @@ class RetryPolicy:
 
     def __post_init__(self) -> None:
         if not (isinstance(self.retries, int) and self.retries >= 0):
-            raise ValueError(f"retries must be a non-negative integer, got {self.retries!r}")
+            raise InvalidArgumentError(f"retries must be a non-negative integer, got {self.retries!r}")
         if not self.backoff >= 0:
-            raise ValueError(f"backoff must be >= 0 seconds, got {self.backoff!r}")
+            raise InvalidArgumentError(f"backoff must be >= 0 seconds, got {self.backoff!r}")
 
     def delay(self, attempt: int, retry_after: float | None = None) -> float:
         if retry_after is not None:
@@ -142,9 +142,17 @@ def _parse(response: httpx.Response, parse: Callable[[Any], Any]) -> Any:
                        response.headers.get("X-Request-ID")) from None
 
 
+_RETRY_STATUSES = (502, 503, 504)  # a proxy or the server said "not now", nothing was done
+
+
+def _resendable(send: Send) -> bool:
+    """A body that can be sent again (in memory; a file body reopens its file)."""
+    return send.body is None or isinstance(send.body, FileBody)
+
+
 def _map_path(map_id: str) -> str:
     if not isinstance(map_id, str) or not map_id:
-        raise ValueError(f"map_id must be a non-empty string, got {map_id!r}")
+        raise InvalidArgumentError(f"map_id must be a non-empty string, got {map_id!r}")
     return f"/v1/maps/{quote(map_id, safe='')}"
 
 
@@ -158,8 +166,11 @@ class Operations:
     def request(self, send: Send, retry_status: bool = True) -> Op:
         """Send with retries; -> the successful ``httpx.Response``.
 
-        Connection failures (nothing was sent) are retried for every call; 503 answers only
-        when ``retry_status`` (idempotent calls and localize).
+        Connection failures (nothing was sent) are retried for every call. Only when
+        ``retry_status`` (idempotent calls and localize, which changes nothing on the server):
+        502/503/504 answers and a connection lost after sending (reset, closed keep-alive
+        connection, nothing answered). Timeouts after sending are not retried: the server
+        may still be working on it, and a retry would add load.
         """
         attempt = 0
         while True:
@@ -178,12 +189,20 @@ class Operations:
             except httpx.TimeoutException as exc:
                 raise TimeoutError(f"{send.method} {send.path}: {type(exc).__name__} {exc}") from exc
             except httpx.TransportError as exc:
+                if retry_status and attempt < self.retry.retries and _resendable(send):
+                    delay = self.retry.delay(attempt)
+                    log.warning("%s %s: %s: %s; retry %d/%d in %.2f s", send.method, send.path,
+                                type(exc).__name__, exc, attempt + 1, self.retry.retries, delay)
+                    attempt += 1
+                    yield Sleep(delay)
+                    continue
                 raise TransportError(f"{send.method} {send.path}: {exc}") from exc
-            if response.status_code == 503 and retry_status and attempt < self.retry.retries:
-                ra = _retry_after(response)
+            if response.status_code in _RETRY_STATUSES and retry_status \
+                    and attempt < self.retry.retries:
+                ra = _retry_after(response) if response.status_code == 503 else None
                 delay = self.retry.delay(attempt, ra)
-                log.warning("%s %s: 503; retry %d/%d in %.2f s", send.method, send.path,
-                            attempt + 1, self.retry.retries, delay)
+                log.warning("%s %s: %d; retry %d/%d in %.2f s", send.method, send.path,
+                            response.status_code, attempt + 1, self.retry.retries, delay)
                 attempt += 1
                 yield Sleep(delay)
                 continue
@@ -205,7 +224,7 @@ class Operations:
 
     def get_job(self, job_id: str) -> Op:
         if not isinstance(job_id, str) or not job_id:
-            raise ValueError(f"job_id must be a non-empty string, got {job_id!r}")
+            raise InvalidArgumentError(f"job_id must be a non-empty string, got {job_id!r}")
         r = yield from self.request(Send("GET", f"/v1/jobs/{quote(job_id, safe='')}"))
         return _parse(r, Job.from_dict)
 
@@ -238,7 +257,7 @@ class Operations:
                      on_update: Callable[[Job], None] | None = None) -> Op:
         job_id = job.job_id if isinstance(job, Job) else job
         if not (timeout > 0 and poll > 0):
-            raise ValueError(f"timeout and poll must be > 0 seconds, got {timeout}, {poll}")
+            raise InvalidArgumentError(f"timeout and poll must be > 0 seconds, got {timeout}, {poll}")
         deadline = time.monotonic() + timeout
         while True:
             current = yield from self.get_job(job_id)
@@ -259,7 +278,12 @@ class Operations:
                  top_k: int | None, image_format: str = "jpeg",
                  jpeg_quality: int = DEFAULT_JPEG_QUALITY) -> Op:
         request = build_localize_request(camera, prior, timestamp, top_k)
-        filename, data, content_type = encode_image(image, image_format, jpeg_quality)
+        try:
+            filename, data, content_type = encode_image(image, image_format, jpeg_quality)
+        except (ValueError, TypeError) as exc:
+            if isinstance(exc, (InvalidArgumentError, FileNotFoundError)):
+                raise
+            raise InvalidArgumentError(str(exc)) from exc
         send = Send("POST", f"{_map_path(map_id)}/localize",
                     files={"image": (filename, data, content_type)},
                     data={"request": json.dumps(request)})
@@ -275,19 +299,21 @@ def build_localize_request(camera, prior, timestamp, top_k) -> dict[str, Any]:
         try:
             cam = Camera.from_dict(camera).to_dict()
         except (ValueError, TypeError) as exc:
-            raise ValueError(f"camera: {exc}") from None
+            raise InvalidArgumentError(f"camera: {exc}") from None
     else:
-        raise TypeError(f"camera must be a Camera or a dict, got {type(camera).__name__}")
+        raise InvalidArgumentError(f"camera must be a Camera or a dict, got {type(camera).__name__}")
     out: dict[str, Any] = {"camera": cam}
     if timestamp is not None:
+        if isinstance(timestamp, bool) or not isinstance(timestamp, (int, float)):
+            raise InvalidArgumentError(f"timestamp must be a number of seconds, got {timestamp!r}")
         ts = float(timestamp)
         if not math.isfinite(ts):
-            raise ValueError(f"timestamp must be finite, got {timestamp!r}")
+            raise InvalidArgumentError(f"timestamp must be finite, got {timestamp!r}")
         out["timestamp"] = ts
     if prior is not None:
         out["prior"] = prior.to_dict() if isinstance(prior, Prior) else dict(prior)
     if top_k is not None:
         if isinstance(top_k, bool) or int(top_k) != top_k or top_k < 1:
-            raise ValueError(f"top_k must be a positive integer, got {top_k!r}")
+            raise InvalidArgumentError(f"top_k must be a positive integer, got {top_k!r}")
         out["options"] = {"top_k": int(top_k)}
     return out

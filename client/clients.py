@@ -25,6 +25,7 @@ from cloudvision_vps.geometry import Camera
 from ._core import (
     DEFAULT_TIMEOUT, FileBody, Op, Operations, ProgressCallback, RetryPolicy, Send, Sleep,
 )
+from .errors import InvalidArgumentError
 from .imaging import DEFAULT_JPEG_QUALITY, ImageInput
 from .models import Job, LocalizationResult, MapInfo, Prior
 
@@ -37,9 +38,9 @@ def _settings(base_url: str | None, api_key: str | None) -> tuple[str, str]:
     base_url = base_url or os.environ.get("CLOUDVISION_URL")
     api_key = api_key or os.environ.get("CLOUDVISION_API_KEY")
     if not base_url:
-        raise ValueError("no server URL: pass base_url or set CLOUDVISION_URL")
+        raise InvalidArgumentError("no server URL: pass base_url or set CLOUDVISION_URL")
     if not api_key:
-        raise ValueError("no API key: pass api_key or set CLOUDVISION_API_KEY")
+        raise InvalidArgumentError("no API key: pass api_key or set CLOUDVISION_API_KEY")
     return base_url, api_key
 
 

@@ -3,6 +3,8 @@
 The tree (catch the widest class you can handle)::
 
     CloudVisionError
+    ├── InvalidArgumentError       the SDK refused an argument before sending anything
+    │                              (also a builtin ValueError and TypeError)
     ├── TransportError             the request did not get an HTTP answer
     │   ├── ConnectError           no connection (nothing was sent; always safe to retry)
     │   └── TimeoutError           connect/read/write/pool timeout (also a builtin TimeoutError)
@@ -30,7 +32,7 @@ if TYPE_CHECKING:  # pragma: no cover
     from .models import Job
 
 __all__ = [
-    "CloudVisionError", "TransportError", "ConnectError", "TimeoutError", "APIError",
+    "CloudVisionError", "InvalidArgumentError", "TransportError", "ConnectError", "TimeoutError", "APIError",
     "AuthenticationError", "PermissionDeniedError", "NotFoundError", "PayloadTooLargeError",
     "InvalidInputError", "OverloadedError", "ServerError", "JobFailedError", "JobTimeoutError",
 ]
@@ -38,6 +40,11 @@ __all__ = [
 
 class CloudVisionError(Exception):
     """Base of every exception the SDK raises on purpose."""
+
+
+class InvalidArgumentError(CloudVisionError, ValueError, TypeError):
+    """An argument the SDK checks itself (camera, timestamp, ids, timeouts...) is invalid;
+    nothing was sent. A ``ValueError`` (and ``TypeError``) too, for code written before."""
 
 
 class TransportError(CloudVisionError):

@@ -179,6 +179,53 @@ def test_connect_errors_are_retried_then_raised():
     assert len(attempts) == 2
 
 
+def test_sdk_checks_raise_its_own_error_type(make_client):
+    c = make_client(ROBOT)
+    bad = [
+        lambda: c.localize("m1", np.zeros((4, 4, 3), np.uint8), CAMERA, top_k=0),
+        lambda: c.localize("m1", np.zeros((4, 4, 3), np.uint8), CAMERA, timestamp=float("nan")),
+        lambda: c.localize("m1", np.zeros((4, 4, 3), np.uint8), CAMERA, timestamp="12"),
+        lambda: c.localize("m1", np.zeros((4, 4, 3), np.uint8), "PINHOLE"),
+        lambda: c.localize("m1", b"GIF89a", CAMERA),
+        lambda: c.localize("", np.zeros((4, 4, 3), np.uint8), CAMERA),
+        lambda: c.get_job(""),
+        lambda: c.wait_for_job("j1", timeout=0),
+        lambda: cv.RetryPolicy(retries=-1),
+    ]
+    for call in bad:
+        with pytest.raises(cv.InvalidArgumentError) as err:
+            call()
+        assert isinstance(err.value, cv.CloudVisionError) and isinstance(err.value, ValueError)
+
+
+@pytest.mark.parametrize("fault", [httpx.RemoteProtocolError, httpx.ReadError,
+                                   httpx.WriteError])
+def test_lost_connections_are_retried_for_idempotent_calls_only(fault, toy_map_dir, tmp_path):
+    from cloudvision_vps.mapstore.format import pack_map
+
+    attempts = []
+
+    def handler(request):
+        attempts.append(request.url.path)
+        if len(attempts) == 1:  # e.g. a keep-alive connection the server had closed
+            raise fault("Server disconnected without sending a response.", request=request)
+        if request.url.path == "/v1/maps" and request.method == "GET":
+            return httpx.Response(200, json={"maps": []})
+        return httpx.Response(502)
+
+    with Client("http://x", "k" * 16, transport=httpx.MockTransport(handler), backoff=0.0) as c:
+        assert c.list_maps() == [] and len(attempts) == 2
+        attempts.clear()
+        archive = pack_map(toy_map_dir, tmp_path / "toy.zip")
+        with pytest.raises(cv.TransportError):  # an upload may have been received: not resent
+            c.upload_map(archive)
+        assert attempts == ["/v1/maps"]
+        attempts.clear()
+        with pytest.raises(cv.ServerError) as err:  # 502 retried, then raised
+            c.localize("m1", np.zeros((4, 4, 3), np.uint8), CAMERA)
+        assert err.value.status == 502 and len(attempts) == 1 + 3
+
+
 def test_timeouts_and_garbage_answers():
     def slow(request):
         raise httpx.ReadTimeout("slow", request=request)
