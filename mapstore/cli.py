@@ -15,19 +15,19 @@ FORMATS = ("kitti", "7scenes", "tum-rgbd", "rosbag", "folder")
 
 
 def _floats(text: str, n: int | None, what: str) -> list[float]:
-    from cloudvision_vps.errors import CommandError
+    from cloudvision_vps.errors import UsageError
 
     try:
         v = [float(x) for x in text.replace(" ", "").split(",") if x]
     except ValueError:
-        raise CommandError(f"{what}: expected comma-separated numbers, got {text!r}") from None
+        raise UsageError(f"{what}: expected comma-separated numbers, got {text!r}") from None
     if n is not None and len(v) != n:
-        raise CommandError(f"{what}: expected {n} numbers, got {len(v)}")
+        raise UsageError(f"{what}: expected {n} numbers, got {len(v)}")
     return v
 
 
 def _reader_options(args) -> dict:
-    from cloudvision_vps.errors import CommandError
+    from cloudvision_vps.errors import UsageError as CommandError  # bad flag combinations
     from cloudvision_vps.geometry import Pose
     from cloudvision_vps.mapstore.readers.common import parse_camera_spec
 
@@ -67,7 +67,7 @@ def _reader_options(args) -> dict:
 
 
 def cmd_build(args: argparse.Namespace) -> int:
-    from cloudvision_vps.errors import CommandError
+    from cloudvision_vps.errors import CommandError, UsageError
     from cloudvision_vps.mapstore.build import BuildOptions, build_map
     from cloudvision_vps.mapstore.format import MapFormatError, write_map
     from cloudvision_vps.mapstore.readers import RecordingError, read_recording
@@ -76,18 +76,18 @@ def cmd_build(args: argparse.Namespace) -> int:
 
     t0 = time.perf_counter()
     if Path(args.out).exists() and not args.overwrite:
-        raise CommandError(f"{args.out} already exists (use --overwrite to replace it)")
+        raise UsageError(f"{args.out} already exists (use --overwrite to replace it)")
     opt = BuildOptions(
         frames=args.frames, every=args.every, min_dist=args.min_dist, min_angle=args.min_angle,
         db_list=args.db_list, voxel=args.voxel, raw=args.raw, poses=args.poses,
         min_range=args.min_range, max_range=args.max_range, outlier_removal=args.outliers,
         flying_threshold=None if args.no_flying_filter else args.flying_threshold,
-        progress=not args.no_progress,
+        progress=args.progress,
     )
     try:
         rec = read_recording(args.source, args.format, **_reader_options(args))
         if args.poses == "given" and not rec.has_poses:
-            raise CommandError(f"{args.source}: the recording has no poses; use --poses kiss-icp "
+            raise UsageError(f"{args.source}: the recording has no poses; use --poses kiss-icp "
                                "or --pose-file")
         m = build_map(rec, opt)
         if args.refine_calibration:
@@ -101,10 +101,17 @@ def cmd_build(args: argparse.Namespace) -> int:
                   f"correction {report['delta_t_m'] * 100:.1f} cm, {report['delta_r_deg']:.2f} deg, "
                   f"camera {report['camera_after']['params']}", file=sys.stderr)
         out = write_map(m, args.out, overwrite=args.overwrite)
-    except (RecordingError, MapFormatError, OSError, ValueError) as exc:
+    except RecordingError as exc:  # the recording named on the command line: exit 2
+        raise UsageError(str(exc)) from None
+    except (MapFormatError, OSError, ValueError) as exc:
         raise CommandError(str(exc)) from None
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     s = opt.stats
+    if args.json:
+        print(json.dumps({"map": str(out), **s, "poses": args.poses,
+                          "covis_entries": int(m.covis_indptr[-1]), "peak_mib": round(peak_mb),
+                          "time_s": round(time.perf_counter() - t0, 2)}, indent=2, default=str))
+        return 0
     print(f"map written to {out}")
     print(f"  frames {s['num_frames']}  points {s['num_points']:,}  database images "
           f"{s['num_images']}  co-visibility entries {int(m.covis_indptr[-1]):,}")
@@ -115,7 +122,7 @@ def cmd_build(args: argparse.Namespace) -> int:
 
 
 def cmd_info(args: argparse.Namespace) -> int:
-    from cloudvision_vps.errors import CommandError
+    from cloudvision_vps.errors import UsageError as CommandError  # the map named: exit 2
     from cloudvision_vps.mapstore.format import MapFormatError, read_map
 
     try:
@@ -152,7 +159,7 @@ def cmd_info(args: argparse.Namespace) -> int:
 
 
 def cmd_show(args: argparse.Namespace) -> int:
-    from cloudvision_vps.errors import CommandError
+    from cloudvision_vps.errors import UsageError as CommandError  # inputs and arguments: 2
     from cloudvision_vps.mapstore.format import MapFormatError, read_map
 
     try:
@@ -163,19 +170,25 @@ def cmd_show(args: argparse.Namespace) -> int:
 
     if args.overlay is not None:
         if not 0 <= args.overlay < m.num_images:
-            raise CommandError(f"--overlay {args.overlay}: the map has {m.num_images} images")
+            raise UsageError(f"--overlay {args.overlay}: the map has {m.num_images} images")
         out = overlay_png(m, args.overlay, args.out)
     else:
         out = bev_png(m, args.out)
-    print(f"wrote {out}")
+    print(json.dumps({"out": str(out)}) if args.json else f"wrote {out}")
     return 0
 
 
 def register(cli) -> None:
     p = cli.command("build", cmd_build, "build a map from a scout recording", group="map",
-                    group_help=GROUP_HELP)
+                    group_help=GROUP_HELP, extra="mapping")
     p.add_argument("source", help="recording folder or bag")
-    p.add_argument("--format", required=True, choices=FORMATS)
+    p.add_argument("--format", required=True, choices=FORMATS,
+                   help="kitti: KITTI odometry layout (velodyne/, image_2/, calib.txt, poses); "
+                        "7scenes: Microsoft 7-Scenes (frame-*.color.png/.depth.png/.pose.txt); "
+                        "tum-rgbd: TUM RGB-D (rgb.txt, depth.txt, groundtruth.txt); rosbag: a "
+                        "ROS 1 .bag or ROS 2 bag folder (PointCloud2 + Image + CameraInfo, poses "
+                        "from odometry or tf); folder: images/, clouds/, poses.txt, camera.txt")
+    p.add_argument("--json", action="store_true", help="print the build statistics as JSON")
     p.add_argument("--out", required=True, help="map folder to write (atomic)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing map folder")
     g = p.add_argument_group("frames and database images")
@@ -185,7 +198,9 @@ def register(cli) -> None:
     g.add_argument("--min-angle", type=float, default=0.0, help="database by motion: degrees")
     g.add_argument("--db-list", help="file of database image names or frame indices")
     g = p.add_argument_group("poses and calibration")
-    g.add_argument("--poses", choices=("given", "kiss-icp"), default="given")
+    g.add_argument("--poses", choices=("given", "kiss-icp"), default="given",
+                   help="given: the recording's (or --pose-file's) poses; kiss-icp: LiDAR "
+                        "odometry from the scans (recordings without poses)")
     g.add_argument("--pose-file", help="poses to use instead of the recording's (KITTI or TUM form)")
     g.add_argument("--depth-intrinsics", help="fx,fy,cx,cy of the depth camera (7scenes, tum-rgbd)")
     g.add_argument("--camera", help="colour camera MODEL:p1,p2,... (COLMAP order)")
@@ -201,23 +216,30 @@ def register(cli) -> None:
                    help="depth: drop pixels differing from a neighbour by more than this fraction")
     g.add_argument("--no-flying-filter", action="store_true", help="depth: keep flying pixels")
     g = p.add_argument_group("rosbag")
-    g.add_argument("--cloud-topic")
-    g.add_argument("--image-topic")
-    g.add_argument("--info-topic")
-    g.add_argument("--odom-topic")
-    g.add_argument("--bag-poses", choices=("auto", "odom", "tf", "none"), default="auto")
+    g.add_argument("--cloud-topic", help="sensor_msgs/PointCloud2 topic (default: the only one)")
+    g.add_argument("--image-topic", help="sensor_msgs/Image or CompressedImage topic(s), "
+                                         "comma-separated for several cameras (default: the "
+                                         "only one)")
+    g.add_argument("--info-topic", help="sensor_msgs/CameraInfo topic(s), in the order of "
+                                        "--image-topic (default: /ns/camera_info next to each "
+                                        "image topic, else the one with its frame_id)")
+    g.add_argument("--odom-topic", help="nav_msgs/Odometry topic for --bag-poses odom")
+    g.add_argument("--bag-poses", choices=("auto", "odom", "tf", "none"), default="auto",
+                   help="where the scout's poses come from: odom (--odom-topic), tf (/tf to "
+                        "--world-frame), none (use --poses kiss-icp), auto (odom, else tf, "
+                        "else none)")
     g.add_argument("--world-frame", help="tf pose source: the fixed frame (e.g. map, odom)")
     g.add_argument("--extrinsic", help="T_cam_lidar as x,y,z,qx,qy,qz,qw (else tf_static)")
-    p.add_argument("--no-progress", action="store_true", help="no progress bars")
 
     p = cli.command("info", cmd_info, "counts, bounds and metadata of a map", group="map",
                     group_help=GROUP_HELP)
     p.add_argument("map", help="map folder")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="print the map's summary as JSON")
     p.add_argument("--no-verify", action="store_true", help="skip checksum verification")
 
     p = cli.command("show", cmd_show, "bird's-eye view PNG of a map (or a point overlay)",
-                    group="map", group_help=GROUP_HELP)
+                    group="map", group_help=GROUP_HELP, extra="mapping")
+    p.add_argument("--json", action="store_true", help="print {out} as JSON")
     p.add_argument("map", help="map folder")
     p.add_argument("--out", required=True, help="PNG to write")
     p.add_argument("--overlay", type=int, metavar="I",

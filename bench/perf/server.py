@@ -18,7 +18,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from cloudvision_vps.demo import log_tail, stop_process, wait_ready
+from cloudvision_vps.localserver import log_tail, stop_process, wait_ready
 
 log = logging.getLogger(__name__)
 

@@ -1,4 +1,4 @@
-"""The SDK over real HTTP: the demo's ``LocalServer`` (uvicorn subprocess, real app and
+"""The SDK over real HTTP: ``LocalServer`` (uvicorn subprocess, real app and
 engine, loopback port) with an empty temporary store; and the demo stopping it on errors."""
 from __future__ import annotations
 
@@ -13,11 +13,12 @@ pytest.importorskip("cloudvision_vps.server.app")
 
 import cloudvision_vps.client as cv  # noqa: E402
 from cloudvision_vps import demo  # noqa: E402
+from cloudvision_vps.localserver import LocalServer  # noqa: E402
 
 
 @pytest.fixture
 def server(tmp_path):
-    s = demo.LocalServer(tmp_path / "store", tmp_path / "server.log", timeout_s=120).start()
+    s = LocalServer(tmp_path / "store", tmp_path / "server.log", timeout_s=120).start()
     yield s
     s.stop()
 
@@ -57,7 +58,7 @@ def test_demo_stops_the_server_on_error(tmp_path, monkeypatch, toy_map_dir):
     monkeypatch.setattr(demo, "ensure_map", lambda scout, out, params: toy_map_dir)
     started = []
 
-    class Recording(demo.LocalServer):
+    class Recording(LocalServer):
         def start(self):
             started.append(self)
             return super().start()

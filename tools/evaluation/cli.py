@@ -79,7 +79,7 @@ def register(cli) -> None:
 
 def parse_options(items: list[str], what: str) -> dict:
     """["a=1", "b=x"] -> {"a": 1, "b": "x"} (JSON values when they parse)."""
-    from cloudvision_vps.errors import CommandError
+    from cloudvision_vps.errors import UsageError as CommandError  # exit code 2
 
     out = {}
     for item in items:
@@ -94,7 +94,8 @@ def parse_options(items: list[str], what: str) -> dict:
 
 
 def _cmd_eval(args: argparse.Namespace) -> int:
-    from cloudvision_vps.errors import CommandError
+    # bad arguments and unreadable inputs: UsageError (exit 2); failures while evaluating: 1
+    from cloudvision_vps.errors import CommandError, UsageError
 
     from .queries import QuerySetError
     from .runner import ROWS, EvalOptions, evaluate, parse_rows
@@ -109,17 +110,17 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     try:
         requested = parse_rows(args.rows) if args.rows else None
     except ValueError as exc:
-        raise CommandError(str(exc)) from None
+        raise UsageError(str(exc)) from None
     maps_dir = args.maps_dir or args.out / "maps"
     try:
         maps, queries, source = _load(args, requested, maps_dir, build_opts)
     except (QuerySetError, FileNotFoundError, ValueError) as exc:
-        raise CommandError(str(exc)) from None
+        raise UsageError(str(exc)) from None
     default_rows = ["retrieval", "ours", "sift"] if args.tum else list(ROWS)
     keys = requested or [k for k in default_rows if maps.get(ROWS[k]) is not None]
     missing = [k for k in keys if maps.get(ROWS[k]) is None]
     if missing:
-        raise CommandError(f"row(s) {missing} need a raw-scan map: give --raw-map (or use --world/--7scenes)")
+        raise UsageError(f"row(s) {missing} need a raw-scan map: give --raw-map (or use --world/--7scenes)")
     queries = queries.head(args.max_queries)
     try:
         negatives = _negatives(args)
@@ -188,7 +189,7 @@ def _load(args, requested, maps_dir: Path, build_opts: dict):
         maps, queries = seven_scenes_maps(args.sevenscenes, maps_dir, kinds, args.db_step,
                                           build_opts, args.rebuild, map_depth=args.map_depth)
         return maps, queries, str(args.sevenscenes)
-    from cloudvision_vps.errors import CommandError
+    from cloudvision_vps.errors import UsageError as CommandError  # arguments, inputs: exit 2
     from cloudvision_vps.mapstore.format import MapFormatError, read_map
 
     if args.queries is None:
