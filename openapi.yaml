@@ -478,6 +478,61 @@ paths:
       security:
       - bearer: []
       - apiKey: []
+  /v1/maps/{map_id}/verify:
+    post:
+      tags:
+      - maps
+      summary: Verify a map's files again (admin); an unhealthy map that verifies is ready again
+      operationId: verify_map
+      parameters:
+      - name: map_id
+        in: path
+        required: true
+        schema:
+          type: string
+          description: map id
+          title: Map Id
+        description: map id
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/MapPublic'
+        '401':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Unauthorized
+        '403':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Forbidden
+        '404':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Not Found
+        '409':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Conflict
+        '422':
+          description: Validation Error
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/HTTPValidationError'
+      security:
+      - bearer: []
+      - apiKey: []
   /viewer/api/maps/{map_id}/bev:
     get:
       tags:

@@ -14,7 +14,7 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.openapi.utils import get_openapi
 
 from . import viewer
-from .api.routes import jobs, localize, maps, probes
+from .api.routes import jobs, localize, maps, probes, verify
 from .api.schemas import LocalizeRequest
 from .core.auth import KeyRing
 from .core.errors import install_error_handlers
@@ -61,7 +61,7 @@ def create_app(settings: Settings | None = None,
     app.add_middleware(RequestIdMiddleware)  # outermost: every answer has its id
     install_error_handlers(app)
     app.include_router(probes.router)
-    for module in (maps, jobs, localize):
+    for module in (maps, jobs, localize, verify):
         app.include_router(module.router, prefix="/v1")
     app.include_router(viewer.router)
     app.openapi = lambda: _openapi(app)

@@ -9,6 +9,7 @@ import logging
 import os
 import secrets
 import shutil
+import time
 from pathlib import Path
 
 from .base import is_valid_id
@@ -23,7 +24,8 @@ def check_id(value: str) -> None:
 
 
 class LocalScratch:
-    """``new_upload_path``, ``new_staging_dir`` and ``clear_staging`` over ``uploads_dir``
+    """``new_upload_path``, ``new_staging_dir``, ``clear_staging`` and
+    ``remove_orphan_uploads`` over ``uploads_dir``
     and ``staging_dir`` (set by the backend); ``_trash_path(name)`` says where a folder is
     moved before it is deleted (a rename first, so a crash never leaves half a folder)."""
 
@@ -58,4 +60,23 @@ class LocalScratch:
             removed += 1
         if removed:
             logger.info("removed %d leftover staging folder(s) of map %s", removed, map_id)
+        return removed
+
+    def remove_orphan_uploads(self, in_use, min_age_s: float, now: float | None = None) -> int:
+        """Remove the upload files (``*.part``) that no job uses (``in_use``: their paths) and
+        that nothing wrote to for ``min_age_s`` seconds (an upload still arriving, or one
+        between its last byte and its job, is younger) -> how many were removed."""
+        keep = {os.path.realpath(p) for p in in_use}
+        now = time.time() if now is None else now
+        removed = 0
+        for path in self.uploads_dir.glob("*.part"):
+            try:
+                if os.path.realpath(path) in keep or now - path.stat().st_mtime < min_age_s:
+                    continue
+                path.unlink()
+            except FileNotFoundError:  # its job ended (or another process swept) meanwhile
+                continue
+            removed += 1
+        if removed:
+            logger.info("removed %d orphan upload file(s) older than %.0f s", removed, min_age_s)
         return removed

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import logging
+import threading
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
@@ -104,12 +105,36 @@ class Services:
             self.coordinator = JobCoordinator(LeaderLock(lock_path), self.ingest.resume_unfinished,
                                               self.ingest.pick_up_queued, s.job_poll_s)
             self.coordinator.start()
+        self.sweep_orphan_uploads()
+        self._stop_sweeps = threading.Event()
+        self._sweeper = threading.Thread(target=self._sweep_loop, name="orphan-uploads",
+                                         daemon=True)
+        self._sweeper.start()
         if s.preload_maps:
             self.not_ready_reason = "loading maps"
             n = self.cache.preload()
             logger.info("preloaded %d map(s)", n)
         self.ready = True
         self.not_ready_reason = ""
+
+    def sweep_orphan_uploads(self) -> int:
+        """Remove upload files no queued or running job uses, once older than
+        ``orphan_upload_age_s`` (killed or abandoned uploads) -> how many."""
+        from cloudvision_vps.mapstore.store import ACTIVE_JOB_STATES
+
+        remove = getattr(self.store, "remove_orphan_uploads", None)
+        if remove is None:
+            return 0
+        try:
+            in_use = [j.source for j in self.store.list_jobs(ACTIVE_JOB_STATES) if j.source]
+            return remove(in_use, self.settings.orphan_upload_age_s)
+        except Exception:  # noqa: BLE001 - a sweep must never stop the service
+            logger.exception("sweeping orphan uploads failed")
+            return 0
+
+    def _sweep_loop(self) -> None:
+        while not self._stop_sweeps.wait(self.settings.orphan_sweep_s):
+            self.sweep_orphan_uploads()
 
     def is_job_leader(self) -> bool:
         return self.coordinator is not None and self.coordinator.is_leader
@@ -125,6 +150,8 @@ class Services:
     def stop(self) -> None:
         self.ready = False
         self.not_ready_reason = "stopping"
+        if getattr(self, "_stop_sweeps", None) is not None:
+            self._stop_sweeps.set()
         if self.coordinator is not None:
             self.coordinator.stop()  # no new jobs; the lead is kept until the pool drained
         if self.ingest is not None:

@@ -49,6 +49,7 @@ class MapCache:
         self._lock = threading.Lock()
         self._loading: dict[str, threading.Lock] = {}
         self._checked: dict[str, float] = {}  # map id -> monotonic time its record was read
+        self._verified: set[tuple[str, float]] = set()  # (map id, updated_at) files verified
 
     @property
     def loaded_ids(self) -> list[str]:
@@ -119,9 +120,9 @@ class MapCache:
         with self._lock:
             self._checked[map_id] = time.monotonic()
 
-    def _load(self, map_id: str) -> tuple[Any, int]:
-        """Fetch (remote stores), verify and load one ready map -> (prepared, nbytes); marks it
-        unhealthy and raises ``MapUnhealthy`` when its files are damaged."""
+    def _verified_root(self, map_id: str):
+        """Fetch (remote stores) and verify a map's files -> its folder; marks it unhealthy
+        and raises ``MapUnhealthy`` when they are damaged."""
         from cloudvision_vps.mapstore.store.s3 import BlobIntegrityError
 
         try:
@@ -133,6 +134,49 @@ class MapCache:
             more = f" (+{len(problems) - _MAX_REASONS} more)" if len(problems) > _MAX_REASONS \
                 else ""
             raise self._unhealthy(map_id, "; ".join(problems[:_MAX_REASONS]) + more)
+        return root
+
+    def ensure_verified(self, map_id: str, updated_at: float) -> None:
+        """For readers of a map's files other than localize (the viewer): raise
+        ``MapUnhealthy`` unless its files verify. A loaded map was verified when it loaded;
+        another is verified once per version of its record (blocking: a worker thread)."""
+        if self.is_loaded(map_id) or (map_id, updated_at) in self._verified:
+            return
+        self._verified_root(map_id)
+        with self._lock:
+            self._verified.add((map_id, updated_at))
+
+    def reverify(self, map_id: str):
+        """Verify and load a ready or unhealthy map again (an operator repaired its files, or
+        suspects them) -> its record after: ``ready`` when everything verifies and loads
+        (an unhealthy map becomes ready again), else ``unhealthy`` with the new reason."""
+        record = self.store.get_map(map_id)
+        if record.state not in ("ready", "unhealthy"):
+            raise MapConflict(f"map {map_id!r} is {record.state}: only ready or unhealthy maps "
+                              "are verified")
+        self.evict(map_id)
+        with self._lock:
+            load_lock = self._loading.setdefault(map_id, threading.Lock())
+        with load_lock:
+            try:
+                prepared, nbytes = self._load(map_id)
+            except MapUnhealthy:
+                return self.store.get_map(map_id)
+            if record.state == "unhealthy":
+                record = self.store.set_map_state(map_id, "ready", "")
+                logger.warning("map %s verifies again: ready", map_id)
+            with self._lock:
+                self._entries[map_id] = (prepared, nbytes)
+                self._checked[map_id] = time.monotonic()
+                self._evict_locked(keep=map_id)
+                self._loading.pop(map_id, None)
+        self._update_metrics()
+        return record
+
+    def _load(self, map_id: str) -> tuple[Any, int]:
+        """Fetch (remote stores), verify and load one ready map -> (prepared, nbytes); marks it
+        unhealthy and raises ``MapUnhealthy`` when its files are damaged."""
+        root = self._verified_root(map_id)
         folder = root / PREPARED_SUBDIR
         try:
             prepared = self.engine.load_prepared(folder)
@@ -175,9 +219,19 @@ class MapCache:
         self._update_metrics()
 
     def preload(self) -> int:
-        """Load ready maps, newest first, while they fit the budget. -> number loaded."""
+        """Load ready maps, newest first, while they fit the budget, and verify unhealthy ones
+        again (files repaired since: ready again). -> number loaded."""
         count = 0
         for record in sorted(self.store.list_maps(), key=lambda r: -r.created_at):
+            if record.state == "unhealthy":
+                try:
+                    if self.reverify(record.map_id).state == "ready":
+                        count += 1
+                except (MapConflict, MapNotFound) as exc:
+                    logger.warning("not verifying map %s again: %s", record.map_id, exc)
+                except Exception:  # a broken store must not stop the service
+                    logger.exception("could not verify map %s", record.map_id)
+                continue
             if record.state != "ready":
                 continue
             with self._lock:

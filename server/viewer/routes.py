@@ -17,6 +17,8 @@ from cloudvision_vps.mapstore.store import MAP_SUBDIR, MapConflict, MapNotFound
 from ..api.deps import MapId, RobotKey, ServicesDep
 from ..api.schemas import ErrorBody
 from ..core.errors import ApiError
+from ..api.routes.localize import map_unhealthy
+from ..services.maps import MapUnhealthy
 from ..services.redact import public_reason
 from .bev import MAX_POINTS_LIMIT, bev_of_map
 
@@ -59,7 +61,14 @@ async def viewer_file(name: str) -> Response:
 
 
 def _bev(services, map_id: str, max_points: int) -> dict:
+    """The BEV of a ready map whose files verify (as localize: an unhealthy map is refused,
+    and one not loaded yet has its files checked before they are read)."""
     record = services.store.get_map(map_id)
+    if record.state == "unhealthy":
+        raise MapUnhealthy(map_id, record.message or "see the server log")
+    if record.state != "ready":
+        raise MapConflict(f"map {map_id} is {record.state}, not ready")
+    services.cache.ensure_verified(map_id, record.updated_at)
     key = (map_id, record.updated_at, max_points)
     with _bev_lock:
         if key in _bev_cache:
@@ -84,6 +93,8 @@ async def map_bev(
         return await run_in_threadpool(_bev, services, map_id, max_points)
     except MapNotFound:
         raise ApiError(404, "map_not_found", f"map {map_id} not found") from None
+    except MapUnhealthy as exc:
+        raise map_unhealthy(map_id, exc.reason) from None
     except MapConflict as exc:
         raise ApiError(409, "conflict", str(exc)) from None
     except MapFormatError as exc:  # its stored files are damaged

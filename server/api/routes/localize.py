@@ -27,7 +27,10 @@ router = APIRouter(tags=["localize"])
 
 def map_unhealthy(map_id: str, reason: str) -> ApiError:
     return ApiError(409, "map_unhealthy", f"map {map_id} is unhealthy: "
-                    f"{reason or 'see the server log'}; delete it and upload it again")
+                    f"{reason or 'see the server log'}; repair its files and verify it again "
+                    f"(POST /v1/maps/{map_id}/verify, admin), or delete it and upload it again")
+
+
 _REQUEST_PART_LIMIT = 64 * 1024
 
 _MULTIPART_BODY = {
