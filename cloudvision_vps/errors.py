@@ -8,8 +8,13 @@ dependency-free module of the namespace root that any layer may import, and not 
 """
 from __future__ import annotations
 
-__all__ = ["CommandError"]
+__all__ = ["CommandError", "UsageError"]
 
 
 class CommandError(Exception):
     """A user-facing failure: printed as ``error: <message>`` with exit code 2."""
+
+
+class UsageError(CommandError):
+    """Bad arguments, or an input file named on the command line that is missing or
+    unreadable."""
