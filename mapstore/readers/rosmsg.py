@@ -102,8 +102,15 @@ def _se3_exp_scaled(xi: np.ndarray, s: np.ndarray, pts: np.ndarray) -> np.ndarra
         a = np.sin(ts) / th
         b = (1.0 - np.cos(ts)) / th**2
         c = (ts - np.sin(ts)) / th**3
-    return (pts + a[:, None] * Kp + b[:, None] * KKp + s[:, None] * v + b[:, None] * Kv
-            + c[:, None] * KKv)
+    out = Kp
+    out *= a[:, None]
+    out += pts
+    KKp *= b[:, None]
+    out += KKp
+    out += s[:, None] * v
+    out += b[:, None] * Kv
+    out += c[:, None] * KKv
+    return out
 
 
 def deskew(points: np.ndarray, times: np.ndarray, pose_at, t_ref: float,
