@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from cloudvision_vps.geometry import Camera, Pose, so3_exp
+from cloudvision_vps.geometry.zbuffer import project_points, zbuffer
 
 from .networks import resize_for
 
@@ -48,20 +49,10 @@ def _cv2():
 
 def depth_buffer(points: np.ndarray, camera: Camera, T_map_cam: Pose, cell: int):
     """Nearest depth per ``cell`` x ``cell`` pixel block of the points (N, 3) float map frame
-    -> (H // cell + 1, W // cell + 1) float32, inf where no point falls."""
-    cv2 = _cv2()
-    p_cam = T_map_cam.inverse().transform(points)
-    uv, ok = camera.project(p_cam)
-    hb, wb = camera.height // cell + 1, camera.width // cell + 1
-    zb = np.full(hb * wb, np.inf, dtype=np.float32)
-    if np.any(ok):
-        cx = np.clip(((uv[ok, 0] + 0.5) // cell).astype(np.int64), 0, wb - 1)
-        cy = np.clip(((uv[ok, 1] + 0.5) // cell).astype(np.int64), 0, hb - 1)
-        np.minimum.at(zb, cy * wb + cx, p_cam[ok, 2].astype(np.float32))
-    zb = zb.reshape(hb, wb)
-    filled = cv2.erode(zb, np.ones((3, 3), np.uint8), borderType=cv2.BORDER_CONSTANT,
-                       borderValue=np.inf)
-    return np.where(np.isfinite(zb), zb, filled)
+    -> (ceil(H / cell), ceil(W / cell)) float32, empty blocks filled from their 3 x 3
+    neighbourhood, inf where still empty (``cloudvision_vps.geometry.zbuffer``)."""
+    uv, z, ok = project_points(points, camera, T_map_cam)
+    return zbuffer(uv[ok], z[ok].astype(np.float32), camera.size, cell).filled(1).depth
 
 
 class SparseInitializer:
