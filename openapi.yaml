@@ -9,7 +9,7 @@ paths:
       tags:
       - probes
       summary: Liveness
-      operationId: healthz_healthz_get
+      operationId: healthz
       responses:
         '200':
           description: Successful Response
@@ -18,13 +18,13 @@ paths:
               schema:
                 additionalProperties: true
                 type: object
-                title: Response Healthz Healthz Get
+                title: Response Healthz
   /readyz:
     get:
       tags:
       - probes
       summary: 'Readiness: models and maps loaded'
-      operationId: readyz_readyz_get
+      operationId: readyz
       responses:
         '200':
           description: Successful Response
@@ -33,7 +33,7 @@ paths:
               schema:
                 additionalProperties: true
                 type: object
-                title: Response Readyz Readyz Get
+                title: Response Readyz
         '503':
           description: Service Unavailable
           content:
@@ -45,7 +45,7 @@ paths:
       tags:
       - probes
       summary: Prometheus metrics
-      operationId: metrics_metrics_get
+      operationId: metrics
       responses:
         '200':
           description: Successful Response
@@ -56,7 +56,7 @@ paths:
       tags:
       - maps
       summary: Upload a map archive; answers with the ingest job
-      operationId: create_map_v1_maps_post
+      operationId: create_map
       parameters:
       - name: name
         in: query
@@ -68,6 +68,18 @@ paths:
           default: ''
           title: Name
         description: display name
+      - name: Idempotency-Key
+        in: header
+        required: false
+        schema:
+          anyOf:
+          - type: string
+          - type: 'null'
+          description: the same key and body again answer with the first request's map and job (24 h);
+            another body with the key is a 409
+          title: Idempotency-Key
+        description: the same key and body again answer with the first request's map and job (24 h); another
+          body with the key is a 409
       responses:
         '202':
           description: Successful Response
@@ -141,15 +153,38 @@ paths:
     get:
       tags:
       - maps
-      summary: List maps
-      operationId: list_maps_v1_maps_get
+      summary: List maps, oldest first, a page at a time
+      operationId: list_maps
+      parameters:
+      - name: limit
+        in: query
+        required: false
+        schema:
+          type: integer
+          maximum: 1000
+          minimum: 1
+          description: items per page
+          default: 100
+          title: Limit
+        description: items per page
+      - name: page_token
+        in: query
+        required: false
+        schema:
+          anyOf:
+          - type: string
+            maxLength: 512
+          - type: 'null'
+          description: next_page_token of the previous page
+          title: Page Token
+        description: next_page_token of the previous page
       responses:
         '200':
           description: Successful Response
           content:
             application/json:
               schema:
-                $ref: '#/components/schemas/MapsPublic'
+                $ref: '#/components/schemas/MapsPage'
         '401':
           content:
             application/json:
@@ -162,36 +197,18 @@ paths:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Forbidden
-        '404':
+        '400':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
-          description: Not Found
-        '409':
-          content:
-            application/json:
-              schema:
-                $ref: '#/components/schemas/ErrorBody'
-          description: Conflict
-        '413':
-          content:
-            application/json:
-              schema:
-                $ref: '#/components/schemas/ErrorBody'
-          description: Request Entity Too Large
-        '415':
-          content:
-            application/json:
-              schema:
-                $ref: '#/components/schemas/ErrorBody'
-          description: Unsupported Media Type
+          description: Bad Request
         '422':
+          description: Validation Error
           content:
             application/json:
               schema:
-                $ref: '#/components/schemas/ErrorBody'
-          description: Unprocessable Entity
+                $ref: '#/components/schemas/HTTPValidationError'
       security:
       - bearer: []
       - apiKey: []
@@ -200,7 +217,7 @@ paths:
       tags:
       - maps
       summary: Get a map
-      operationId: get_map_v1_maps__map_id__get
+      operationId: get_map
       parameters:
       - name: map_id
         in: path
@@ -266,7 +283,7 @@ paths:
       tags:
       - maps
       summary: Delete a map (metadata first, then files)
-      operationId: delete_map_v1_maps__map_id__delete
+      operationId: delete_map
       parameters:
       - name: map_id
         in: path
@@ -324,12 +341,515 @@ paths:
       security:
       - bearer: []
       - apiKey: []
+  /v1/uploads:
+    post:
+      tags:
+      - uploads
+      summary: Start a resumable map upload
+      operationId: create_upload
+      parameters:
+      - name: name
+        in: query
+        required: false
+        schema:
+          type: string
+          maxLength: 200
+          description: display name of the map
+          default: ''
+          title: Name
+        description: display name of the map
+      - name: Upload-Length
+        in: header
+        required: false
+        schema:
+          anyOf:
+          - type: string
+          - type: 'null'
+          description: size of the whole archive (bytes)
+          title: Upload-Length
+        description: size of the whole archive (bytes)
+      responses:
+        '201':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/UploadPublic'
+        '400':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Bad Request
+        '401':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Unauthorized
+        '403':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Forbidden
+        '404':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Not Found
+        '409':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Conflict
+        '413':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Request Entity Too Large
+        '415':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Unsupported Media Type
+        '422':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Unprocessable Entity
+      security:
+      - bearer: []
+      - apiKey: []
+  /v1/uploads/{upload_id}:
+    get:
+      tags:
+      - uploads
+      summary: Where an upload stands
+      operationId: get_upload
+      parameters:
+      - name: upload_id
+        in: path
+        required: true
+        schema:
+          type: string
+          title: Upload Id
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/UploadPublic'
+          headers:
+            Upload-Offset:
+              description: bytes of the upload received so far
+              schema:
+                type: integer
+        '400':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Bad Request
+        '401':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Unauthorized
+        '403':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Forbidden
+        '404':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Not Found
+        '409':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Conflict
+        '413':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Request Entity Too Large
+        '415':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Unsupported Media Type
+        '422':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Unprocessable Entity
+      security:
+      - bearer: []
+      - apiKey: []
+    patch:
+      tags:
+      - uploads
+      summary: Append the next bytes of an upload at Upload-Offset
+      operationId: append_upload
+      parameters:
+      - name: upload_id
+        in: path
+        required: true
+        schema:
+          type: string
+          title: Upload Id
+      - name: Upload-Offset
+        in: header
+        required: false
+        schema:
+          anyOf:
+          - type: string
+          - type: 'null'
+          description: the upload's current offset
+          title: Upload-Offset
+        description: the upload's current offset
+      responses:
+        '204':
+          description: Successful Response
+          headers:
+            Upload-Offset:
+              description: bytes of the upload received so far
+              schema:
+                type: integer
+        '400':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Bad Request
+        '401':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Unauthorized
+        '403':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Forbidden
+        '404':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Not Found
+        '409':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Conflict
+        '413':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Request Entity Too Large
+        '415':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Unsupported Media Type
+        '422':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Unprocessable Entity
+      requestBody:
+        required: true
+        description: the next bytes
+        content:
+          application/offset+octet-stream:
+            schema:
+              type: string
+              format: binary
+          application/octet-stream:
+            schema:
+              type: string
+              format: binary
+      security:
+      - bearer: []
+      - apiKey: []
+    delete:
+      tags:
+      - uploads
+      summary: Abandon an upload
+      operationId: delete_upload
+      parameters:
+      - name: upload_id
+        in: path
+        required: true
+        schema:
+          type: string
+          title: Upload Id
+      responses:
+        '204':
+          description: Successful Response
+        '400':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Bad Request
+        '401':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Unauthorized
+        '403':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Forbidden
+        '404':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Not Found
+        '409':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Conflict
+        '413':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Request Entity Too Large
+        '415':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Unsupported Media Type
+        '422':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Unprocessable Entity
+      security:
+      - bearer: []
+      - apiKey: []
+  /v1/uploads/{upload_id}/commit:
+    post:
+      tags:
+      - uploads
+      summary: 'Finish an upload: the map archive is checked and ingested'
+      operationId: commit_upload
+      parameters:
+      - name: upload_id
+        in: path
+        required: true
+        schema:
+          type: string
+          title: Upload Id
+      - name: sha256
+        in: query
+        required: false
+        schema:
+          anyOf:
+          - type: string
+            pattern: ^[0-9a-fA-F]{64}$
+          - type: 'null'
+          description: SHA-256 of the whole archive, checked
+          title: Sha256
+        description: SHA-256 of the whole archive, checked
+      - name: Idempotency-Key
+        in: header
+        required: false
+        schema:
+          anyOf:
+          - type: string
+          - type: 'null'
+          description: as for POST /v1/maps
+          title: Idempotency-Key
+        description: as for POST /v1/maps
+      responses:
+        '202':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/MapCreated'
+        '400':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Bad Request
+        '401':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Unauthorized
+        '403':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Forbidden
+        '404':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Not Found
+        '409':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Conflict
+        '413':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Request Entity Too Large
+        '415':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Unsupported Media Type
+        '422':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Unprocessable Entity
+      security:
+      - bearer: []
+      - apiKey: []
+  /v1/jobs:
+    get:
+      tags:
+      - jobs
+      summary: List jobs, oldest first, a page at a time
+      operationId: list_jobs
+      parameters:
+      - name: limit
+        in: query
+        required: false
+        schema:
+          type: integer
+          maximum: 1000
+          minimum: 1
+          description: items per page
+          default: 100
+          title: Limit
+        description: items per page
+      - name: page_token
+        in: query
+        required: false
+        schema:
+          anyOf:
+          - type: string
+            maxLength: 512
+          - type: 'null'
+          description: next_page_token of the previous page
+          title: Page Token
+        description: next_page_token of the previous page
+      - name: state
+        in: query
+        required: false
+        schema:
+          anyOf:
+          - type: array
+            items:
+              enum:
+              - queued
+              - running
+              - succeeded
+              - failed
+              type: string
+          - type: 'null'
+          description: only jobs in these states (repeat the parameter for several)
+          title: State
+        description: only jobs in these states (repeat the parameter for several)
+      - name: map_id
+        in: query
+        required: false
+        schema:
+          anyOf:
+          - type: string
+            maxLength: 64
+          - type: 'null'
+          description: only this map's jobs
+          title: Map Id
+        description: only this map's jobs
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/JobsPage'
+        '400':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Bad Request
+        '401':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Unauthorized
+        '403':
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ErrorBody'
+          description: Forbidden
+        '422':
+          description: Validation Error
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/HTTPValidationError'
+      security:
+      - bearer: []
+      - apiKey: []
   /v1/jobs/{job_id}:
     get:
       tags:
       - jobs
       summary: Get a job
-      operationId: get_job_v1_jobs__job_id__get
+      operationId: get_job
       parameters:
       - name: job_id
         in: path
@@ -378,7 +898,7 @@ paths:
       tags:
       - localize
       summary: Localize a camera image in a map (200 also when not localized)
-      operationId: localize_v1_maps__map_id__localize_post
+      operationId: localize
       parameters:
       - name: map_id
         in: path
@@ -538,7 +1058,7 @@ paths:
       tags:
       - viewer
       summary: Bird's-eye view of a map (viewer)
-      operationId: map_bev_viewer_api_maps__map_id__bev_get
+      operationId: map_bev
       parameters:
       - name: map_id
         in: path
@@ -565,7 +1085,7 @@ paths:
               schema:
                 type: object
                 additionalProperties: true
-                title: Response Map Bev Viewer Api Maps  Map Id  Bev Get
+                title: Response Map Bev
         '401':
           content:
             application/json:
@@ -700,6 +1220,22 @@ components:
       - created_at
       - updated_at
       title: JobPublic
+    JobsPage:
+      properties:
+        jobs:
+          items:
+            $ref: '#/components/schemas/JobPublic'
+          type: array
+          title: Jobs
+        next_page_token:
+          anyOf:
+          - type: string
+          - type: 'null'
+          title: Next Page Token
+      type: object
+      required:
+      - jobs
+      title: JobsPage
     LocalizeResponse:
       properties:
         status:
@@ -824,17 +1360,22 @@ components:
       - metadata
       - message
       title: MapPublic
-    MapsPublic:
+    MapsPage:
       properties:
         maps:
           items:
             $ref: '#/components/schemas/MapPublic'
           type: array
           title: Maps
+        next_page_token:
+          anyOf:
+          - type: string
+          - type: 'null'
+          title: Next Page Token
       type: object
       required:
       - maps
-      title: MapsPublic
+      title: MapsPage
     PoseOut:
       properties:
         translation:
@@ -871,6 +1412,41 @@ components:
       - z
       - w
       title: Quaternion
+    UploadPublic:
+      properties:
+        upload_id:
+          type: string
+          title: Upload Id
+        offset:
+          type: integer
+          title: Offset
+        length:
+          type: integer
+          title: Length
+        expires_at:
+          type: number
+          title: Expires At
+        committed:
+          type: boolean
+          title: Committed
+        map_id:
+          anyOf:
+          - type: string
+          - type: 'null'
+          title: Map Id
+        job_id:
+          anyOf:
+          - type: string
+          - type: 'null'
+          title: Job Id
+      type: object
+      required:
+      - upload_id
+      - offset
+      - length
+      - expires_at
+      - committed
+      title: UploadPublic
     ValidationError:
       properties:
         loc:

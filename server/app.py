@@ -14,7 +14,7 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.openapi.utils import get_openapi
 
 from . import viewer
-from .api.routes import jobs, localize, maps, probes, verify
+from .api.routes import jobs, localize, maps, probes, uploads, verify
 from .api.schemas import LocalizeRequest
 from .core.auth import KeyRing
 from .core.errors import install_error_handlers
@@ -52,6 +52,7 @@ def create_app(settings: Settings | None = None,
 
     app = FastAPI(
         title="CloudVision", version=API_VERSION, lifespan=lifespan,
+        generate_unique_id_function=lambda route: route.name,  # operationId: the function's
         description="Visual localization of camera-only robots in prebuilt LiDAR maps "
                     "(docs/api.md).",
     )
@@ -61,7 +62,7 @@ def create_app(settings: Settings | None = None,
     app.add_middleware(RequestIdMiddleware)  # outermost: every answer has its id
     install_error_handlers(app)
     app.include_router(probes.router)
-    for module in (maps, jobs, localize, verify):
+    for module in (maps, uploads, jobs, localize, verify):
         app.include_router(module.router, prefix="/v1")
     app.include_router(viewer.router)
     app.openapi = lambda: _openapi(app)

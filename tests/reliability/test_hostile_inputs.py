@@ -140,8 +140,15 @@ def hostile_archives(archive):
         "zip-slip nested": data.zip_slip(archive, "images/../../../evil-nested.txt"),
         "symlink entry": data.zip_symlink(archive),
         "zip bomb": data.zip_bomb(archive, inflated_mb=64),
-        "not a zip": b"PK\x03\x04" + b"\0" * 1000,
     }
+
+
+def test_not_a_map_archive_refused_at_once(server):
+    for what, body in {"not a zip": b"PK\x03\x04" + b"\0" * 1000,
+                       "text": b"definitely not a zip archive"}.items():
+        r = _upload(server, body)
+        assert r.status_code == 422 and error_code(r) == "invalid_map_archive", (what, r.text)
+        assert str(server.store) not in r.text and "/uploads/" not in r.text, (what, r.text)
 
 
 def test_hostile_archives_fail_cleanly(server, hostile_archives):
@@ -163,8 +170,8 @@ def test_hostile_archives_fail_cleanly(server, hostile_archives):
     assert not Path("/tmp/evil-abs.txt").exists()
 
 
-def test_failure_reasons_do_not_leak_server_paths(server):
-    r = _upload(server, b"definitely not a zip archive")
+def test_failure_reasons_do_not_leak_server_paths(server, hostile_archives):
+    r = _upload(server, hostile_archives["zip-slip ../"])
     job = _job_end(server, r.json()["job"]["job_id"])
     info = httpx.get(f"{server.base_url}/v1/maps/{job['map_id']}", headers=ROBOT).json()
     for text in (job["message"], info["message"]):

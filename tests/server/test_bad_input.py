@@ -39,7 +39,7 @@ def test_localize_answer(client, ready_map, engine):
     assert body["timestamp"] == 17.25 and body["request_id"] == r.headers["X-Request-ID"]
     assert set(body["T_map_cam"]["rotation"]) == {"x", "y", "z", "w"}
     assert len(body["covariance"]) == 36 and body["num_points"] == 321
-    assert {"decode", "total", "alignment"} <= set(body["timings_ms"])
+    assert {"decode", "total", "align"} <= set(body["timings_ms"])
     call = engine.calls[-1]
     assert call["options"] == {"top_k": 4}
     np.testing.assert_allclose(call["prior"].T_map_cam.t, [1, 2, 3])
@@ -163,13 +163,31 @@ def test_upload_media_type_and_empty(client):
 
 
 def _corrupt_archives(archive) -> list[bytes]:
+    """ZIPs whose central directory and manifest read, but whose content is bad."""
     good = archive.read_bytes()
     flipped = bytearray(good)
     flipped[len(good) // 2] ^= 0xFF
     evil = io.BytesIO()
     with zipfile.ZipFile(evil, "w") as zf:
+        zf.writestr("manifest.json", "{}")
         zf.writestr("../../escape.txt", "x")
-    return [b"garbage" * 100, good[: len(good) // 2], bytes(flipped), evil.getvalue()]
+    return [bytes(flipped), evil.getvalue()]
+
+
+def test_unreadable_archive_refused_at_once(client, archive):
+    store = client.app.state.services.store
+    no_manifest = io.BytesIO()
+    with zipfile.ZipFile(no_manifest, "w") as zf:
+        zf.writestr("points.npy", "x")
+    good = archive.read_bytes()
+    for data, why in [(b"garbage" * 100, "not a ZIP"), (good[: len(good) // 2], "not a ZIP"),
+                      (no_manifest.getvalue(), "no manifest.json")]:
+        r = client.post("/v1/maps", content=data, headers={
+            **auth("scout"), "Content-Type": "application/octet-stream"})
+        assert_error(r, 422, "invalid_map_archive")
+        assert why in r.json()["error"]["message"]
+    assert store.list_maps() == [] and store.list_jobs() == []
+    assert list(store.uploads_dir.iterdir()) == []
 
 
 def test_corrupt_archive_fails_job_and_leaves_no_map(client, archive):

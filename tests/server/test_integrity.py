@@ -145,14 +145,24 @@ def test_load_failure_is_unhealthy_without_server_paths(settings, engine, archiv
 
 
 # ------------------------------------------------------------------ failure reasons
-def test_unreadable_upload_reason_names_no_server_path(client):
+def test_unreadable_upload_reason_names_no_server_path(client, settings):
     r = client.post("/v1/maps", content=b"not a zip at all",
+                    headers={**auth("scout"), "Content-Type": "application/octet-stream"})
+    assert r.status_code == 422 and str(settings.store_dir) not in r.text, r.text
+    import io
+    import zipfile
+
+    body = io.BytesIO()  # passes the upload's check (a ZIP with a manifest), fails the job's
+    with zipfile.ZipFile(body, "w") as zf:
+        zf.writestr("manifest.json", "{}")
+    r = client.post("/v1/maps", content=body.getvalue(),
                     headers={**auth("scout"), "Content-Type": "application/octet-stream"})
     job = wait_job(client, r.json()["job"]["job_id"])
     assert job["state"] == "failed"
-    assert job["message"].startswith("invalid map: upload: not a readable ZIP archive"), job
+    assert job["message"].startswith("invalid map: upload: "), job
     info = client.get(f"/v1/maps/{job['map_id']}", headers=auth("robot")).json()
-    assert info["message"] == job["message"] and "/" not in info["message"].split(":")[1]
+    assert info["message"] == job["message"] and str(settings.store_dir) not in info["message"]
+    assert "/uploads/" not in info["message"]
 
 
 def test_engine_failure_reason_names_no_server_path(settings, archive):

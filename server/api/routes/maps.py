@@ -1,18 +1,21 @@
 """Maps: upload (202 + ingest job), list, get, delete."""
 from __future__ import annotations
 
+import hashlib
 import logging
 from typing import Annotated
 
-from fastapi import APIRouter, Query, Request, Response
+from fastapi import APIRouter, Header, Query, Request, Response
 from fastapi.concurrency import run_in_threadpool
 from starlette.requests import ClientDisconnect
 
 from cloudvision_vps.mapstore.store import MapConflict, MapNotFound
 
 from ...core.errors import ApiError
+from ...services.uploads import accept, check_idempotency_key, precheck_key
 from ..deps import AdminKey, MapId, RobotKey, ScoutKey, ServicesDep
-from ..schemas import ErrorBody, JobPublic, MapCreated, MapPublic, MapsPublic
+from ..pages import DEFAULT_LIMIT, Limit, MapsPage, PageToken, page
+from ..schemas import ErrorBody, JobPublic, MapCreated, MapPublic
 
 logger = logging.getLogger(__name__)
 router = APIRouter(tags=["maps"])
@@ -37,8 +40,11 @@ def map_not_found(map_id: str) -> ApiError:
              responses={**_ERRORS, 400: {"model": ErrorBody}},
              summary="Upload a map archive; answers with the ingest job")
 async def create_map(
-    request: Request, principal: ScoutKey, services: ServicesDep,
+    request: Request, response: Response, principal: ScoutKey, services: ServicesDep,
     name: Annotated[str, Query(max_length=200, description="display name")] = "",
+    idempotency_key: Annotated[str | None, Header(
+        alias="Idempotency-Key", description="the same key and body again answer with the "
+        "first request's map and job (24 h); another body with the key is a 409")] = None,
 ) -> MapCreated:
     ctype = request.headers.get("content-type", "application/octet-stream")
     if ctype.split(";")[0].strip().lower() not in _ARCHIVE_TYPES:
@@ -52,8 +58,11 @@ async def create_map(
         if int(declared) > limit:
             raise ApiError(413, "payload_too_large",
                            f"upload of {declared} bytes exceeds the limit of {limit} bytes")
+    key = check_idempotency_key(idempotency_key)
+    precheck_key(services, principal.key_id, key, int(declared) if declared is not None else None)
     path = services.store.new_upload_path()
     size = 0
+    digest = hashlib.sha256()
     try:
         with open(path, "wb") as f:
             buf = bytearray()
@@ -63,6 +72,7 @@ async def create_map(
                     raise ApiError(413, "payload_too_large",
                                    f"upload exceeds the limit of {limit} bytes")
                 buf += chunk
+                digest.update(chunk)
                 if len(buf) >= _WRITE_CHUNK:
                     await run_in_threadpool(f.write, bytes(buf))
                     buf.clear()
@@ -70,23 +80,29 @@ async def create_map(
                 await run_in_threadpool(f.write, bytes(buf))
         if size == 0:
             raise ApiError(400, "bad_request", "empty upload: send the map archive as the body")
-        clean = "".join(c for c in name if c.isprintable()).strip() or "map"
-        job = await run_in_threadpool(services.ingest.submit, path, clean)
     except ClientDisconnect:
         path.unlink(missing_ok=True)
         raise ApiError(400, "bad_request", "upload interrupted") from None
     except BaseException:
         path.unlink(missing_ok=True)
         raise
-    logger.info("upload of %d bytes -> map %s, job %s (key %s)", size, job.map_id, job.job_id,
-                principal.key_id)
-    return MapCreated(job=JobPublic.of(job), map_id=job.map_id)
+    clean = "".join(c for c in name if c.isprintable()).strip() or "map"
+    got = await run_in_threadpool(accept, services, principal.key_id, path, size,
+                                  digest.hexdigest(), clean, key)
+    if got.replayed:
+        response.headers["Idempotent-Replayed"] = "true"
+    logger.info("upload of %d bytes -> map %s, job %s (key %s%s)", size, got.map_id,
+                got.job.job_id, principal.key_id, ", replayed" if got.replayed else "")
+    return MapCreated(job=JobPublic.of(got.job), map_id=got.map_id)
 
 
-@router.get("/maps", response_model=MapsPublic, responses=_ERRORS, summary="List maps")
-async def list_maps(principal: RobotKey, services: ServicesDep) -> MapsPublic:
+@router.get("/maps", response_model=MapsPage, responses={s: _ERRORS[s] for s in (401, 403)} | {
+    400: {"model": ErrorBody}}, summary="List maps, oldest first, a page at a time")
+async def list_maps(principal: RobotKey, services: ServicesDep, limit: Limit = DEFAULT_LIMIT,
+                    page_token: PageToken = None) -> MapsPage:
     records = await run_in_threadpool(services.store.list_maps)
-    return MapsPublic(maps=[MapPublic.of(m) for m in records])
+    got, token = page(records, lambda m: (m.created_at, m.map_id), limit, page_token)
+    return MapsPage(maps=[MapPublic.of(m) for m in got], next_page_token=token)
 
 
 @router.get("/maps/{map_id}", response_model=MapPublic, responses=_ERRORS, summary="Get a map")
