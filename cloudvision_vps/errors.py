@@ -12,9 +12,9 @@ __all__ = ["CommandError", "UsageError"]
 
 
 class CommandError(Exception):
-    """A user-facing failure: printed as ``error: <message>`` with exit code 2."""
+    """A user-facing runtime failure: printed as ``error: <message>``, exit code 1."""
 
 
 class UsageError(CommandError):
     """Bad arguments, or an input file named on the command line that is missing or
-    unreadable."""
+    unreadable: printed as ``error: <message>``, exit code 2."""

@@ -8,7 +8,7 @@ import argparse
 def _settings(args: argparse.Namespace, **overrides):
     from pydantic import ValidationError
 
-    from cloudvision_vps.errors import CommandError
+    from cloudvision_vps.errors import UsageError
 
     from .core.settings import Settings
 
@@ -17,7 +17,7 @@ def _settings(args: argparse.Namespace, **overrides):
     try:
         return Settings(**overrides)
     except ValidationError as exc:
-        raise CommandError(f"invalid settings (CLOUDVISION_* environment): {exc}") from None
+        raise UsageError(f"invalid settings (CLOUDVISION_* environment): {exc}") from None
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
@@ -25,7 +25,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
     import uvicorn
 
-    from cloudvision_vps.errors import CommandError
+    from cloudvision_vps.errors import UsageError
 
     overrides = {}
     if args.host:
@@ -42,7 +42,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
     if settings.workers == 1 and args.app == DEFAULT_APP:
         from .app import create_app
 
-        uvicorn.run(create_app(settings), log_config=None, **common)
+        # the app logs one access line per request itself (core/logging.py): uvicorn's off
+        uvicorn.run(create_app(settings), log_config=None, access_log=False, **common)
         return 0
     # worker processes (spawned) build their own app from the environment: hand them the
     # command-line overrides there, and this process's logging set-up
@@ -51,9 +52,9 @@ def cmd_serve(args: argparse.Namespace) -> int:
         if value:
             os.environ[f"CLOUDVISION_{key}"] = str(value)
     if ":" not in args.app:
-        raise CommandError(f"--app {args.app!r}: expected module:factory")
+        raise UsageError(f"--app {args.app!r}: expected module:factory")
     uvicorn.run(args.app, factory=True, workers=settings.workers,
-                log_config=_child_log_config(), **common)
+                log_config=_child_log_config(), access_log=False, **common)
     return 0
 
 
@@ -80,12 +81,12 @@ def _child_log_config() -> dict:
 
 
 def cmd_store_check(args: argparse.Namespace) -> int:
-    from cloudvision_vps.errors import CommandError
+    from cloudvision_vps.errors import CommandError, UsageError
     from cloudvision_vps.mapstore.store.factory import open_store
 
     settings = _settings(args)
     if settings.store_backend == "local" and not (settings.store_dir / "cloudvision.sqlite").is_file():
-        raise CommandError(f"{settings.store_dir}: not a map store (no cloudvision.sqlite)")
+        raise UsageError(f"{settings.store_dir}: not a map store (no cloudvision.sqlite)")
     try:
         store = open_store(settings)
     except ValueError as exc:
@@ -94,17 +95,26 @@ def cmd_store_check(args: argparse.Namespace) -> int:
         findings = store.check(fix=args.fix)
     finally:
         store.close()
+    problems = [f for f in findings if f.kind != "unfinished_job" and not f.fixed]
+    if args.json:
+        import json
+        from dataclasses import asdict, is_dataclass
+
+        print(json.dumps([asdict(f) if is_dataclass(f) else vars(f) for f in findings],
+                         indent=2, default=str))
+        return 1 if problems else 0
     for f in findings:
         mark = " [fixed]" if f.fixed else ""
         print(f"{f.kind:15s} {f.path}: {f.detail}{mark}")
-    problems = [f for f in findings if f.kind != "unfinished_job" and not f.fixed]
     print(f"{len(findings)} finding(s), {sum(f.fixed for f in findings)} fixed, "
           f"store {getattr(store, 'root', settings.store_backend)}")
     return 1 if problems else 0
 
 
 def register(cli) -> None:
-    p = cli.command("serve", cmd_serve, help="run the localization server (HTTP API v1)")
+    p = cli.command("serve", cmd_serve, help="run the localization server (HTTP API v1); "
+                    "one access-log line per request (-q: warnings and errors only)",
+                    extra="server")
     p.add_argument("--host", default=None, help="bind address (default: CLOUDVISION_HOST or "
                                                 "127.0.0.1)")
     p.add_argument("--port", type=int, default=None, help="port (default: CLOUDVISION_PORT "
@@ -115,9 +125,11 @@ def register(cli) -> None:
                         "with the embedded store one of them runs the ingest jobs")
     p.add_argument("--app", default=DEFAULT_APP, metavar="MODULE:FACTORY",
                    help="import string of the app factory the processes call (advanced: e.g. "
-                        "an app with another engine); default %(default)s")
+                        "an app with another engine; default: %(default)s)")
     p = cli.command("check", cmd_store_check, group="store", group_help="the map store",
-                    help="find orphan or partial map folders and temp files; --fix removes them")
+                    help="find orphan or partial map folders and temp files; --fix removes "
+                         "them; exits 1 when problems remain", extra="server")
+    p.add_argument("--json", action="store_true", help="print the findings as JSON")
     p.add_argument("--store", default=None, help="store folder (default: CLOUDVISION_STORE_DIR)")
     p.add_argument("--fix", action="store_true", help="remove leftovers, mark broken maps "
                                                       "unhealthy")

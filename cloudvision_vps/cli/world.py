@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import time
 from pathlib import Path
 
@@ -9,11 +10,11 @@ GROUP_HELP = "synthetic scout/robot worlds (textured indoor sites rendered by ra
 
 
 def _generate(args: argparse.Namespace) -> int:
-    from cloudvision_vps.errors import CommandError
+    from cloudvision_vps.errors import CommandError, UsageError
     from cloudvision_vps.world import SCENARIO_NAMES, generate_world
 
     if args.scenario not in SCENARIO_NAMES:
-        raise CommandError(f"unknown scenario {args.scenario!r}; valid: {', '.join(SCENARIO_NAMES)}")
+        raise UsageError(f"unknown scenario {args.scenario!r}; valid: {', '.join(SCENARIO_NAMES)}")
     options = dict(
         scout_frames=args.scout_frames, robot_frames=args.robot_frames,
         lateral_offset=args.lateral_offset, heading_offset_deg=args.heading_offset_deg,
@@ -28,6 +29,10 @@ def _generate(args: argparse.Namespace) -> int:
         out = generate_world(args.scenario, Path(args.out), args.seed, **options)
     except (ValueError, FileExistsError) as exc:
         raise CommandError(str(exc)) from None
+    if args.json:
+        print(json.dumps({"world": str(out), "scenario": args.scenario, "seed": args.seed,
+                          "time_s": round(time.perf_counter() - t0, 2)}))
+        return 0
     print(f"world {args.scenario!r} (seed {args.seed}) written to {out} in {time.perf_counter() - t0:.1f} s")
     return 0
 
@@ -40,7 +45,7 @@ def _preview(args: argparse.Namespace) -> int:
         out = make_preview(Path(args.world), Path(args.out), frames=args.frames)
     except (FileNotFoundError, ValueError) as exc:
         raise CommandError(str(exc)) from None
-    print(f"preview written to {out}")
+    print(json.dumps({"out": str(out)}) if args.json else f"preview written to {out}")
     return 0
 
 
@@ -50,7 +55,8 @@ def register(cli) -> None:
         help="Generate a synthetic world: a scout run (camera + VLP-16-like LiDAR, KITTI layout) "
              "and a robot run (camera only) through a textured indoor site. The world frame is the "
              "map frame (metres, z up); all poses are in it (KITTI frame 0 is not the identity).",
-        group="world", group_help=GROUP_HELP)
+        group="world", group_help=GROUP_HELP, extra="mapping")
+    p.add_argument("--json", action="store_true", help="print {world, scenario, seed} as JSON")
     p.add_argument("--scenario", default="office",
                    help="office (rooms + corridor ring, 77 m loop), small (one room, fast), "
                         "office-changed (robot under other lighting/exposure, a few objects moved), "
@@ -91,7 +97,9 @@ def register(cli) -> None:
 
     p = cli.command("preview", _preview,
                     help="Contact sheet of scout/robot frames and a bird's-eye view of both "
-                         "trajectories over the floor plan.", group="world", group_help=GROUP_HELP)
+                         "trajectories over the floor plan.", group="world", group_help=GROUP_HELP,
+                    extra="mapping")
+    p.add_argument("--json", action="store_true", help="print {out} as JSON")
     p.add_argument("world", help="a folder written by 'cloudvision world generate'")
     p.add_argument("--out", default="preview.png", help="output PNG")
     p.add_argument("--frames", type=int, default=4, help="frames per run in the contact sheet")

@@ -11,7 +11,8 @@ GROUP_HELP = "build, list and convert the ONNX models (dense features, global de
 def register(cli) -> None:
     p = cli.command("build", cmd_build, help="regenerate the shipped default models "
                     "deterministically (needs torch and onnx)", group="models",
-                    group_help=GROUP_HELP)
+                    group_help=GROUP_HELP, extra="train")
+    p.add_argument("--json", action="store_true", help="print the built models as JSON")
     p.add_argument("--out", type=Path, default=None,
                    help="output folder (default: the package's weights folder)")
     p.add_argument("--seed", type=int, default=0, help="seed of the image sampling and k-means "
@@ -23,7 +24,8 @@ def register(cli) -> None:
 
     p = cli.command("feature-metrics", cmd_feature_metrics, group="models", group_help=GROUP_HELP,
                     help="feature-level metrics of dense models on held-out rendered pairs of a "
-                         "world: 9x9 nearest-neighbour accuracy, alignment-cost basin, runtime")
+                         "world: 9x9 nearest-neighbour accuracy, alignment-cost basin, runtime",
+                    extra="server")
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--world", type=Path, help="a generated world folder (rendered pairs)")
     src.add_argument("--7scenes", dest="sevenscenes", type=Path, metavar="DIR",
@@ -32,30 +34,34 @@ def register(cli) -> None:
                    help="registry name or .onnx path (repeatable; default: every dense model)")
     p.add_argument("--pairs", type=int, default=12, help="number of held-out view pairs")
     p.add_argument("--seed", type=int, default=7, help="seed of the pairs and points")
-    p.add_argument("--json", type=Path, default=None, help="also write the results here")
+    p.add_argument("--out", type=Path, default=None, metavar="FILE",
+                   help="also write the results here (JSON)")
+    p.add_argument("--json", action="store_true", help="print the results as JSON (no table)")
 
-    cli.command("list", cmd_list, help="list the registered models and their metadata",
-                group="models", group_help=GROUP_HELP)
+    p = cli.command("list", cmd_list, help="list the registered models and their metadata",
+                    group="models", group_help=GROUP_HELP)
+    p.add_argument("--json", action="store_true", help="print the models as JSON")
 
     p = cli.command("convert-pixloc", cmd_convert_pixloc, group="models", group_help=GROUP_HELP,
                     help="convert a PixLoc checkpoint (checkpoint_best.tar) to a dense-features "
-                         "ONNX model")
+                         "ONNX model", extra="train")
     p.add_argument("checkpoint", type=Path, help="PixLoc checkpoint_best.tar")
     p.add_argument("--out", type=Path, required=True, help="output .onnx file")
 
     p = cli.command("convert-netvlad", cmd_convert_netvlad, group="models",
                     group_help=GROUP_HELP,
                     help="convert hloc's NetVLAD MATLAB struct (Pitts30K_struct.mat) to a "
-                         "global-descriptor ONNX model")
+                         "global-descriptor ONNX model", extra="train")
     p.add_argument("mat", type=Path, help="Pitts30K_struct.mat (or TokyoTM_struct.mat)")
     p.add_argument("--out", type=Path, required=True, help="output .onnx file")
     p.add_argument("--no-whiten", action="store_true", help="skip the PCA-whitening layer")
 
 
 def _user_error(exc: Exception):
-    from cloudvision_vps.errors import CommandError
+    """An unreadable or malformed input named on the command line: exit code 2."""
+    from cloudvision_vps.errors import UsageError
 
-    return CommandError(str(exc))
+    return UsageError(str(exc))
 
 
 def cmd_build(args: argparse.Namespace) -> int:
@@ -67,6 +73,10 @@ def cmd_build(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     paths = build_all(args.out, seed=args.seed, train=args.train,
                       only_trained=args.only_trained)
+    if args.json:
+        print(json.dumps([{"path": str(p), "bytes": p.stat().st_size,
+                           "kind": read_model_info(p).get("kind")} for p in paths], indent=2))
+        return 0
     for path in paths:
         info = read_model_info(path)
         print(f"{path}  {path.stat().st_size / 1e6:.2f} MB  kind={info.get('kind')}")
@@ -90,27 +100,37 @@ def cmd_feature_metrics(args: argparse.Namespace) -> int:
     except (OSError, ValueError, LookupError) as exc:
         raise _user_error(exc) from exc
     results = []
-    print("| model | stride | NN acc 9x9 | basin px | NN acc photometric | basin px photometric |")
-    print("|---|---:|---:|---:|---:|---:|")
+    table = not args.json
+    if table:
+        print("| model | stride | NN acc 9x9 | basin px | NN acc photometric | basin px photometric |")
+        print("|---|---:|---:|---:|---:|---:|")
     for spec, path in zip(specs, paths):
         res = feature_metrics(path, pairs, conf)
         res["name"] = spec
         results.append(res)
-        for lv in res["levels"]:
+        for lv in res["levels"] if table else ():
             c, p = lv["clean"], lv["photometric"]
             print(f"| {spec} | {lv['stride']} | {c['nn_acc']:.3f} | {c['basin_px']:.1f} | "
                   f"{p['nn_acc']:.3f} | {p['basin_px']:.1f} |")
-    for res in results:
+    for res in results if table else ():
         rt = res["runtime_ms"]
         print(f"{res['name']}: {rt[1]:.0f} ms (1 thread), {rt[2]:.0f} ms (2 threads) at 640x480")
+    if args.out:
+        args.out.write_text(json.dumps(results, indent=1))
     if args.json:
-        args.json.write_text(json.dumps(results, indent=1))
+        print(json.dumps(results, indent=1, default=str))
     return 0
 
 
 def cmd_list(args: argparse.Namespace) -> int:
     from cloudvision_vps.server.engine.registry import list_models, read_model_info
 
+    if args.json:
+        rows = [{**row, "path": str(row["path"]),
+                 "info": read_model_info(row["path"]) if row["exists"] else None}
+                for row in list_models()]
+        print(json.dumps(rows, indent=2, default=str))
+        return 0
     for row in list_models():
         meta = ""
         if row["exists"]:
