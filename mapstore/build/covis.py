@@ -10,8 +10,8 @@ points get a wide splat, far points none. A fixed splat would be wrong at grazin
 (a floor seen from 1.4 m changes depth by ~0.3 m per low-resolution pixel at 5 m, so a
 neighbour's splat hides the floor itself). A point is visible when its depth is within
 ``abs_tol + rel_tol * depth`` of the buffer's depth at its pixel.
-Vectorised numpy: per splat size one ``np.minimum.at`` and one min-filter (a min-filter of the
-per-pixel minimum is the same as splatting every point, and cheaper).
+The z-buffer is ``cloudvision_vps.geometry.zbuffer`` (cell = 1 / ``scale`` pixels; per splat
+size one ``np.minimum.at`` and one min filter).
 """
 from __future__ import annotations
 
@@ -21,25 +21,9 @@ from typing import Sequence
 import numpy as np
 
 from cloudvision_vps.geometry import Camera, Pose
+from cloudvision_vps.geometry.zbuffer import zbuffer
 
 log = logging.getLogger(__name__)
-
-
-def _min_filter(buf: np.ndarray, r: int) -> np.ndarray:
-    """Min over a (2r+1)^2 window (separable, edges padded with +inf)."""
-    if r <= 0:
-        return buf
-    out = buf
-    for axis in (0, 1):
-        pad = [(0, 0), (0, 0)]
-        pad[axis] = (r, r)
-        p = np.pad(out, pad, mode="constant", constant_values=np.inf)
-        n = out.shape[axis]
-        acc = p.take(np.arange(0, n), axis=axis)
-        for k in range(1, 2 * r + 1):
-            acc = np.minimum(acc, p.take(np.arange(k, k + n), axis=axis))
-        out = acc
-    return out
 
 
 def visible_points(
@@ -71,25 +55,15 @@ def visible_points(
     cand, u, v, zc = cand[ok], u[ok], v[ok], pc[ok, 2]
     if cand.size == 0:
         return np.zeros(0, np.int32)
-    w = max(1, int(np.ceil(camera.width * scale)))
-    h = max(1, int(np.ceil(camera.height * scale)))
-    iu = np.clip(((u + 0.5) * scale).astype(np.int64), 0, w - 1)
-    iv = np.clip(((v + 0.5) * scale).astype(np.int64), 0, h - 1)
-    idx = iv * w + iu
     zc = zc.astype(np.float32)
     if spacing:
         f_low = 0.5 * (camera.fx + camera.fy) * scale
         r = np.clip(np.rint(f_low * spacing / (2.0 * zc)), splat, max_splat).astype(np.int64)
     else:
         r = np.full(len(zc), splat, np.int64)
-    buf = np.full((h, w), np.inf, np.float32)
-    for radius in np.unique(r):
-        sel = r == radius
-        b = np.full(w * h, np.inf, np.float32)
-        np.minimum.at(b, idx[sel], zc[sel])
-        buf = np.minimum(buf, _min_filter(b.reshape(h, w), int(radius)))
-    buf = buf.reshape(-1)
-    vis = zc <= buf[idx] + abs_tol + rel_tol * zc
+    uv = np.stack([u, v], -1)
+    zb = zbuffer(uv, zc, camera.size, cell=1.0 / scale, radius=r)
+    vis = zc <= zb.lookup(uv) + abs_tol + rel_tol * zc
     return np.sort(cand[vis]).astype(np.int32)
 
 

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from cloudvision_vps.geometry import Camera, Pose
+from cloudvision_vps.geometry.zbuffer import project_points
 
 from .networks import DenseFeatures
 from .sampling import sample, sample_scalar
@@ -25,15 +26,6 @@ class ReferenceSamples:
     point_ids: np.ndarray
     features: list
     confidence: np.ndarray
-
-
-def visible_points(points: np.ndarray, camera: Camera, T_map_cam: Pose, margin: float = 0.0):
-    """Project map points (N, 3) into an image -> uv (N, 2) float64, depth (N,), valid (N,)
-    (in front, inside the image by ``margin`` pixels)."""
-    p_cam = T_map_cam.inverse().transform(points)
-    uv, valid = camera.project(p_cam)
-    valid &= camera.in_image(uv, margin) & (p_cam[:, 2] > 1e-3)
-    return uv, p_cam[:, 2], valid
 
 
 def spread_subsample(uv: np.ndarray, size: tuple[int, int], k: int, rng: np.random.Generator,
@@ -65,7 +57,7 @@ def reference_samples(dense: DenseFeatures, camera: Camera, T_map_cam: Pose, poi
 
     points (N, 3) float32 map points; point_ids (n,) int co-visible ids (covis CSR row)."""
     ids = np.asarray(point_ids, dtype=np.int64)
-    uv, _, valid = visible_points(points[ids], camera, T_map_cam)
+    uv, _, valid = project_points(points[ids], camera, T_map_cam, min_depth=1e-3)
     for cam_l in dense.cameras:  # keep points inside every level by ``margin`` cells
         uv_l, ok = cam_l.project(T_map_cam.inverse().transform(points[ids]))
         valid &= ok & cam_l.in_image(uv_l, margin)

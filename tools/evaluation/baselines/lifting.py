@@ -13,10 +13,12 @@ import math
 import numpy as np
 
 from cloudvision_vps.geometry import Camera, Pose
+from cloudvision_vps.geometry.zbuffer import nearest_points, project_points
+from cloudvision_vps.geometry.zbuffer import zbuffer as make_zbuffer
 
 
 def zbuffer(points_map: np.ndarray, T_map_cam: Pose, camera: Camera) -> tuple[np.ndarray, np.ndarray]:
-    """Render the nearest point per pixel.
+    """Render the nearest point per pixel (``cloudvision_vps.geometry.zbuffer``).
 
     points_map (N, 3) float -> (depth (H, W) float64, inf where empty; uv (H, W, 2) float64,
     the sub-pixel projection of the front point at each pixel, NaN where empty).
@@ -25,24 +27,15 @@ def zbuffer(points_map: np.ndarray, T_map_cam: Pose, camera: Camera) -> tuple[np
     if p.ndim != 2 or p.shape[1] != 3:
         raise ValueError(f"points_map must be (N, 3), got {p.shape}")
     H, W = camera.height, camera.width
-    depth = np.full((H, W), np.inf)
     uvimg = np.full((H, W, 2), np.nan)
     if len(p) == 0:
-        return depth, uvimg
-    pc = T_map_cam.inverse().transform(p)
-    uv, valid = camera.project(pc)
-    uv, z = uv[valid], pc[valid, 2]
-    ix = np.clip(np.rint(uv[:, 0]).astype(np.int64), 0, W - 1)
-    iy = np.clip(np.rint(uv[:, 1]).astype(np.int64), 0, H - 1)
-    pix = iy * W + ix
-    order = np.lexsort((z, pix))  # by pixel, then nearest first
-    pix_s = pix[order]
-    first = np.ones(len(order), bool)
-    first[1:] = pix_s[1:] != pix_s[:-1]
-    keep = order[first]
-    depth.reshape(-1)[pix[keep]] = z[keep]
-    uvimg.reshape(-1, 2)[pix[keep]] = uv[keep]
-    return depth, uvimg
+        return np.full((H, W), np.inf), uvimg
+    uv, z, valid = project_points(p, camera, T_map_cam)
+    uv, z = uv[valid], z[valid]
+    zb = make_zbuffer(uv, z, camera.size)
+    cells, front = nearest_points(zb.cells(uv), z, zb)
+    uvimg.reshape(-1, 2)[cells] = uv[front]
+    return zb.depth, uvimg
 
 
 def lift_keypoints(
