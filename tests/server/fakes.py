@@ -120,7 +120,8 @@ class FakeEngine:
             assert self.gate.wait(10)
         if self.fail_localize:
             raise RuntimeError("engine bug")
-        timings = {"retrieval": 1.0, "features": 2.0, "alignment": 3.0, "verdict": 0.5}
+        timings = {"retrieve": 1.0, "extract": 2.0, "init": 0.5, "select": 0.5, "align": 3.0,
+                   "verify": 0.5, "total": 8.0}
         if image_rgb.max() == 0:
             return FakeResult("not_localized", None, None, 0.0, [], 0, timings, "dark image")
         T = Pose(np.eye(3), prepared.poses[0])
