@@ -36,7 +36,7 @@ def kiss_icp_poses(
         from kiss_icp.config import load_config
         from kiss_icp.kiss_icp import KissICP
     except ImportError:
-        raise ImportError("kiss-icp is needed for --poses kiss-icp: pip install 'cloudvision[mapping]'") from None
+        raise ImportError("kiss-icp is needed for --poses kiss-icp: pip install 'cloudvision-vps[mapping]'") from None
     if recording.kind != "lidar":
         raise RecordingError(recording.source, "kiss-icp needs LiDAR scans in every frame")
     scans = [f.lidar.load() for f in recording.frames[:1]]

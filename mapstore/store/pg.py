@@ -59,7 +59,7 @@ class Database:
         try:
             import psycopg  # noqa: F401
         except ImportError:  # pragma: no cover - depends on the install
-            raise StoreError("the cloud store needs psycopg: pip install 'cloudvision[cloud]'") \
+            raise StoreError("the cloud store needs psycopg: pip install 'cloudvision-vps[cloud]'") \
                 from None
         self.url = url
         self.connect_timeout_s = connect_timeout_s
@@ -90,7 +90,7 @@ class Database:
             from psycopg_pool import ConnectionPool, PoolTimeout
         except ImportError:
             logger.warning("psycopg_pool is not installed: one PostgreSQL connection per "
-                           "thread (pip install 'cloudvision[cloud]')")
+                           "thread (pip install 'cloudvision-vps[cloud]')")
             return None
         pool = ConnectionPool(self.url, min_size=1, max_size=self.pool_size,
                               kwargs=self._connect_kwargs(), timeout=self.pool_timeout_s,

@@ -67,7 +67,7 @@ class BlobStore:
                 import boto3
                 from botocore.config import Config
             except ImportError:  # pragma: no cover - depends on the install
-                raise StoreError("the cloud store needs boto3: pip install 'cloudvision[cloud]'") \
+                raise StoreError("the cloud store needs boto3: pip install 'cloudvision-vps[cloud]'") \
                     from None
             client = boto3.client(
                 "s3", endpoint_url=endpoint_url, region_name=region or "us-east-1",

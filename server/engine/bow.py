@@ -23,7 +23,7 @@ def _faiss():
     try:
         import faiss
     except ImportError as exc:  # pragma: no cover - depends on the install
-        raise ImportError("FAISS is needed: pip install 'cloudvision[server]'") from exc
+        raise ImportError("FAISS is needed: pip install 'cloudvision-vps[server]'") from exc
     return faiss
 
 

@@ -23,7 +23,7 @@ def _session(path: Path, num_threads: int):
     try:
         import onnxruntime as ort
     except ImportError as exc:  # pragma: no cover - depends on the install
-        raise ImportError("onnxruntime is needed: pip install 'cloudvision[server]'") from exc
+        raise ImportError("onnxruntime is needed: pip install 'cloudvision-vps[server]'") from exc
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"model file not found: {path}")

@@ -22,7 +22,7 @@ def _faiss():
     try:
         import faiss
     except ImportError as exc:  # pragma: no cover - depends on the install
-        raise ImportError("faiss is needed: pip install 'cloudvision[server]'") from exc
+        raise ImportError("faiss is needed: pip install 'cloudvision-vps[server]'") from exc
     return faiss
 
 

@@ -43,7 +43,7 @@ def services(tmp_path_factory) -> dict[str, str]:
         import moto.server  # noqa: F401
         import psycopg  # noqa: F401
     except ImportError as exc:
-        pytest.skip(f"cloud store packages missing ({exc}); pip install 'cloudvision[cloud,dev]'")
+        pytest.skip(f"cloud store packages missing ({exc}); pip install 'cloudvision-vps[cloud,dev]'")
     folder = tmp_path_factory.mktemp("services") / "run"
     proc = subprocess.run(["bash", str(SERVICES), "start", str(folder)], capture_output=True,
                           text=True, timeout=120)
