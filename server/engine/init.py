@@ -5,8 +5,10 @@ be 30 cm / 25 deg from the nearest database image. At ingest each database image
 (ORB or SIFT) are lifted to 3-D through the map: a depth buffer is rendered from the image's
 co-visible points (nearest point per cell, holes filled from the 3 x 3 neighbourhood) and the
 keypoint's ray is scaled by it. At query time the query's keypoints are matched to each
-reference (ratio test), undistorted through the camera model and fed to
-``cv2.solvePnPRansac`` (USAC MAGSAC++ by default; USAC_FAST, USAC_DEFAULT or classic RANSAC with SQPnP on request). Its pose then starts the dense LM.
+reference (ratio test) and go to ``pnp.solve_pnp`` (PoseLib's LO-RANSAC + refinement in the
+camera's own model by default; OpenCV's MAGSAC++, USAC_FAST, USAC_DEFAULT or classic RANSAC
+with SQPnP on request), seeded, so a query gives the same pose whatever ran before. Its pose
+then starts the dense LM.
 """
 from __future__ import annotations
 
@@ -15,10 +17,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cloudvision_vps.geometry import Camera, Pose, so3_exp
+from cloudvision_vps.geometry import Camera, Pose
 from cloudvision_vps.geometry.zbuffer import project_points, zbuffer
 
 from .networks import resize_for
+from .pnp import PNP_METHODS, PnPOptions, solve_pnp
 
 log = logging.getLogger(__name__)
 
@@ -43,7 +46,7 @@ def _cv2():
     try:
         import cv2
     except ImportError as exc:  # pragma: no cover - depends on the install
-        raise ImportError("OpenCV is needed: pip install 'cloudvision[server]'") from exc
+        raise ImportError("OpenCV is needed: pip install 'cloudvision-vps[server]'") from exc
     return cv2
 
 
@@ -59,15 +62,19 @@ class SparseInitializer:
     """Keypoints at ingest (``prepare``) and PnP-RANSAC at query time (``estimate``)."""
 
     def __init__(self, kind: str = "orb", num_keypoints: int = 1500, ratio: float = 0.85,
-                 pnp_method: str = "magsac", threshold_px: float = 4.0, min_inliers: int = 12,
+                 pnp_method: str = "poselib", threshold_px: float = 4.0, min_inliers: int = 12,
                  max_side: int | None = None):
         if kind not in ("orb", "sift"):
             raise ValueError(f"unknown keypoints {kind!r}; valid: ['orb', 'sift']")
-        if pnp_method not in ("usac_fast", "magsac", "usac_default", "ransac"):
-            raise ValueError(f"unknown pnp_method {pnp_method!r}; valid: usac_fast, magsac, usac_default, ransac")
+        if pnp_method not in PNP_METHODS:
+            raise ValueError(f"unknown pnp_method {pnp_method!r}; valid: {', '.join(PNP_METHODS)}")
         self.kind, self.num_keypoints, self.ratio = kind, int(num_keypoints), float(ratio)
         self.pnp_method, self.threshold_px = pnp_method, float(threshold_px)
         self.min_inliers = int(min_inliers)
+        # 1000 iterations at most, 99.9 % confidence; no OpenCV LM polish (the dense LM follows)
+        self.pnp_options = PnPOptions(method=pnp_method, threshold_px=self.threshold_px,
+                                      min_inliers=self.min_inliers, max_iterations=1000,
+                                      confidence=0.999, refine=False, seed=0)
         self.max_side = max_side
         self._detector = None
 
@@ -140,34 +147,11 @@ class SparseInitializer:
         return self._pnp(obj, img, camera)
 
     def _pnp(self, obj: np.ndarray, img: np.ndarray, camera: Camera) -> PnPResult | None:
-        cv2 = _cv2()
-        n = len(obj)
-        if n < max(self.min_inliers, 6):
-            log.debug("PnP: %d matches (< %d)", n, self.min_inliers)
+        sol, why = solve_pnp(obj, img, camera, self.pnp_options)
+        if sol is None:
+            log.debug("PnP: %s", why)
             return None
-        obj = obj.astype(np.float64)
-        # undistort through the camera model, then into its pinhole equivalent
-        K = camera.K
-        rays = camera.unproject(img)
-        img_u = rays[:, :2] * [K[0, 0], K[1, 1]] + K[:2, 2]
-        flags = {"usac_fast": cv2.USAC_FAST, "magsac": cv2.USAC_MAGSAC, "usac_default": cv2.USAC_DEFAULT,
-                 "ransac": cv2.SOLVEPNP_SQPNP}[self.pnp_method]
-        cv2.setRNGSeed(0)  # the same matches give the same pose, whatever ran before
-        try:
-            ok, rvec, tvec, inliers = cv2.solvePnPRansac(
-                obj, img_u, K, None, iterationsCount=1000, reprojectionError=self.threshold_px,
-                confidence=0.999, flags=flags)
-        except cv2.error as exc:
-            log.debug("PnP failed: %s", exc)
-            return None
-        n_in = 0 if inliers is None else len(inliers)
-        if not ok or n_in < self.min_inliers:
-            log.debug("PnP: %d inliers of %d matches (< %d)", n_in, n, self.min_inliers)
-            return None
-        rvec, tvec = np.asarray(rvec, np.float64).ravel(), np.asarray(tvec, np.float64).ravel()
-        if not (np.all(np.isfinite(rvec)) and np.all(np.isfinite(tvec))):
-            return None
-        return PnPResult(Pose(so3_exp(rvec), tvec), n_in, n)
+        return PnPResult(sol.T_cam_map, sol.num_inliers, sol.num_matches)
 
 
 class QueryMatches:

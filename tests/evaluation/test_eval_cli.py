@@ -102,3 +102,22 @@ def test_gt_file_queries_need_a_camera(plane_world, tmp_path, capsys):
     assert main(base + ["--camera", spec]) == 0
     data = json.loads((tmp_path / "r" / "results.json").read_text())
     assert data["rows"][0]["summary"]["n"] == 5 and data["rows"][0]["summary"]["failed"] == 1
+
+
+def test_variant_rows_run_paired(plane_world, tmp_path, capsys):
+    out = tmp_path / "res"
+    rc = main(["eval", "--map", str(plane_world / "map"), "--queries", str(plane_world / "robot"),
+               "--rows", "sift", "--retriever", "thumbnail", "--out", str(out),
+               "--variant", "opencv:sift.pnp_method=magsac"])
+    assert rc == 0
+    printed = capsys.readouterr().out
+    assert "| SIFT + PnP-RANSAC on the LiDAR map [opencv] | SIFT + PnP-RANSAC on the LiDAR map |" in printed
+    data = json.loads((out / "results.json").read_text())
+    assert [r["key"] for r in data["rows"]] == ["sift", "sift@opencv"]
+    base, var = data["rows"]
+    assert {q["info"]["pnp"] for q in base["queries"] if "pnp" in q["info"]} == {"poselib"}
+    assert {q["info"]["pnp"] for q in var["queries"] if "pnp" in q["info"]} == {"magsac"}
+    assert var["paired"]["n"] == 5 and var["paired"]["both"] == 4 and base["paired"] is None
+    for bad in ("opencv", "x:ours=1", "x:bogus.k=1"):
+        assert main(["eval", "--map", str(plane_world / "map"), "--queries", str(plane_world / "robot"),
+                     "--variant", bad, "--out", str(tmp_path)]) == 2

@@ -75,6 +75,11 @@ def register(cli) -> None:
                    help="SiftPnPConfig override; repeatable")
     p.add_argument("--sfm-option", action="append", default=[], metavar="KEY=VALUE",
                    help="SfmConfig override; repeatable")
+    p.add_argument("--variant", action="append", default=[], metavar="NAME:ROW.KEY=VALUE,...",
+                   help="A/B in the same run: the rows named (ours/raw/sfm: EngineConfig keys, "
+                        "sift: SiftPnPConfig keys) again with these options, right after the base "
+                        "row, keyed ROW@NAME, compared per query in the table; repeatable. E.g. "
+                        "opencv:ours.pnp_method=magsac,sift.pnp_method=magsac")
 
 
 def parse_options(items: list[str], what: str) -> dict:
@@ -98,9 +103,14 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     from cloudvision_vps.errors import CommandError, UsageError
 
     from .queries import QuerySetError
-    from .runner import ROWS, EvalOptions, evaluate, parse_rows
+    from .runner import ROWS, EvalOptions, evaluate, parse_rows, parse_variant
 
+    try:
+        variants = dict(parse_variant(v) for v in args.variant)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
     opts = EvalOptions(
+        variants=variants,
         retriever=args.retriever,
         engine_options=parse_options(args.engine_option, "--engine-option"),
         sift=parse_options(args.sift_option, "--sift-option"),
@@ -125,7 +135,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     try:
         negatives = _negatives(args)
     except (QuerySetError, ValueError) as exc:
-        raise CommandError(str(exc)) from None
+        raise UsageError(str(exc)) from None
     left_out = queries.metadata.get("excluded_database_frames")
     if left_out:
         print(f"{len(left_out)} frames of {queries.source} are database images of the map: not "
@@ -149,7 +159,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         "retriever": args.retriever, "camera": args.camera,
         "negatives": None if negatives is None else {"source": negatives.source, "n": len(negatives)},
         "engine_options": opts.engine_options, "sift_options": opts.sift, "sfm_options": opts.sfm,
-        "build_options": build_opts,
+        "build_options": build_opts, "variants": variants,
         "maps": {k: {"points": m.num_points, "images": m.num_images, "source": m.metadata.get("source")}
                  for k, m in maps.items() if m is not None},
     }
@@ -157,11 +167,14 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     print()
     print(markdown_table(rows))
     print()
-    from .results import detail_table, trust_table
+    from .results import detail_table, paired_table, trust_table
 
     print(detail_table(rows))
     print()
     print(trust_table(rows))
+    if any("variant_of" in r.metadata for r in rows):
+        print()
+        print(paired_table(rows))
     print()
     print(f"wrote {paths['table']}, {paths['json']}, {paths['plot']}")
     return 0

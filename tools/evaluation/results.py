@@ -261,6 +261,46 @@ def trust_table(rows: Sequence[RowResult]) -> str:
     return "\n".join(lines)
 
 
+def paired(base: RowResult, other: RowResult, t_m: float = 0.05, r_deg: float = 2.0) -> dict:
+    """Per-query comparison of two rows on the same queries: how many are within (t_m, r_deg)
+    in both / only one, the median paired change of the errors over the queries both
+    localized, and the p50 latency ratio other / base."""
+    b = {r.name: r for r in base.records}
+    pairs = [(b[r.name], r) for r in other.records if r.name in b]
+    ok = lambda rec: rec.errors[0] <= t_m and rec.errors[1] <= r_deg  # noqa: E731
+    both = [(x, y) for x, y in pairs if x.T_map_cam_est is not None and y.T_map_cam_est is not None]
+    dt = [100 * (y.errors[0] - x.errors[0]) for x, y in both]
+    dr = [y.errors[1] - x.errors[1] for x, y in both]
+    lat = lambda rows: float(np.median([r.latency_ms for r in rows])) if rows else float("nan")  # noqa: E731
+    return {
+        "n": len(pairs), "threshold": f"{t_m * 100:g}cm_{r_deg:g}deg",
+        "both": sum(ok(x) and ok(y) for x, y in pairs), "only_base": sum(ok(x) and not ok(y) for x, y in pairs),
+        "only_other": sum(ok(y) and not ok(x) for x, y in pairs),
+        "both_localized": len(both),
+        "median_delta_t_cm": float(np.median(dt)) if dt else float("nan"),
+        "median_delta_r_deg": float(np.median(dr)) if dr else float("nan"),
+        "p50_latency_ratio": lat(other.records) / lat(base.records),
+    }
+
+
+def paired_table(rows: Sequence[RowResult]) -> str:
+    """Each variant row against its base row, per query (see ``paired``)."""
+    by_key = {r.key: r for r in rows}
+    head = ["Variant", "vs", "(5 cm, 2°) both", "only base", "only variant",
+            "median Δt (cm)", "median ΔR (deg)", "p50 latency ratio"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "|".join(["---"] * 2 + ["---:"] * (len(head) - 2)) + "|"]
+    for r in rows:
+        base = by_key.get(r.metadata.get("variant_of", ""))
+        if base is None:
+            continue
+        c = paired(base, r)
+        lines.append("| " + " | ".join([
+            r.label, base.label, str(c["both"]), str(c["only_base"]), str(c["only_other"]),
+            _num(c["median_delta_t_cm"], 3), _num(c["median_delta_r_deg"], 4),
+            _num(c["p50_latency_ratio"], 2)]) + " |")
+    return "\n".join(lines)
+
+
 def _millions(x: float) -> str:
     """3 decimals, or 3 significant digits for maps under 10 000 points."""
     return f"{x:.3f}" if x >= 0.01 or x == 0 else f"{x:.3g}"
@@ -291,6 +331,8 @@ def results_json(rows: Sequence[RowResult], metadata: dict | None = None) -> dic
         "rows": [
             {"key": r.key, "label": r.label, "map_points": r.map_points,
              "metadata": _jsonable(r.metadata), "summary": _jsonable(r.summary()),
+             "paired": (_jsonable(paired(next(b for b in rows if b.key == r.metadata["variant_of"]), r))
+                        if r.metadata.get("variant_of") in {b.key for b in rows} else None),
              "queries": [q.to_json() for q in r.records],
              "negatives": None if r.negatives is None else [q.to_json() for q in r.negatives]}
             for r in rows
@@ -303,8 +345,9 @@ def write_outputs(rows: Sequence[RowResult], out: str | Path, metadata: dict | N
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     paths = {"table": out / "table.md", "json": out / "results.json", "plot": out / "cdf.png"}
+    paired_md = ("\n" + paired_table(rows) + "\n") if any("variant_of" in r.metadata for r in rows) else ""
     paths["table"].write_text(markdown_table(rows) + "\n\n" + detail_table(rows) + "\n\n"
-                              + trust_table(rows) + "\n")
+                              + trust_table(rows) + "\n" + paired_md)
     paths["json"].write_text(json.dumps(results_json(rows, metadata), indent=1, allow_nan=False) + "\n")
     plot_cdf(rows, paths["plot"])
     return paths

@@ -6,12 +6,17 @@ Each row is built (its map ingested), run over every query, and dropped before t
 so only one prepared map is in memory at a time. Queries are decoded before the clock starts.
 With ``negatives`` (images of another place), each row also runs on those, right after its
 queries: any pose it returns there is a false positive.
+
+Variants (``EvalOptions.variants``, A/B in one run, paired per query): ``{name: {row key:
+options}}`` adds, right after each row it names, the same row built with those options on
+top (EngineConfig overrides for the engine rows, SiftPnPConfig ones for ``sift``), keyed
+``<row>@<name>``. The decoded database images and the retriever are shared with the base row.
 """
 from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Callable, Sequence
 
 from cloudvision_vps.geometry import Pose
@@ -37,6 +42,33 @@ class EvalOptions:
     engine_options: dict = field(default_factory=dict)  # EngineConfig overrides
     sift: dict = field(default_factory=dict)  # SiftPnPConfig overrides
     sfm: dict = field(default_factory=dict)  # SfmConfig overrides
+    variants: dict = field(default_factory=dict)  # {name: {row key: option overrides}}
+
+
+ENGINE_ROWS = ("ours", "raw", "sfm")
+
+
+def parse_variant(spec: str) -> tuple[str, dict]:
+    """"opencv:ours.pnp_method=magsac,sift.pnp_method=magsac" -> ("opencv", {"ours":
+    {"pnp_method": "magsac"}, "sift": {...}}); values parsed as JSON when they parse."""
+    import json
+
+    name, sep, rest = spec.partition(":")
+    if not sep or not name.strip() or not rest.strip():
+        raise ValueError(f"variant must be NAME:ROW.KEY=VALUE[,ROW.KEY=VALUE...], got {spec!r}")
+    out: dict = {}
+    for item in rest.split(","):
+        target, eq, value = item.partition("=")
+        row, dot, key = target.strip().partition(".")
+        if not eq or not dot or not key or row not in (*ENGINE_ROWS, "sift"):
+            raise ValueError(f"variant {name!r}: {item!r} is not ROW.KEY=VALUE with ROW in "
+                             f"{', '.join((*ENGINE_ROWS, 'sift'))}")
+        try:
+            v = json.loads(value)
+        except json.JSONDecodeError:
+            v = value
+        out.setdefault(row, {})[key] = v
+    return name.strip(), out
 
 
 def parse_rows(spec: str | Sequence[str]) -> list[str]:
@@ -141,4 +173,23 @@ def evaluate(keys: Sequence[str], queries: QuerySet, maps: dict, options: EvalOp
             res.metadata["sfm_build"] = cache["sfm_map"].metadata.get("build")
         results.append(res)
         del row
+        for name, per_row in options.variants.items():
+            if key not in per_row:
+                continue
+            vopts = replace(options, variants={})
+            if key == "sift":
+                vopts = replace(vopts, sift={**options.sift, **per_row[key]})
+            else:
+                vopts = replace(vopts, engine_options={**options.engine_options, **per_row[key]})
+            vcache = {k: v for k, v in cache.items() if k in ("images", "retriever", "sfm_map")}
+            t0 = time.perf_counter()
+            vrow = build_row(key, maps, vopts, vcache)
+            vres = run_row(vrow, queries, db,
+                           (lambda i, n, k=f"{key}@{name}": progress(k, i, n)) if progress else None)
+            vres.key, vres.label = f"{key}@{name}", f"{vres.label} [{name}]"
+            vres.metadata.update(ingest_s=time.perf_counter() - t0, variant_of=key, options=per_row[key])
+            if negatives is not None and len(negatives):
+                vres.negatives = run_row(vrow, negatives, {}, None).records
+            results.append(vres)
+            del vrow, vcache
     return results

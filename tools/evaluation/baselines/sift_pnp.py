@@ -3,11 +3,10 @@
 Ingest: SIFT (RootSIFT) on every database image; each keypoint lifted to 3D through the map
 (``lifting.lift_keypoints`` on the image's co-visible points); keypoints without 3D dropped.
 Query: SIFT; global retrieval of the top-k database images; mutual-NN + ratio matching against
-each; 2D-3D correspondences pooled; ``cv2.solvePnPRansac`` with USAC MAGSAC++; optional
-Levenberg-Marquardt refinement on the inliers (``cv2.solvePnPRefineLM``).
-
-The query keypoints are undistorted to the query camera's pinhole (same K) before PnP, so any
-camera model of the geometry core works.
+each; 2D-3D correspondences pooled; PnP-RANSAC through the engine's one implementation
+(``server.engine.pnp.solve_pnp``): PoseLib's LO-RANSAC + non-linear refinement in the query
+camera's own model by default, OpenCV's USAC MAGSAC++ (+ LM on the inliers) with
+``pnp_method="magsac"``. Any camera model of the geometry core works.
 """
 from __future__ import annotations
 
@@ -21,7 +20,7 @@ import numpy as np
 from cloudvision_vps.geometry import Camera, Pose
 
 from .base import check_query, decode_image
-from .features import Features, extract_sift, match_mutual_ratio, undistort_pixels
+from .features import Features, extract_sift, match_mutual_ratio
 from .lifting import lift_keypoints
 from .retrieval import Retriever
 
@@ -36,11 +35,20 @@ class SiftPnPConfig:
     lift_radius_px: float = 1.5  # a map point must land this close to a keypoint
     occlusion_tol_m: float = 0.03  # ... and at most max(this, rel * depth) behind the front
     occlusion_tol_rel: float = 0.02
-    ransac_px: float = 4.0  # MAGSAC++ threshold (pixels)
+    pnp_method: str = "poselib"  # server.engine.pnp.PNP_METHODS ("magsac": OpenCV USAC MAGSAC++)
+    ransac_px: float = 4.0  # RANSAC inlier threshold (pixels)
     ransac_iters: int = 10000
     ransac_confidence: float = 0.9999
     min_inliers: int = 12  # fewer inliers -> failure
-    refine: bool = True  # LM refinement on the inliers
+    refine: bool = True  # OpenCV: LM refinement on the inliers (PoseLib always refines)
+    seed: int = 0  # RANSAC seed (runs are reproducible)
+
+    def pnp_options(self):
+        from cloudvision_vps.server.engine.pnp import PnPOptions
+
+        return PnPOptions(method=self.pnp_method, threshold_px=self.ransac_px,
+                          min_inliers=self.min_inliers, max_iterations=self.ransac_iters,
+                          confidence=self.ransac_confidence, refine=self.refine, seed=self.seed)
 
 
 @dataclass
@@ -51,38 +59,18 @@ class _DbEntry:
     xyz: np.ndarray  # (K, 3) float64 map points of those keypoints
 
 
-def pose_from_pnp(rvec: np.ndarray, tvec: np.ndarray) -> Pose:
-    """OpenCV (rvec, tvec) (world-to-camera) -> T_map_cam (camera-to-world)."""
-    import cv2
-
-    R, _ = cv2.Rodrigues(np.asarray(rvec, dtype=np.float64).reshape(3, 1))
-    return Pose(R, np.asarray(tvec, dtype=np.float64).reshape(3)).inverse()
-
-
-def solve_pnp(
-    xyz: np.ndarray, uv: np.ndarray, K: np.ndarray, cfg: SiftPnPConfig
-) -> tuple[Pose | None, np.ndarray, str]:
-    """PnP-RANSAC (MAGSAC++) on (N, 3) map points and (N, 2) undistorted pixels.
+def solve_pnp(xyz: np.ndarray, uv: np.ndarray, camera: Camera, cfg: SiftPnPConfig
+              ) -> tuple[Pose | None, np.ndarray, str]:
+    """PnP-RANSAC on (N, 3) map points and (N, 2) pixels of ``camera`` (as observed).
 
     -> (T_map_cam or None, inlier mask (N,) bool, message).
     """
-    import cv2
+    from cloudvision_vps.server.engine.pnp import solve_pnp as engine_pnp
 
-    xyz = np.ascontiguousarray(xyz, dtype=np.float64).reshape(-1, 3)
-    uv = np.ascontiguousarray(uv, dtype=np.float64).reshape(-1, 2)
-    mask = np.zeros(len(xyz), bool)
-    if len(xyz) < max(cfg.min_inliers, 6):
-        return None, mask, f"only {len(xyz)} 2D-3D matches"
-    ok, rvec, tvec, inl = cv2.solvePnPRansac(
-        xyz, uv, K, None, iterationsCount=cfg.ransac_iters, reprojectionError=cfg.ransac_px,
-        confidence=cfg.ransac_confidence, flags=cv2.USAC_MAGSAC,
-    )
-    if not ok or inl is None or len(inl) < cfg.min_inliers:
-        return None, mask, f"PnP-RANSAC failed ({0 if inl is None else len(inl)} inliers)"
-    mask[np.asarray(inl).reshape(-1)] = True
-    if cfg.refine:
-        rvec, tvec = cv2.solvePnPRefineLM(xyz[mask], uv[mask], K, None, rvec, tvec)
-    return pose_from_pnp(rvec, tvec), mask, ""
+    sol, msg = engine_pnp(xyz, uv, camera, cfg.pnp_options())
+    if sol is None:
+        return None, np.zeros(len(xyz), bool), msg
+    return sol.T_cam_map.inverse(), sol.inliers, ""
 
 
 class SiftPnP:
@@ -123,7 +111,7 @@ class SiftPnP:
         idx, _ = self.retriever.topk(image_rgb, cfg.top_k)
         t1 = time.perf_counter()
         q = extract_sift(image_rgb, cfg.max_keypoints)
-        uv_q = undistort_pixels(camera, q.keypoints)
+        uv_q = q.keypoints
         t2 = time.perf_counter()
         xyz, uv = [], []
         for i in idx:
@@ -134,13 +122,13 @@ class SiftPnP:
         xyz = np.concatenate(xyz) if xyz else np.zeros((0, 3))
         uv = np.concatenate(uv) if uv else np.zeros((0, 2))
         t3 = time.perf_counter()
-        T, inliers, msg = solve_pnp(xyz, uv, camera.K, cfg)
+        T, inliers, msg = solve_pnp(xyz, uv, camera, cfg)
         t4 = time.perf_counter()
         t.update(retrieval=1e3 * (t1 - t0), extract=1e3 * (t2 - t1), match=1e3 * (t3 - t2),
                  pnp=1e3 * (t4 - t3))
         info = {
             "references": [self.entries[int(i)].name for i in idx],
-            "num_matches": int(len(xyz)), "num_inliers": int(inliers.sum()),
+            "num_matches": int(len(xyz)), "num_inliers": int(inliers.sum()), "pnp": cfg.pnp_method,
             "timings_ms": t,
         }
         if msg:
