@@ -12,7 +12,7 @@ from typing import Any, Mapping
 LOSSES = ("squared", "cauchy", "barron0", "huber")
 INDEX_TYPES = ("flat", "ivfpq")
 KEYPOINTS = ("orb", "sift")
-PNP_METHODS = ("usac_fast", "magsac", "usac_default", "ransac")
+PNP_METHODS = ("poselib", "usac_fast", "magsac", "usac_default", "ransac")  # server.engine.pnp
 
 
 @dataclass(frozen=True)
