@@ -82,7 +82,7 @@ def cmd_build(args: argparse.Namespace) -> int:
         db_list=args.db_list, voxel=args.voxel, raw=args.raw, poses=args.poses,
         min_range=args.min_range, max_range=args.max_range, outlier_removal=args.outliers,
         flying_threshold=None if args.no_flying_filter else args.flying_threshold,
-        progress=args.progress,
+        remove_dynamic=not args.keep_moving, progress=args.progress,
     )
     try:
         rec = read_recording(args.source, args.format, **_reader_options(args))
@@ -118,6 +118,11 @@ def cmd_build(args: argparse.Namespace) -> int:
     print(f"  voxel {s['voxel']} m  poses {args.poses}  time {time.perf_counter() - t0:.1f} s "
           f"(points {s['points_s']:.1f} s, co-visibility {s['covis_s']:.1f} s)  peak memory "
           f"{peak_mb:.0f} MiB")
+    if s.get("dynamic"):
+        d = s["dynamic"]
+        print(f"  moving objects: {d['dynamic_removed']:,} of {d['points_in']:,} points removed "
+              f"(seen through by other scans), {d.get('covis_dropped', 0):,} co-visibility entries "
+              f"dropped ({s.get('dynamic_s', d['time_s']):.1f} s; --keep-moving keeps them)")
     return 0
 
 
@@ -212,6 +217,9 @@ def register(cli) -> None:
     g.add_argument("--min-range", type=float, default=0.0, help="drop range data nearer (m)")
     g.add_argument("--max-range", type=float, help="drop range data farther (m)")
     g.add_argument("--outliers", action="store_true", help="statistical outlier removal (open3d)")
+    g.add_argument("--keep-moving", action="store_true",
+                   help="LiDAR: keep points on things that moved during the recording (by default "
+                        "they are removed by free-space carving along the rays)")
     g.add_argument("--flying-threshold", type=float, default=0.01,
                    help="depth: drop pixels differing from a neighbour by more than this fraction")
     g.add_argument("--no-flying-filter", action="store_true", help="depth: keep flying pixels")

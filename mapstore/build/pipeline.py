@@ -4,6 +4,9 @@
 (LiDAR scans, back-projected depth with the flying-pixel filter, or the folder's cloud),
 voxel-downsampled in chunks unless ``raw`` -> 4. optional statistical outlier removal ->
 5. database images (every N-th / min motion / list) -> 6. co-visibility -> MapData.
+LiDAR scans: after 3/4, points on things that moved during the recording are removed (free-space
+carving, ``dynamic.py``; ``remove_dynamic=False`` keeps them) and each database image's
+co-visibility drops the points its own scan saw hidden behind a mover.
 """
 from __future__ import annotations
 
@@ -20,6 +23,7 @@ from ..readers.recording import Recording, RecordingError
 from . import select
 from .covis import covisibility
 from .depth import depth_to_points
+from .dynamic import DynamicOptions, filter_covisibility, remove_dynamic
 from .voxel import remove_statistical_outliers, voxel_downsample
 
 log = logging.getLogger(__name__)
@@ -58,6 +62,8 @@ class BuildOptions:
     covis_splat: int = 0                 # minimum splat radius (low-res pixels)
     covis_rel_tol: float = 0.05
     covis_abs_tol: float = 0.05
+    remove_dynamic: bool = True          # LiDAR: remove points on moving objects (dynamic.py)
+    dynamic_scan_step: int = 1           # ... testing with every N-th scan
     progress: bool = False
     stats: dict = field(default_factory=dict, repr=False)  # filled in: timings, counts
 
@@ -199,6 +205,14 @@ def build_map(recording: Recording, options: BuildOptions | None = None):
     if len(pts) == 0:
         raise RecordingError(rec.source, "no map points (all range data filtered out?)")
     timings["points_s"] = time.perf_counter() - t1
+    dyn = None
+    if opt.remove_dynamic and kind == "lidar":
+        t3 = time.perf_counter()
+        dyn_opt = DynamicOptions(scan_step=opt.dynamic_scan_step)
+        keep, dyn = remove_dynamic(pts, [f.lidar for f in rec.frames], T_world_lidar, voxel or 0.05,
+                                   dyn_opt, opt.progress)
+        pts, inten = pts[keep], (inten[keep] if inten is not None else None)
+        timings["dynamic_s"] = time.perf_counter() - t3
     # ---- database images
     db = _database(rec, T_world_cam, opt)
     images = []
@@ -215,10 +229,15 @@ def build_map(recording: Recording, options: BuildOptions | None = None):
         progress=opt.progress, max_range=cmax, scale=opt.covis_scale, splat=opt.covis_splat,
         rel_tol=opt.covis_rel_tol, abs_tol=opt.covis_abs_tol, spacing=voxel or 0.05,
     )
+    if dyn is not None and dyn["dynamic_removed"]:
+        indptr, indices, dyn["covis_dropped"] = filter_covisibility(
+            indptr, indices, points, [rec.frames[i].lidar for i in db], [T_world_lidar[i] for i in db],
+            voxel or 0.05, dyn_opt)
     timings["covis_s"] = time.perf_counter() - t2
     timings["total_s"] = time.perf_counter() - t0
     opt.stats.update(timings, points_before_outliers=n_before, num_points=len(points),
-                     num_images=len(images), num_frames=len(rec.frames), voxel=voxel)
+                     num_images=len(images), num_frames=len(rec.frames), voxel=voxel,
+                     dynamic=dyn)
     build = {k: v for k, v in asdict(opt).items() if k not in ("stats", "progress")}
     build.update(voxel_used=voxel, kind=kind, num_frames=len(rec.frames))
     meta = {
@@ -226,6 +245,8 @@ def build_map(recording: Recording, options: BuildOptions | None = None):
                    **{k: v for k, v in recording.metadata.items() if _jsonable(v)}},
         "build": build, "timings": {k: round(v, 3) for k, v in timings.items()},
     }
+    if dyn is not None:
+        meta["dynamic"] = dyn
     log.info("map: %d points, %d images, %.1f s", len(points), len(images), timings["total_s"])
     return MapData(points=points, images=images, covis_indptr=indptr, covis_indices=indices,
                    intensity=None if inten is None else inten.astype(np.float32), metadata=meta)

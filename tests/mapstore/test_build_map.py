@@ -41,7 +41,7 @@ def test_lidar_map_points_on_surfaces_and_covisibility(kitti_dir, room):
         assert ok.all()
     m.validate()
     rec = read_recording(kitti_dir, "kitti")
-    raw = build_map(rec, BuildOptions(raw=True, every=3))
+    raw = build_map(rec, BuildOptions(raw=True, every=3, remove_dynamic=False))
     assert raw.num_points == sum(len(f.lidar.load()[0]) for f in rec.frames) > m.num_points
     assert raw.metadata["build"]["voxel_used"] is None
 
