@@ -116,8 +116,11 @@ def test_robot_install_in_a_fresh_venv(tmp_path):
     out = subprocess.run([str(cli), "--help"], capture_output=True, text=True, env=env,
                          cwd=tmp_path, timeout=60)
     assert out.returncode == 0 and "localize" in out.stdout, out.stderr
-    # a command of an extra that is not installed: one line naming the extra, exit 1
-    out = subprocess.run([str(cli), "serve"], capture_output=True, text=True, env=env,
-                         cwd=tmp_path, timeout=60)
-    assert out.returncode == 1 and "Traceback" not in out.stderr, out.stderr
-    assert "cloudvision-vps[server]" in out.stderr and len(out.stderr.strip().splitlines()) == 1
+    # commands of an extra that is not installed: one line naming the extra, exit 1
+    for argv, extra in ((["serve"], "server"), (["world", "generate", "--out", "w"], "mapping"),
+                        (["store", "check", "--store", "."], "server")):
+        out = subprocess.run([str(cli), *argv], capture_output=True, text=True, env=env,
+                             cwd=tmp_path, timeout=60)
+        assert out.returncode == 1 and "Traceback" not in out.stderr, (argv, out.stderr)
+        assert f"cloudvision-vps[{extra}]" in out.stderr, (argv, out.stderr)
+        assert len(out.stderr.strip().splitlines()) == 1, (argv, out.stderr)

@@ -198,6 +198,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise
         print(message, file=sys.stderr)
         return 1
+    except ImportError as exc:  # a library's own "X is needed: pip install ..." message
+        if "pip install" not in str(exc):
+            raise
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
     except BrokenPipeError:  # `cloudvision ... | head`: the reader left, which is fine
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())  # no second error when Python flushes stdout

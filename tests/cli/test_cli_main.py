@@ -178,3 +178,14 @@ def test_json_into_a_closed_pipe_ends_quietly(tmp_path):
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 0 and out.stdout == "["
     assert "Traceback" not in out.stderr and "BrokenPipe" not in out.stderr, out.stderr
+
+
+def test_a_library_install_hint_is_one_line(capsys, monkeypatch):
+    import cloudvision_vps.server.cli as server_cli
+
+    def serve(args):
+        raise ImportError("faiss is needed: pip install 'cloudvision-vps[server]'")
+
+    monkeypatch.setattr(server_cli, "cmd_serve", serve)
+    assert main(["serve"]) == 1
+    assert capsys.readouterr().err == "error: faiss is needed: pip install 'cloudvision-vps[server]'\n"
