@@ -189,3 +189,17 @@ def test_a_library_install_hint_is_one_line(capsys, monkeypatch):
     monkeypatch.setattr(server_cli, "cmd_serve", serve)
     assert main(["serve"]) == 1
     assert capsys.readouterr().err == "error: faiss is needed: pip install 'cloudvision-vps[server]'\n"
+
+
+def test_serve_turns_uvicorns_access_log_off(monkeypatch, tmp_path):
+    """The app logs one access line per request itself: uvicorn's would be a second."""
+    uvicorn = pytest.importorskip("uvicorn")
+    calls = []
+    monkeypatch.setattr(uvicorn, "run", lambda app, **kw: calls.append(kw))
+    monkeypatch.setenv("CLOUDVISION_API_KEYS", '{"k-0123456789abcdef": "admin"}')
+    for key in ("STORE_DIR", "HOST", "PORT", "WORKERS"):  # serve --workers sets them: restore
+        monkeypatch.setenv(f"CLOUDVISION_{key}", "")
+        monkeypatch.delenv(f"CLOUDVISION_{key}")
+    assert main(["serve", "--store", str(tmp_path / "store")]) == 0
+    assert main(["serve", "--store", str(tmp_path / "store"), "--workers", "2"]) == 0
+    assert len(calls) == 2 and all(kw["access_log"] is False for kw in calls)
