@@ -178,6 +178,9 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--out", type=Path, default=None, help="Markdown report (default: stdout)")
     p.add_argument("--quick", action="store_true", help="short runs (minutes, not ten)")
+    p.add_argument("--issue17", type=Path, default=None, metavar="JSON",
+                   help="only the runs of issue 17 (slow and heavy clients, 32/64-client "
+                        "overload on the real-size workload: reliability/issue17.py) -> JSON")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
     for noisy in ("httpx", "cloudvision_vps", "reliability"):
@@ -185,6 +188,17 @@ def main(argv=None) -> int:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     quick = args.quick
     t0 = time.monotonic()
+    if args.issue17 is not None:
+        from reliability import issue17
+
+        with tempfile.TemporaryDirectory(prefix="cloudvision-issue17-") as tmp_name:
+            fig = issue17.run_all(Path(tmp_name), quick)
+        fig["command"] = "python bench/reliability.py" + (" --quick" if quick else "") + \
+            f" --issue17 {args.issue17}"
+        fig["elapsed_min"] = round((time.monotonic() - t0) / 60, 1)
+        args.issue17.write_text(json.dumps(fig, indent=1) + "\n")
+        logger.info("wrote %s", args.issue17)
+        return 0
     fig = {}
     with tempfile.TemporaryDirectory(prefix="cloudvision-reliability-") as tmp_name:
         tmp = Path(tmp_name)

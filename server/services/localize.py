@@ -54,7 +54,9 @@ _MAX_DISTORTION = 1e3
 
 
 def parse_query(text: str | bytes) -> Query:
-    """The ``request`` part (JSON) -> Query; raises InvalidQuery."""
+    """The ``request`` part (JSON) -> Query; raises InvalidQuery. The camera's values are
+    checked against its image by ``check_camera`` (after ``check_image_header``, so that an
+    image bomb is named as such whatever camera comes with it)."""
     from ..core.jsonlimits import loads_limited
 
     try:
@@ -74,7 +76,6 @@ def parse_query(text: str | bytes) -> Query:
         camera = Camera(req.camera.model, req.camera.width, req.camera.height, req.camera.params)
     except ValueError as exc:
         raise InvalidQuery("invalid_camera", f"request.camera: {exc}") from None
-    check_camera(camera)
     prior = None
     if req.prior is not None:
         q = req.prior.rotation

@@ -14,8 +14,8 @@ from starlette.requests import ClientDisconnect
 from cloudvision_vps.mapstore.store import MapConflict, MapNotFound
 
 from ...core.errors import ApiError, request_id_of
-from ...services.localize import InvalidQuery, check_image_header, parse_query, response_body
-from ...services.localize import run_query
+from ...services.localize import InvalidQuery, check_camera, check_image_header, parse_query
+from ...services.localize import response_body, run_query
 from ...services.maps import MapUnhealthy
 from ..deps import MapId, RobotKey, ServicesDep
 from ..schemas import ErrorBody, LocalizeRequest, LocalizeResponse
@@ -175,6 +175,7 @@ async def localize(request: Request, principal: RobotKey, map_id: MapId,
         query = parse_query(await _read_part(form["request"], _REQUEST_PART_LIMIT, "request"))
         w, h = check_image_header(image, query.camera, s.max_image_pixels, s.min_image_side,
                                   s.max_image_aspect)
+        check_camera(query.camera)
         # the body is in: only now a slot, and the decode memory the image will take
         if not services.limiter.try_acquire():
             metrics.localize_total.labels(map_id=map_id, outcome="overloaded").inc()
