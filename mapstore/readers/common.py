@@ -133,15 +133,15 @@ def parse_camera_spec(spec: str, width: int, height: int, where: str = "--camera
 
 
 def image_size(path: Path) -> tuple[int, int]:
-    """(width, height) of an image file, reading only its header."""
-    from PIL import Image, UnidentifiedImageError
+    """(width, height) of a PNG or JPEG file from its header (no decoding; the one header
+    parser, ``cloudvision_vps.geometry.imagefile``)."""
+    from cloudvision_vps.geometry.imagefile import image_size as header_size
 
     if not path.is_file():
         raise RecordingError(path, "image not found")
     try:
-        with Image.open(path) as im:
-            return im.size
-    except (OSError, UnidentifiedImageError) as exc:
+        return header_size(path.read_bytes())
+    except (OSError, ValueError) as exc:
         raise RecordingError(path, f"unreadable image: {exc}") from None
 
 
