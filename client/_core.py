@@ -8,6 +8,7 @@ and job polling cannot drift apart between them.
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
 import math
@@ -15,6 +16,7 @@ import os
 import random
 import tempfile
 import time
+import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Generator, Mapping
@@ -37,28 +39,34 @@ log = logging.getLogger(__name__)
 ProgressCallback = Callable[[int, int], None]
 DEFAULT_TIMEOUT = httpx.Timeout(30.0, connect=5.0)
 UPLOAD_CHUNK = 1 << 20
+RESUMABLE_THRESHOLD = 64 << 20  # archives larger than this go as a resumable upload
+UPLOAD_PART = 16 << 20          # bytes per PATCH of a resumable upload
 
 
 # --------------------------------------------------------------------------- actions
 @dataclass
 class FileBody:
-    """A request body streamed from a file, reporting ``progress(bytes_sent, total)``."""
+    """A request body streamed from a file (``size`` bytes from ``start``), reporting
+    ``progress(start + bytes_sent, total or size)``."""
 
     path: Path
     size: int
     progress: ProgressCallback | None = None
     chunk_size: int = UPLOAD_CHUNK
+    start: int = 0
+    total: int | None = None
 
     def chunks(self):
-        sent = 0
+        sent, total = 0, self.total or self.size
         if self.progress:
-            self.progress(0, self.size)
+            self.progress(self.start, total)
         with open(self.path, "rb") as f:
-            while chunk := f.read(self.chunk_size):
+            f.seek(self.start)
+            while sent < self.size and (chunk := f.read(min(self.chunk_size, self.size - sent))):
                 sent += len(chunk)
                 yield chunk
                 if self.progress:
-                    self.progress(sent, self.size)
+                    self.progress(self.start + sent, total)
 
 
 @dataclass
@@ -211,8 +219,15 @@ class Operations:
 
     # ----------------------------------------------------------------- maps and jobs
     def list_maps(self) -> Op:
-        r = yield from self.request(Send("GET", "/v1/maps"))
-        return _parse(r, lambda d: [MapInfo.from_dict(m) for m in d["maps"]])
+        """Every page of ``GET /v1/maps``."""
+        maps, params = [], {"limit": 1000}
+        while True:
+            r = yield from self.request(Send("GET", "/v1/maps", params=dict(params)))
+            maps += _parse(r, lambda d: [MapInfo.from_dict(m) for m in d["maps"]])
+            token = r.json().get("next_page_token")
+            if not token:
+                return maps
+            params["page_token"] = token
 
     def get_map(self, map_id: str) -> Op:
         r = yield from self.request(Send("GET", _map_path(map_id)))
@@ -229,7 +244,12 @@ class Operations:
         return _parse(r, Job.from_dict)
 
     def upload_map(self, path_or_archive: str | os.PathLike, name: str | None,
-                   progress: ProgressCallback | None) -> Op:
+                   progress: ProgressCallback | None, resumable: bool | None = None,
+                   idempotency_key: str | None = None, part_size: int = UPLOAD_PART) -> Op:
+        """One POST (archives up to RESUMABLE_THRESHOLD, unless ``resumable``) or a resumable
+        upload in ``part_size`` parts that survives broken connections. Both carry an
+        ``Idempotency-Key`` (``idempotency_key`` or a new UUID): calling again with the same
+        key after a lost answer gives the same map, never a second one."""
         path = Path(path_or_archive)
         if not path.exists():
             raise FileNotFoundError(f"{path}: no such map folder or archive")
@@ -242,16 +262,63 @@ class Operations:
                 pack_folder(path, archive)
             else:
                 archive = path
-            body = FileBody(archive, archive.stat().st_size, progress)
+            size = archive.stat().st_size
             params = {"name": name if name is not None else path.stem}
-            send = Send("POST", "/v1/maps", params=params, body=body,
-                        headers={"Content-Type": "application/octet-stream",
-                                 "Content-Length": str(body.size)})
-            r = yield from self.request(send, retry_status=False)
+            key = idempotency_key or uuid.uuid4().hex
+            if resumable or (resumable is None and size > RESUMABLE_THRESHOLD):
+                r = yield from self._upload_resumable(archive, size, params, key, progress,
+                                                      part_size)
+            else:
+                body = FileBody(archive, size, progress)
+                send = Send("POST", "/v1/maps", params=params, body=body,
+                            headers={"Content-Type": "application/octet-stream",
+                                     "Content-Length": str(size), "Idempotency-Key": key})
+                # not re-sent on its own (a large body); the caller may retry the call with
+                # the same idempotency_key and gets the same map
+                r = yield from self.request(send, retry_status=False)
             return _parse(r, lambda d: Job.from_dict(d["job"]))
         finally:
             if tmp is not None:
                 tmp.cleanup()
+
+    def _upload_resumable(self, archive: Path, size: int, params: dict, key: str,
+                          progress: ProgressCallback | None, part_size: int) -> Op:
+        """POST /v1/uploads, PATCH parts from the server's offset (asked again after a
+        broken connection), commit with the archive's SHA-256 -> the commit's response."""
+        if not (isinstance(part_size, int) and part_size > 0):
+            raise InvalidArgumentError(f"part_size must be a positive integer, got {part_size!r}")
+        h = hashlib.sha256()
+        with open(archive, "rb") as f:
+            while chunk := f.read(UPLOAD_CHUNK):
+                h.update(chunk)
+        r = yield from self.request(Send("POST", "/v1/uploads", params=params,
+                                         headers={"Upload-Length": str(size)}))
+        url = f"/v1/uploads/{quote(str(r.json()['upload_id']), safe='')}"
+        offset, failures = 0, 0
+        while offset < size:
+            n = min(part_size, size - offset)
+            send = Send("PATCH", url, body=FileBody(archive, n, progress, start=offset, total=size),
+                        headers={"Content-Type": "application/offset+octet-stream",
+                                 "Upload-Offset": str(offset), "Content-Length": str(n)})
+            try:
+                r = yield from self.request(send, retry_status=False)
+                offset, failures = int(r.headers["Upload-Offset"]), 0
+                continue
+            except (TransportError, APIError) as exc:
+                if isinstance(exc, APIError) and not (
+                        exc.status == 409 and exc.code in ("offset_mismatch", "upload_busy")
+                        or exc.status >= 500):
+                    raise
+                failures += 1
+                if failures > self.retry.retries:
+                    raise
+                log.warning("upload part at %d: %s; asking the server where to resume", offset, exc)
+                yield Sleep(self.retry.delay(failures - 1))
+            state = yield from self.request(Send("GET", url))
+            offset = int(_parse(state, lambda d: d["offset"]))
+        r = yield from self.request(Send("POST", f"{url}/commit", params={"sha256": h.hexdigest()},
+                                         headers={"Idempotency-Key": key}))
+        return r
 
     def wait_for_job(self, job: "Job | str", timeout: float, poll: float,
                      on_update: Callable[[Job], None] | None = None) -> Op:

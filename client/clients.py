@@ -23,7 +23,8 @@ import httpx
 from cloudvision_vps.geometry import Camera
 
 from ._core import (
-    DEFAULT_TIMEOUT, FileBody, Op, Operations, ProgressCallback, RetryPolicy, Send, Sleep,
+    DEFAULT_TIMEOUT, UPLOAD_PART, FileBody, Op, Operations, ProgressCallback, RetryPolicy, Send,
+    Sleep,
 )
 from .errors import InvalidArgumentError
 from .imaging import DEFAULT_JPEG_QUALITY, ImageInput
@@ -110,11 +111,16 @@ class Client(_BaseClient):
         return self._run(self._ops.get_job(job_id))
 
     def upload_map(self, path_or_archive: str | os.PathLike, name: str | None = None,
-                   progress: ProgressCallback | None = None) -> Job:
+                   progress: ProgressCallback | None = None, *, resumable: bool | None = None,
+                   idempotency_key: str | None = None, part_size: int = UPLOAD_PART) -> Job:
         """Upload a map folder (packed first) or a map archive; -> the ingest ``Job``
         (``job.map_id`` is the new map's id). ``progress(bytes_sent, total)`` is called as
-        the archive streams."""
-        return self._run(self._ops.upload_map(path_or_archive, name, progress))
+        the archive streams. Archives over 64 MiB (or any, with ``resumable=True``) go in
+        ``part_size`` parts that resume where the server stopped after a broken connection;
+        every upload carries an ``Idempotency-Key`` (a new UUID unless given): calling again
+        with the same ``idempotency_key`` after a lost answer never makes a second map."""
+        return self._run(self._ops.upload_map(path_or_archive, name, progress, resumable,
+                                              idempotency_key, part_size))
 
     def wait_for_job(self, job: Job | str, timeout: float = 600.0, poll: float = 1.0,
                      on_update: Callable[[Job], None] | None = None) -> Job:
@@ -191,9 +197,12 @@ class AsyncClient(_BaseClient):
         return await self._run(self._ops.get_job(job_id))
 
     async def upload_map(self, path_or_archive: str | os.PathLike, name: str | None = None,
-                         progress: ProgressCallback | None = None) -> Job:
+                         progress: ProgressCallback | None = None, *,
+                         resumable: bool | None = None, idempotency_key: str | None = None,
+                         part_size: int = UPLOAD_PART) -> Job:
         """See ``Client.upload_map`` (packing a folder blocks the event loop meanwhile)."""
-        return await self._run(self._ops.upload_map(path_or_archive, name, progress))
+        return await self._run(self._ops.upload_map(path_or_archive, name, progress, resumable,
+                                                    idempotency_key, part_size))
 
     async def wait_for_job(self, job: Job | str, timeout: float = 600.0, poll: float = 1.0,
                            on_update: Callable[[Job], None] | None = None) -> Job:
