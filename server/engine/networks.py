@@ -7,7 +7,6 @@ with level strides in the metadata (``strides``); the global descriptor gives ``
 """
 from __future__ import annotations
 
-import json
 import logging
 from dataclasses import dataclass
 from pathlib import Path
@@ -15,6 +14,8 @@ from pathlib import Path
 import numpy as np
 
 from cloudvision_vps.geometry import Camera
+
+from .registry import model_metadata
 
 log = logging.getLogger(__name__)
 
@@ -95,9 +96,9 @@ class DenseFeatureNet:
             raise ValueError(f"{self.path}: dense model outputs must be {expected}, got {outs}")
         self.output_names = expected
         self.num_levels = n
-        meta = self.session.get_modelmeta().custom_metadata_map
+        meta = model_metadata(self.session, self.path)
         try:
-            self.strides = tuple(int(s) for s in json.loads(meta["strides"]))
+            self.strides = tuple(int(s) for s in meta["strides"])
         except (KeyError, ValueError, TypeError) as exc:
             raise ValueError(f"{self.path}: metadata 'strides' missing or invalid ({exc})") from None
         if len(self.strides) != n:

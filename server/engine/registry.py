@@ -1,8 +1,9 @@
-"""Explicit registry of the shipped ONNX models and a reader of their metadata.
+"""Explicit registry of the shipped ONNX models and the one reader of their metadata.
 
-Light on purpose: numpy-free, torch-free, onnxruntime-free. The metadata reader walks the
-top-level fields of the ONNX protobuf (``ModelProto.metadata_props``, field 14) itself, so the
-server can inspect a model file without the ``onnx`` package.
+Importing it, ``get_model_path`` and ``list_models`` load nothing heavy (the ``cloudvision``
+CLI lists models with them). The metadata (``metadata_props``) is read by onnxruntime, the
+server layer's runtime, imported on first use: ``model_metadata(session)`` for a session the
+engine already holds, ``read_model_info(path)`` for a file.
 """
 from __future__ import annotations
 
@@ -61,77 +62,40 @@ def list_models() -> list[dict]:
     return rows
 
 
-def read_model_info(path: str | Path) -> dict:
-    """The model's metadata_props as a dict; values listed in JSON_KEYS are decoded from JSON.
-
-    Raises ValueError naming the file when it is not a readable ONNX model.
-    """
-    path = Path(path)
-    try:
-        data = path.read_bytes()
-    except OSError as exc:
-        raise ValueError(f"{path}: cannot read model file ({exc})") from exc
-    try:
-        props = _metadata_props(data)
-    except (IndexError, ValueError, UnicodeDecodeError) as exc:
-        raise ValueError(f"{path}: not a valid ONNX model ({exc})") from exc
+def model_metadata(session, where: str | Path = "model") -> dict:
+    """An onnxruntime session's metadata_props as a dict; values of the keys in JSON_KEYS are
+    decoded from JSON (ValueError naming ``where`` when one is not JSON)."""
     info: dict = {}
-    for key, value in props:
+    for key, value in session.get_modelmeta().custom_metadata_map.items():
         if key in JSON_KEYS:
             try:
                 info[key] = json.loads(value)
-            except json.JSONDecodeError as exc:
-                raise ValueError(f"{path}: metadata {key!r} is not JSON: {value!r}") from exc
+            except json.JSONDecodeError:
+                raise ValueError(f"{where}: metadata {key!r} is not JSON: {value!r}") from None
         else:
             info[key] = value
     return info
 
 
-# --- minimal protobuf walking (wire format: varint tags, length-delimited fields) -------------
+def read_model_info(path: str | Path) -> dict:
+    """The model file's metadata_props as a dict (``model_metadata``).
 
-def _varint(data: bytes, pos: int) -> tuple[int, int]:
-    result = shift = 0
-    while True:
-        byte = data[pos]
-        pos += 1
-        result |= (byte & 0x7F) << shift
-        if not byte & 0x80:
-            return result, pos
-        shift += 7
-        if shift > 63:
-            raise ValueError("varint too long")
-
-
-def _fields(data: bytes):
-    """Yield (field_number, wire_type, value) for each top-level field of a message."""
-    pos, end = 0, len(data)
-    while pos < end:
-        tag, pos = _varint(data, pos)
-        number, wire = tag >> 3, tag & 7
-        if wire == 0:
-            value, pos = _varint(data, pos)
-        elif wire == 1:
-            value, pos = data[pos:pos + 8], pos + 8
-        elif wire == 2:
-            length, pos = _varint(data, pos)
-            if pos + length > end:
-                raise ValueError("truncated field")
-            value, pos = data[pos:pos + length], pos + length
-        elif wire == 5:
-            value, pos = data[pos:pos + 4], pos + 4
-        else:
-            raise ValueError(f"unsupported wire type {wire}")
-        yield number, wire, value
-
-
-def _metadata_props(data: bytes) -> list[tuple[str, str]]:
-    props, saw_graph = [], False
-    for number, wire, value in _fields(data):
-        if number == 7 and wire == 2:  # ModelProto.graph
-            saw_graph = True
-        if number == 14 and wire == 2:  # ModelProto.metadata_props (StringStringEntryProto)
-            entry = {n: v for n, w, v in _fields(value) if w == 2}
-            props.append((entry.get(1, b"").decode("utf-8"), entry.get(2, b"").decode("utf-8")))
-    if not saw_graph:
-        raise ValueError("no graph in the file")
-    return props
+    Raises ValueError naming the file when it is not a readable ONNX model.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"{path}: cannot read model file (no such file)")
+    try:
+        import onnxruntime as ort
+    except ImportError as exc:  # pragma: no cover - depends on the install
+        raise ImportError("reading model metadata needs onnxruntime: "
+                          "pip install 'cloudvision-vps[server]'") from exc
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = 1
+    options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_DISABLE_ALL  # load only
+    try:
+        session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+    except Exception as exc:  # noqa: BLE001 - onnxruntime's errors are pybind11 types
+        raise ValueError(f"{path}: not a valid ONNX model ({type(exc).__name__}: "
+                         f"{str(exc).splitlines()[0][:200] if str(exc) else ''})") from None
+    return model_metadata(session, path)

@@ -62,7 +62,20 @@ def test_bad_file_raises_value_error_naming_it(tmp_path):
 
 
 def test_registry_import_is_light():
-    code = ("import sys, cloudvision_vps.server.engine.registry as r; r.read_model_info(r.get_model_path("
-            "'dense_features')); heavy = {'torch', 'onnxruntime', 'onnx', 'numpy'} & "
-            "set(sys.modules); assert not heavy, heavy")
+    """Finding and listing models loads nothing heavy; reading metadata loads onnxruntime
+    (the one metadata reader, the engine's runtime) and nothing else of the heavy set."""
+    code = ("import sys, cloudvision_vps.server.engine.registry as r; r.list_models(); "
+            "p = r.get_model_path('dense_features'); heavy = {'torch', 'onnxruntime', 'onnx', "
+            "'numpy'} & set(sys.modules); assert not heavy, heavy; r.read_model_info(p); "
+            "heavy = {'torch', 'onnx', 'cv2', 'faiss'} & set(sys.modules); assert not heavy, heavy")
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_session_and_file_metadata_agree():
+    import onnxruntime as ort
+
+    path = registry.get_model_path("dense_features")
+    session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    info = registry.model_metadata(session, path)
+    assert info == registry.read_model_info(path)
+    assert isinstance(info["strides"], list) and info["kind"] == "dense_features"

@@ -131,13 +131,12 @@ def feature_metrics(model_path: str | Path, pairs: list[Pair],
                     conf: MetricsConfig = MetricsConfig(), threads: int = 1) -> dict:
     """Metrics of one dense model on ``pairs``: {"levels": [{stride, clean, photometric}],
     "runtime_ms": {threads: ms}} (see the module docstring)."""
-    import json
+    from cloudvision_vps.server.engine.registry import model_metadata
 
     from .export import onnx_session, run_onnx
 
     session = onnx_session(model_path, threads)
-    meta = session.get_modelmeta().custom_metadata_map
-    strides = [int(s) for s in json.loads(meta["strides"])]
+    strides = [int(s) for s in model_metadata(session, model_path)["strides"]]
     rng = np.random.default_rng(conf.seed)
     acc: dict = {(k, v): [] for k in range(len(strides)) for v in ("clean", "photometric")}
 
