@@ -45,7 +45,9 @@ class LidarScan:
     timestamp: float | None = None
     T_world_lidar: Pose | None = None
     source: str = ""
-
+    #: When the scan has per-point time: ``() -> (points as recorded (not deskewed),
+    #: intensity or None, absolute per-point times (N,) float64 in s)``.
+    load_timed: Callable[[], tuple[np.ndarray, np.ndarray | None, np.ndarray]] | None = None
 
     def same_scan(self, other: "LidarScan | None") -> bool:
         """True when ``other`` is this scan seen from another camera's frame."""

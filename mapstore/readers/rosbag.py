@@ -18,7 +18,9 @@ frame = the image's ``header.frame_id``) or given (a Pose, or {image topic: Pose
 Deskew: when the scans carry per-point time (see ``rosmsg``) and the poses come from the bag
 or a file, each scan is deskewed to its header stamp with a constant velocity taken from those
 poses over the sweep (``deskew=False`` turns it off). With ``pose_source='none'`` the points
-are returned as recorded.
+are returned as recorded; ``LidarScan.load_timed`` gives them with their per-point times and
+``deskew.load_deskewed(scan, pose_at)`` deskews them with poses from elsewhere. (The map
+builder's kiss-icp path does not use the times yet.)
 
 Streaming: the bag is read once at open time for stamps, tf, odometry and CameraInfo only;
 scans and images are read again from the bag, one message at a time, when a frame loads them
@@ -37,7 +39,8 @@ from cloudvision_vps.geometry import Camera, Pose
 from .bagstream import BagStreams, index_bag, open_reader
 from .common import nearest_index, read_tum_trajectory
 from .recording import Frame, LidarScan, Recording, RecordingError
-from .rosmsg import decode_pointcloud2, deskew as deskew_scan, image_to_bytes, time_field
+from .deskew import deskew as deskew_scan
+from .rosmsg import decode_pointcloud2, image_to_bytes, time_field
 from .tf import TfBuffer, Trajectory
 
 log = logging.getLogger(__name__)
@@ -227,6 +230,7 @@ def read_rosbag(
             continue
         where_c = f"{path}:{t_cloud}@{ts:.6f}"
         load = _cloud_loader(streams, t_cloud, k, ts, where_c, deskew_with)
+        timed = _timed_loader(streams, t_cloud, k, ts, where_c) if tfield else None
         for t in t_imgs:
             j, dt = pairs[t][0][k], pairs[t][1][k]
             if dt > max_dt:
@@ -242,7 +246,7 @@ def read_rosbag(
                 T_wc = T_wl_img @ extr[t].inverse()
             # the frames of one scan (one per camera) share its loader: one scan, read once
             scan = LidarScan(load=load, T_cam_lidar=extr[t], timestamp=ts, T_world_lidar=T_wl,
-                             source=where_c)
+                             source=where_c, load_timed=timed)
             ext = "jpg" if index[t].msgtype == CIMAGE else "png"
             name = f"{ti:.6f}.{ext}" if single else f"{_label(t)}/{ti:.6f}.{ext}"
             frames.append(Frame(
@@ -272,6 +276,16 @@ def _cloud_loader(streams: BagStreams, topic: str, k: int, ts: float, where: str
         if pose_at is not None and c.times is not None:
             pts = deskew_scan(pts, ts + c.times, pose_at, ts, where)
         return pts, c.intensity
+
+    return load
+
+
+def _timed_loader(streams: BagStreams, topic: str, k: int, ts: float, where: str):
+    def load():
+        c = decode_pointcloud2(streams.message(topic, k), where, stamp=ts)
+        if c.times is None:
+            raise RecordingError(where, "scan has no per-point time (the first scan had)")
+        return c.points, c.intensity, ts + c.times
 
     return load
 

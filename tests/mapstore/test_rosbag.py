@@ -237,21 +237,23 @@ OMEGA = 2.0                    # rad/s yaw: 0.2 rad during one 0.1 s sweep
 VEL = np.array([1.0, 0.3, 0])  # m/s
 
 
-def _T_world_lidar(t):
-    return Pose(so3_exp(np.array([0, 0, OMEGA * (t - 10.0)])), np.array([-2.0, -0.5, 1.4]) + VEL * (t - 10.0))
+def _T_world_lidar(t, omega=OMEGA, vel=VEL):
+    return Pose(so3_exp(np.array([0, 0, omega * (t - 10.0)])), np.array([-2.0, -0.5, 1.4]) + vel * (t - 10.0))
 
 
-def _rotating_scan(room, t0, groups=36, per=10, beams=32):
+def _rotating_scan(room, t0, groups=36, per=10, beams=32, motion=_T_world_lidar, seed=None):
     """A 0.1 s sweep started at t0: azimuth group g is fired at t0 + 0.1 g / groups from the
     pose at that time. -> (points in the LiDAR frame at their firing time, firing times)."""
     el = np.radians(np.linspace(-25, 25, beams))
+    rng = np.random.default_rng(seed)  # seed: firing azimuths jittered (repeats make ICP stick)
     pts, times = [], []
     for g in range(groups):
         tg = t0 + 0.1 * g / groups
-        az = np.radians(360.0 * (g * per + np.arange(per)) / (groups * per))
+        jitter = rng.uniform(0, 1, per) if seed is not None else 0.0
+        az = np.radians(360.0 * (g * per + np.arange(per) + jitter) / (groups * per))
         E, A = np.meshgrid(el, az)
         d = np.stack([np.cos(E) * np.cos(A), np.cos(E) * np.sin(A), np.sin(E)], -1).reshape(-1, 3)
-        T = _T_world_lidar(tg)
+        T = motion(tg)
         r = room.cast(T.t, d @ T.R.T)
         ok = np.isfinite(r)
         pts.append((d[ok] * r[ok, None]).astype(np.float32))
@@ -426,3 +428,43 @@ def test_scans_are_read_from_the_bag_when_loaded(tmp_path, room):
         f = rec.frames[k]
         pts, _ = f.lidar.load()
         assert np.array_equal(pts, truth[round(f.lidar.timestamp, 6)])
+
+
+SLOW = dict(omega=1.0, vel=np.array([0.8, 0.2, 0.0]))  # 0.1 rad and 8 cm a sweep
+
+
+def _slow(t):
+    return _T_world_lidar(t, **SLOW)
+
+
+def _spinning_bag(path, room, n, with_time=True):
+    """n sweeps of the rotating LiDAR, images at the scan stamps, no odometry (kiss-icp)."""
+    with Bag(path, "sqlite") as b:
+        b.write("/tf_static", TF, 1e-9, b.tf(0.0, [("velodyne", "camera_optical", T_CAM_LIDAR.inverse())]))
+        for k in range(n):
+            ts = 10.0 + 0.1 * k
+            pts, tp = _rotating_scan(room, ts, groups=72, motion=_slow, seed=k)
+            b.write("/lidar/points", PC2, ts, b.cloud(ts, pts, times=np.round((tp - ts) * 1e9) if with_time else None))
+            b.write("/camera/camera_info", "sensor_msgs/msg/CameraInfo", ts, b.info(ts, "camera_optical", CAM))
+            b.write("/camera/image_raw", "sensor_msgs/msg/Image", ts,
+                    b.image(ts, "camera_optical", np.full((CAM.height, CAM.width, 3), 99, np.uint8), "rgb8"))
+
+
+def test_scans_without_bag_poses_keep_their_point_times(tmp_path, room):
+    """pose_source none: scans load as recorded, ``load_timed`` gives the per-point times and
+    ``load_deskewed`` deskews with poses from elsewhere (here the true trajectory)."""
+    from cloudvision_vps.mapstore.readers.deskew import load_deskewed
+
+    path = tmp_path / "spin"
+    _spinning_bag(path, room, 3)
+    rec = read_recording(path, "rosbag")
+    assert rec.metadata["pose_source"] == "none" and rec.metadata["deskew"] is False
+    for f in rec.frames:
+        raw, _ = f.lidar.load()
+        pts, _, times = f.lidar.load_timed()
+        assert np.array_equal(raw, pts) and times.min() >= f.lidar.timestamp - 1e-9
+        assert 0.09 < times.max() - times.min() < 0.1
+        T = _slow(f.lidar.timestamp)
+        fixed, _ = load_deskewed(f.lidar, _slow)
+        assert np.percentile(room.distance(T.transform(fixed)), 99) < 0.01
+        assert np.percentile(room.distance(T.transform(raw)), 99) > 0.05
