@@ -170,3 +170,31 @@ def test_covisibility_drops_points_hidden_behind_a_mover(moving):
     # points in plain view stay
     free = ~hidden & in_fov & (dist < 6)
     assert np.mean([i in left for i in np.flatnonzero(free)]) > 0.9
+
+
+def test_build_map_on_the_moving_world(tmp_path):
+    """The pipeline hook on a tiny small-moving world, scored against its labels."""
+    pytest.importorskip("cv2")
+    from cloudvision_vps.mapstore.build import BuildOptions, build_map
+    from cloudvision_vps.mapstore.readers import read_recording
+    from cloudvision_vps.world import generate_world
+    from cloudvision_vps.world.labels import map_labels, removal_scores
+
+    w = generate_world("small-moving", tmp_path / "w", seed=1, scout_frames=16, robot_frames=2,
+                       image_scale=0.1)
+    rec = read_recording(w / "scout", "kitti")
+    off = build_map(rec, BuildOptions(remove_dynamic=False, every=4))
+    on = build_map(rec, BuildOptions(every=4))
+    assert "dynamic" not in off.metadata and on.metadata["build"]["remove_dynamic"] is True
+    d = on.metadata["dynamic"]
+    assert d["points_in"] == off.num_points and on.num_points == off.num_points - d["dynamic_removed"]
+    view = lambda p: np.ascontiguousarray(p).view([("", p.dtype)] * 3).ravel()  # noqa: E731
+    kept = np.isin(view(off.points), view(on.points))
+    s = removal_scores(map_labels(w, off.points, 0.05), kept)
+    assert s["dynamic"] > 1000
+    # 1.6 s of the 7.2 s loop: less evidence than a whole run (72 frames: 96.7 % / 99.7 %)
+    assert s["dynamic_removed_pct"] >= 80 and s["static_kept_pct"] >= 98, s
+    on.validate()
+    # the trails no longer hide the static points behind them; the movers at each image's
+    # own time still do (covis_dropped)
+    assert d["covis_dropped"] > 0
