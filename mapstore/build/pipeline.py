@@ -209,8 +209,11 @@ def build_map(recording: Recording, options: BuildOptions | None = None):
     if opt.remove_dynamic and kind == "lidar":
         t3 = time.perf_counter()
         dyn_opt = DynamicOptions(scan_step=opt.dynamic_scan_step)
-        keep, dyn = remove_dynamic(pts, [f.lidar for f in rec.frames], T_world_lidar, voxel or 0.05,
-                                   dyn_opt, opt.progress)
+        once = [i for i, f in enumerate(rec.frames)  # a scan shared by cameras' frames: once
+                if not (i and f.lidar.same_scan(rec.frames[i - 1].lidar))]
+        keep, dyn = remove_dynamic(pts, [rec.frames[i].lidar for i in once],
+                                   [T_world_lidar[i] for i in once], voxel or 0.05, dyn_opt,
+                                   opt.progress)
         pts, inten = pts[keep], (inten[keep] if inten is not None else None)
         timings["dynamic_s"] = time.perf_counter() - t3
     # ---- database images

@@ -468,3 +468,35 @@ def test_scans_without_bag_poses_keep_their_point_times(tmp_path, room):
         fixed, _ = load_deskewed(f.lidar, _slow)
         assert np.percentile(room.distance(T.transform(fixed)), 99) < 0.01
         assert np.percentile(room.distance(T.transform(raw)), 99) > 0.05
+
+
+def test_two_cameras_one_map(tmp_path, room):
+    """A map from two camera topics: database images of both, each scan used once (the
+    same points as with one camera)."""
+    from cloudvision_vps.mapstore.build import BuildOptions, build_map
+
+    path = tmp_path / "two"
+    rng = np.random.default_rng(5)
+    with Bag(path, "sqlite") as b:
+        b.write("/tf_static", TF, 1e-9, b.tf(0.0, [("velodyne", f"cam{k}_optical", _cam_extrinsic(k).inverse())
+                                                  for k in range(2)]))
+        for i, T_wc in enumerate(trajectory(4)):
+            t = 10.0 + 0.1 * i
+            T_wl = T_wc @ T_CAM_LIDAR
+            b.write("/odom", "nav_msgs/msg/Odometry", t, b.odom(t, T_wl, child="velodyne"))
+            b.write("/velodyne_points", PC2, t, b.cloud(t, room.scan(T_wl, seed=i)))
+            for k in range(2):
+                b.write(f"/cam{k}/camera_info", "sensor_msgs/msg/CameraInfo", t, b.info(t, f"cam{k}_optical", CAM))
+                b.write(f"/cam{k}/image_raw", "sensor_msgs/msg/Image", t, b.image(
+                    t, f"cam{k}_optical", rng.integers(0, 255, (CAM.height, CAM.width, 3), np.uint8), "rgb8"))
+    both = read_recording(path, "rosbag", image_topic="/cam0/image_raw,/cam1/image_raw")
+    one = read_recording(path, "rosbag", image_topic="/cam0/image_raw")
+    assert len(both) == 2 * len(one) == 8
+    opt = dict(every=1, covis_max_range=20.0)
+    m2, m1 = build_map(both, BuildOptions(**opt)), build_map(one, BuildOptions(**opt))
+    assert len(m2.images) == 8 and {im.name.split("/")[0] for im in m2.images} == {
+        "cam0_image_raw", "cam1_image_raw"}
+    assert len(m2.points) == len(m1.points)
+    for im, f in zip(m2.images, both.frames):
+        k = int(im.name[3])
+        assert (im.T_map_cam @ _cam_extrinsic(k)).distance(f.lidar.T_world_lidar)[0] < 1e-6
