@@ -25,6 +25,12 @@ TARGETS = {
     "memory_per_image_mb": 1.0,
     "ingest_s_per_image": 0.2,
     "latency_ratio_vs_sift": 0.5,
+    # issue #18: ratios from one run, whatever the machine's speed
+    "latency_p50_vs_sift": 0.7,        # HTTP-free, in process, same queries (stretch 0.5)
+    "latency_p95_vs_sift": 1.0,
+    "cpu_vs_dense_pass": 1.5,          # engine CPU per query (p50) / one dense pass (p50)
+    "throughput_vs_cpu_bound": 0.9,    # req/s / (2000 / engine CPU ms per query, mean)
+    "ingest_vs_query_cpu": 1.5,        # ingest CPU per database image / query CPU (p50)
 }
 
 #: (metres, degrees) thresholds reported with every latency number.

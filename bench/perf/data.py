@@ -6,6 +6,9 @@
 - ``7scenes``: the shared redkitchen frames; the map from the database frames 150, 160, ...,
   190 only, the queries are the other 45 frames (``cloudvision_vps.evaluation`` split, colour
   camera 525 / 525 / 320 / 240).
+- ``tum``: the shared TUM RGB-D freiburg1_rpy protocol (``cloudvision eval --tum``: map from the
+  depth of the first half, 70 database images, 116 queries, TUM's published distorted colour
+  calibration): the main real benchmark.
 """
 from __future__ import annotations
 
@@ -18,8 +21,9 @@ log = logging.getLogger(__name__)
 
 REPO = Path(__file__).resolve().parents[2]
 DEFAULT_CACHE = Path(os.environ.get("CLOUDVISION_BENCH_CACHE", "/tmp/cv-bench-worlds"))
-DEFAULT_7SCENES = Path(os.environ.get("CLOUDVISION_SHARED", REPO.parent / "shared")) / \
-    "data" / "7scenes-redkitchen-50"
+SHARED_DATA = Path(os.environ.get("CLOUDVISION_SHARED", REPO.parent / "shared")) / "data"
+DEFAULT_7SCENES = SHARED_DATA / "7scenes-redkitchen-50"
+DEFAULT_TUM = SHARED_DATA / "tum-fr1-rpy"
 
 
 @dataclass
@@ -68,24 +72,40 @@ def seven_scenes_dataset(folder: Path = DEFAULT_7SCENES, cache: Path = DEFAULT_C
                    maps["lidar"].num_images)
 
 
+def tum_dataset(folder: Path = DEFAULT_TUM, cache: Path = DEFAULT_CACHE) -> Dataset:
+    """The tum-fr1-rpy protocol of ``folder`` (map built once into the cache folder)."""
+    from cloudvision_vps.evaluation.maps import TUM_FR1_CAMERA, tum_maps, tum_maps_dir
+
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise FileNotFoundError(f"{folder}: TUM RGB-D frames not found (pass --tum DIR)")
+    maps_dir = Path(cache) / f"tum-{folder.name}"
+    maps, queries = tum_maps(folder, maps_dir, kinds=("lidar",))
+    return Dataset("tum", tum_maps_dir(maps_dir, TUM_FR1_CAMERA) / "lidar", queries.queries,
+                   maps["lidar"].num_images)
+
+
 def load_datasets(names: list[str], cache: Path, seven_scenes: Path,
-                  required: bool = False) -> tuple[list[Dataset], list[str]]:
-    """-> (datasets, reasons for those skipped). The 7-Scenes frames are optional unless
-    ``required`` (a checkout without ../shared still runs on the synthetic world)."""
+                  required: bool = False, tum: Path = DEFAULT_TUM) -> tuple[list[Dataset], list[str]]:
+    """-> (datasets, reasons for those skipped). The real sets (7-Scenes, TUM) are optional
+    unless ``required`` (a checkout without ../shared still runs on the synthetic world)."""
     out, skipped = [], []
+    real = {"7scenes": (seven_scenes, seven_scenes_dataset, "--7scenes"),
+            "tum": (tum, tum_dataset, "--tum")}
     for name in names:
         if name == "world":
             out.append(world_dataset(cache))
         elif name == "office":  # the issue's synthetic world: 520 database images, 300 queries
             out.append(world_dataset(cache, "office"))
-        elif name == "7scenes":
-            if not Path(seven_scenes).is_dir() and not required:
-                skipped.append(f"7scenes: {seven_scenes} not found (pass --7scenes DIR)")
+        elif name in real:
+            folder, make, flag = real[name]
+            if not Path(folder).is_dir() and not required:
+                skipped.append(f"{name}: {folder} not found (pass {flag} DIR)")
                 log.warning("%s", skipped[-1])
                 continue
-            out.append(seven_scenes_dataset(seven_scenes, cache))
+            out.append(make(folder, cache))
         else:
-            raise ValueError(f"unknown dataset {name!r}; valid: world, office, 7scenes")
+            raise ValueError(f"unknown dataset {name!r}; valid: world, office, 7scenes, tum")
     if not out:
         raise ValueError(f"no dataset to run: {'; '.join(skipped)}")
     return out, skipped

@@ -61,11 +61,13 @@ def run_engine(localizer, prepared, items, options: dict | None = None, warmup: 
 
 
 def prepare(localizer, map_data) -> tuple[object, dict]:
-    """Engine ingest in process -> (PreparedMap, {seconds, s_per_image})."""
-    t0 = time.perf_counter()
+    """Engine ingest in process -> (PreparedMap, {seconds, s_per_image, cpu_s, cpu_s_per_image}).
+    The per-map work (vocabulary, index) is inside: ``tuning`` or the ingest log splits it."""
+    c0, t0 = time.process_time(), time.perf_counter()
     pm = localizer.prepare_map(map_data)
-    s = time.perf_counter() - t0
-    return pm, {"seconds": s, "s_per_image": s / max(map_data.num_images, 1)}
+    s, cpu = time.perf_counter() - t0, time.process_time() - c0
+    n = max(map_data.num_images, 1)
+    return pm, {"seconds": s, "s_per_image": s / n, "cpu_s": cpu, "cpu_s_per_image": cpu / n}
 
 
 def run_sift(map_data, items, engine_options: dict | None = None, warmup: int = 1) -> dict:
@@ -98,14 +100,30 @@ def run_sift(map_data, items, engine_options: dict | None = None, warmup: int = 
             "queries": records, **sw.done()}
 
 
+def dense_pass(localizer, items, repeats: int = 10) -> dict:
+    """Wall and CPU ms of one pass of the engine's dense network on a query image (the first
+    query, at its own size: 640 x 480 on the real sets), ``repeats`` times after a warm-up:
+    the reference for "engine CPU per query <= 1.5 x one dense pass" (issue #18)."""
+    q, img = items[0]
+    localizer.dense(img, q.camera)
+    wall, cpu = [], []
+    for _ in range(repeats):
+        c0, t0 = time.process_time(), time.perf_counter()
+        localizer.dense(img, q.camera)
+        wall.append(1e3 * (time.perf_counter() - t0))
+        cpu.append(1e3 * (time.process_time() - c0))
+    return {"image_hw": list(img.shape[:2]), "wall_ms": percentiles(wall), "cpu_ms": percentiles(cpu)}
+
+
 def ratios(ours: dict, theirs: dict) -> dict:
-    """ours / theirs: p50 latency (wall and CPU), recall at (5 cm, 2 deg), median errors."""
+    """ours / theirs: p50 and p95 latency (wall), p50 CPU, recall at (5 cm, 2 deg), median errors."""
     def div(a, b):
         return float(a) / float(b) if b and np.isfinite(a) and np.isfinite(b) else float("nan")
 
     a, b = ours["accuracy"], theirs["accuracy"]
     return {
         "latency_p50": div(ours["latency_ms"]["p50"], theirs["latency_ms"]["p50"]),
+        "latency_p95": div(ours["latency_ms"]["p95"], theirs["latency_ms"]["p95"]),
         "cpu_p50": div(ours["cpu_ms"]["p50"], theirs["cpu_ms"]["p50"]),
         "recall_5cm_2deg": div(a["recall"]["5cm_2deg"], b["recall"]["5cm_2deg"]),
         "median_t": div(a["median_t_cm"], b["median_t_cm"]),

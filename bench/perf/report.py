@@ -72,8 +72,13 @@ def side_table(doc: dict) -> str:
             rows.append((name, who, r["latency_ms"]["p50"], r["latency_ms"]["p95"], r["cpu_ms"]["p50"],
                          *_acc(r["accuracy"])))
         rt = sec["ratios"]
-        rows.append((name, "ratio ours/sift", rt["latency_p50"], None, rt["cpu_p50"], rt["median_t"],
-                     rt["median_r"], rt["recall_5cm_2deg"], None))
+        rows.append((name, "ratio ours/sift", rt["latency_p50"], rt.get("latency_p95"),
+                     rt["cpu_p50"], rt["median_t"], rt["median_r"], rt["recall_5cm_2deg"], None))
+        if "dense_pass" in sec:
+            d = sec["dense_pass"]
+            rows.append((name, f"one dense pass {d['image_hw'][1]}x{d['image_hw'][0]}",
+                         d["wall_ms"]["p50"], d["wall_ms"]["p95"], d["cpu_ms"]["p50"],
+                         None, None, None, None))
     return md_table(["dataset", "pipeline", "p50 ms", "p95 ms", "CPU p50 ms", "med. t cm",
                      "med. r deg", "(5cm,2°) %", "failed"], rows)
 
@@ -126,8 +131,28 @@ def targets(doc: dict) -> list[tuple]:
         out.append((f"ingest s/image ({name}, HTTP)", sec["s_per_image"], "<= 0.2 s",
                     verdict(sec["s_per_image"], TARGETS["ingest_s_per_image"])))
     for name, sec in doc.get("side_by_side", {}).items():
-        r = sec["ratios"]["latency_p50"]
-        out.append((f"latency ours/SIFT ({name})", r, "<= 0.5", verdict(r, TARGETS["latency_ratio_vs_sift"])))
+        r = sec["ratios"]
+        out.append((f"p50 latency ours/SIFT ({name})", r["latency_p50"], "<= 0.7",
+                    verdict(r["latency_p50"], TARGETS["latency_p50_vs_sift"])))
+        if "latency_p95" in r:
+            out.append((f"p95 latency ours/SIFT ({name})", r["latency_p95"], "<= 1.0",
+                        verdict(r["latency_p95"], TARGETS["latency_p95_vs_sift"])))
+        if "cpu_p50_vs_dense_pass" in r:
+            out.append((f"engine CPU per query / one dense pass ({name})",
+                        r["cpu_p50_vs_dense_pass"], "<= 1.5",
+                        verdict(r["cpu_p50_vs_dense_pass"], TARGETS["cpu_vs_dense_pass"])))
+        if "ingest_s_per_image_vs_query_cpu" in r:
+            out.append((f"ingest CPU per image / query CPU ({name})",
+                        r["ingest_s_per_image_vs_query_cpu"], "<= 1.5",
+                        verdict(r["ingest_s_per_image_vs_query_cpu"], TARGETS["ingest_vs_query_cpu"])))
+    tp = doc.get("throughput", {})
+    side = doc.get("side_by_side", {}).get(tp.get("dataset"))
+    if tp.get("runs") and side:
+        bound = 2000.0 / side["ours"]["cpu_ms"]["mean"]  # 2 cores, the engine's own CPU time
+        best = max(r["requests_per_s"] for r in tp["runs"])
+        out.append((f"throughput / CPU bound 2000/{side['ours']['cpu_ms']['mean']:.0f} ms "
+                    f"({tp['dataset']})", best / bound, ">= 0.9",
+                    verdict(best / bound, TARGETS["throughput_vs_cpu_bound"], higher_is_better=True)))
     return out
 
 

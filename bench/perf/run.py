@@ -24,7 +24,7 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
 import common  # noqa: E402
-from data import DEFAULT_7SCENES, DEFAULT_CACHE, load_datasets  # noqa: E402
+from data import DEFAULT_7SCENES, DEFAULT_CACHE, DEFAULT_TUM, load_datasets  # noqa: E402
 
 log = logging.getLogger("bench.perf")
 
@@ -59,12 +59,16 @@ def parse_args(argv=None) -> argparse.Namespace:
     mode.add_argument("--quick", action="store_true", help="fewer queries / sizes / settings")
     mode.add_argument("--tiny", action="store_true", help="smoke-test mode (seconds)")
     ap.add_argument("--out", type=Path, default=HERE / "results", help="output folder")
-    ap.add_argument("--datasets", default="world,7scenes", help="comma list of world (small), office (generated on first use, ~5 min), 7scenes")
+    ap.add_argument("--datasets", default="world,7scenes,tum",
+                    help="comma list of world (small), office (generated on first use, ~5 min), "
+                         "7scenes, tum (the real sets are skipped when absent)")
     ap.add_argument("--sections", default=",".join(s for s in SECTIONS if s != "workers"),
                     help=f"comma list of {', '.join(SECTIONS)} (default: all but workers)")
     ap.add_argument("--cache", type=Path, default=DEFAULT_CACHE, help="worlds / maps cache folder")
     ap.add_argument("--7scenes", dest="seven_scenes", type=Path, default=None,
                     help=f"7-Scenes frames (default {DEFAULT_7SCENES}; skipped if absent)")
+    ap.add_argument("--tum", type=Path, default=None,
+                    help=f"TUM RGB-D fr1-rpy protocol folder (default {DEFAULT_TUM}; skipped if absent)")
     ap.add_argument("--max-queries", type=int, default=None, help="override the mode's query count")
     ap.add_argument("--clients", default="1,2,4,8", help="throughput client counts")
     ap.add_argument("--scale-sizes", default=None, help="comma list of map sizes (images)")
@@ -110,7 +114,8 @@ def main(argv=None) -> int:
     say(f"[perf] mode {mode_name}, load average {common.loadavg():.1f}; preparing datasets")
     datasets, skipped = load_datasets([s.strip() for s in args.datasets.split(",") if s.strip()],
                                       args.cache, args.seven_scenes or DEFAULT_7SCENES,
-                                      required=args.seven_scenes is not None)
+                                      required=args.seven_scenes is not None or args.tum is not None,
+                                      tum=args.tum or DEFAULT_TUM)
     datasets = [d.subset(mode["queries"]) for d in datasets]
     doc["datasets"] = {d.name: {"map": str(d.map_dir), "queries": len(d.queries),
                                 "database_images": d.num_db_images} for d in datasets}
@@ -243,9 +248,15 @@ def inproc_sections(doc, datasets, sections, engine_options, mode, args, say) ->
             def side(ds=ds, pm=pm, items=items, map_data=map_data, ingest=ingest):
                 ours = inproc.run_engine(loc, pm, items)
                 sift = inproc.run_sift(map_data, items, engine_options)
+                dense = inproc.dense_pass(loc, items)
+                r = inproc.ratios(ours, sift)
+                # issue #18's ratios, all from this one run
+                r["cpu_p50_vs_dense_pass"] = ours["cpu_ms"]["p50"] / dense["cpu_ms"]["p50"]
+                r["ingest_s_per_image_vs_query_cpu"] = (
+                    1e3 * ingest["cpu_s_per_image"] / ours["cpu_ms"]["p50"])
                 doc.setdefault("side_by_side", {})[ds.name] = {
-                    "ours": ours, "sift": sift, "ours_ingest": ingest,
-                    "ratios": inproc.ratios(ours, sift)}
+                    "ours": ours, "sift": sift, "ours_ingest": ingest, "dense_pass": dense,
+                    "ratios": r}
             guarded(doc, f"side_by_side:{ds.name}", say, side)
         if "profile" in sections and k == 0:
             say(f"[perf] {ds.name}: profile")

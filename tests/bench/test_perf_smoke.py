@@ -38,7 +38,7 @@ def test_harness_tiny_mode(tmp_path, shared_data):
     cmd = [sys.executable, str(RUN), "--tiny", "--datasets", "7scenes", "--7scenes", str(frames),
            "--cache", str(tmp_path / "cache"), "--clients", "1,2", "--out", str(out)]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env, cwd=tmp_path)
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=1200, env=env, cwd=tmp_path)  # a hang guard
     assert proc.returncode == 0, proc.stderr[-3000:]
 
     doc = json.loads((out / "results.json").read_text())
@@ -57,7 +57,10 @@ def test_harness_tiny_mode(tmp_path, shared_data):
     assert doc["ingest"]["7scenes"]["num_images"] == 5 and doc["ingest"]["7scenes"]["s_per_image"] > 0
     side = doc["side_by_side"]["7scenes"]
     assert side["ours"]["latency_ms"]["n"] == side["sift"]["latency_ms"]["n"] == 2
-    assert side["ratios"]["latency_p50"] > 0
+    assert side["ratios"]["latency_p50"] > 0 and side["ratios"]["latency_p95"] > 0
+    assert side["dense_pass"]["cpu_ms"]["n"] == 10 and side["dense_pass"]["image_hw"] == [480, 640]
+    assert side["ratios"]["cpu_p50_vs_dense_pass"] > 0
+    assert side["ratios"]["ingest_s_per_image_vs_query_cpu"] > 0
     assert [r["num_images"] for r in doc["scale"]["rows"]] == [20, 40]
     assert all(r["load_s"] > 0 and r["map_rss_mb"] > 0 for r in doc["scale"]["rows"])
     assert "default" in doc["variants"]["7scenes"]
@@ -65,7 +68,8 @@ def test_harness_tiny_mode(tmp_path, shared_data):
 
     table = (out / "table.md").read_text()
     assert table.strip() in proc.stdout
-    for title in ("HTTP localize latency", "Throughput", "Scale", "Ingest", "Side by side", "Targets"):
+    for title in ("HTTP localize latency", "Throughput", "Scale", "Ingest", "Side by side", "Targets",
+                  "one dense pass", "throughput / CPU bound", "engine CPU per query / one dense pass"):
         assert title in table
     assert (out / "profile.txt").read_text().count("function calls") >= 1
     assert not list((tmp_path / "cache").glob("scale-work*")), "scale maps left on disk"
