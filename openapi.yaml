@@ -19,6 +19,9 @@ paths:
                 additionalProperties: true
                 type: object
                 title: Response Healthz
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
   /readyz:
     get:
       tags:
@@ -34,12 +37,20 @@ paths:
                 additionalProperties: true
                 type: object
                 title: Response Readyz
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '503':
           description: Service Unavailable
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
+            Retry-After:
+              $ref: '#/components/headers/Retry-After'
   /metrics:
     get:
       tags:
@@ -51,6 +62,9 @@ paths:
           description: Successful Response
           content:
             text/plain: {}
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
   /v1/maps:
     post:
       tags:
@@ -87,54 +101,85 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/MapCreated'
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
+            Idempotent-Replayed:
+              $ref: '#/components/headers/Idempotent-Replayed'
         '401':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Unauthorized
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '403':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Forbidden
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '404':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Not Found
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '409':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Conflict
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
+            Retry-After:
+              $ref: '#/components/headers/Retry-After'
         '413':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Request Entity Too Large
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '415':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Unsupported Media Type
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '422':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Unprocessable Entity
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '400':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Bad Request
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
       requestBody:
         required: true
         description: the map archive (format v1, see docs/map-format.md), streamed
@@ -185,30 +230,45 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/MapsPage'
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '401':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Unauthorized
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '403':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Forbidden
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '400':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Bad Request
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '422':
           description: Validation Error
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/HTTPValidationError'
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
       security:
       - bearer: []
       - apiKey: []
@@ -234,48 +294,74 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/MapPublic'
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '401':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Unauthorized
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '403':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Forbidden
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '404':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Not Found
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '409':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Conflict
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
+            Retry-After:
+              $ref: '#/components/headers/Retry-After'
         '413':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Request Entity Too Large
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '415':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Unsupported Media Type
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '422':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Unprocessable Entity
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
       security:
       - bearer: []
       - apiKey: []
@@ -296,48 +382,74 @@ paths:
       responses:
         '204':
           description: Successful Response
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '401':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Unauthorized
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '403':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Forbidden
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '404':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Not Found
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '409':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Conflict
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
+            Retry-After:
+              $ref: '#/components/headers/Retry-After'
         '413':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Request Entity Too Large
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '415':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Unsupported Media Type
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '422':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Unprocessable Entity
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
       security:
       - bearer: []
       - apiKey: []
@@ -375,54 +487,87 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/UploadPublic'
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
+            Location:
+              $ref: '#/components/headers/Location'
+            Upload-Offset:
+              $ref: '#/components/headers/Upload-Offset'
         '400':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Bad Request
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '401':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Unauthorized
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '403':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Forbidden
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '404':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Not Found
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '409':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Conflict
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
+            Retry-After:
+              $ref: '#/components/headers/Retry-After'
         '413':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Request Entity Too Large
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '415':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Unsupported Media Type
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '422':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Unprocessable Entity
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
       security:
       - bearer: []
       - apiKey: []
@@ -448,57 +593,83 @@ paths:
                 $ref: '#/components/schemas/UploadPublic'
           headers:
             Upload-Offset:
-              description: bytes of the upload received so far
-              schema:
-                type: integer
+              $ref: '#/components/headers/Upload-Offset'
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '400':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Bad Request
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '401':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Unauthorized
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '403':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Forbidden
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '404':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Not Found
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '409':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Conflict
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
+            Retry-After:
+              $ref: '#/components/headers/Retry-After'
         '413':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Request Entity Too Large
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '415':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Unsupported Media Type
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '422':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Unprocessable Entity
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
       security:
       - bearer: []
       - apiKey: []
@@ -529,57 +700,83 @@ paths:
           description: Successful Response
           headers:
             Upload-Offset:
-              description: bytes of the upload received so far
-              schema:
-                type: integer
+              $ref: '#/components/headers/Upload-Offset'
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '400':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Bad Request
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '401':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Unauthorized
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '403':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Forbidden
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '404':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Not Found
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '409':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Conflict
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
+            Retry-After:
+              $ref: '#/components/headers/Retry-After'
         '413':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Request Entity Too Large
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '415':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Unsupported Media Type
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '422':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Unprocessable Entity
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
       requestBody:
         required: true
         description: the next bytes
@@ -610,54 +807,83 @@ paths:
       responses:
         '204':
           description: Successful Response
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '400':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Bad Request
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '401':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Unauthorized
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '403':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Forbidden
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '404':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Not Found
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '409':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Conflict
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
+            Retry-After:
+              $ref: '#/components/headers/Retry-After'
         '413':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Request Entity Too Large
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '415':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Unsupported Media Type
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '422':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Unprocessable Entity
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
       security:
       - bearer: []
       - apiKey: []
@@ -702,54 +928,85 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/MapCreated'
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
+            Idempotent-Replayed:
+              $ref: '#/components/headers/Idempotent-Replayed'
         '400':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Bad Request
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '401':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Unauthorized
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '403':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Forbidden
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '404':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Not Found
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '409':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Conflict
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
+            Retry-After:
+              $ref: '#/components/headers/Retry-After'
         '413':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Request Entity Too Large
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '415':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Unsupported Media Type
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '422':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Unprocessable Entity
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
       security:
       - bearer: []
       - apiKey: []
@@ -817,30 +1074,45 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/JobsPage'
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '400':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Bad Request
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '401':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Unauthorized
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '403':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Forbidden
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '422':
           description: Validation Error
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/HTTPValidationError'
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
       security:
       - bearer: []
       - apiKey: []
@@ -866,30 +1138,45 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/JobPublic'
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '401':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Unauthorized
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '403':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Forbidden
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '404':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Not Found
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '422':
           description: Validation Error
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/HTTPValidationError'
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
       security:
       - bearer: []
       - apiKey: []
@@ -915,66 +1202,103 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/LocalizeResponse'
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '400':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Bad Request
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '401':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Unauthorized
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '403':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Forbidden
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '404':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Not Found
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '408':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Request Timeout
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '409':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Conflict
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
+            Retry-After:
+              $ref: '#/components/headers/Retry-After'
         '413':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Request Entity Too Large
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '415':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Unsupported Media Type
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '422':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Unprocessable Entity
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '503':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Service Unavailable
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
+            Retry-After:
+              $ref: '#/components/headers/Retry-After'
       requestBody:
         required: true
         content:
@@ -1020,36 +1344,56 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/MapPublic'
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '401':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Unauthorized
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '403':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Forbidden
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '404':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Not Found
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '409':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Conflict
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
+            Retry-After:
+              $ref: '#/components/headers/Retry-After'
         '422':
           description: Validation Error
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/HTTPValidationError'
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
       security:
       - bearer: []
       - apiKey: []
@@ -1086,42 +1430,67 @@ paths:
                 type: object
                 additionalProperties: true
                 title: Response Map Bev
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '401':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Unauthorized
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '403':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Forbidden
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '404':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Not Found
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '409':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Conflict
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
+            Retry-After:
+              $ref: '#/components/headers/Retry-After'
         '422':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Unprocessable Entity
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
         '503':
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/ErrorBody'
           description: Service Unavailable
+          headers:
+            X-Request-ID:
+              $ref: '#/components/headers/X-Request-ID'
+            Retry-After:
+              $ref: '#/components/headers/Retry-After'
 components:
   schemas:
     Bounds:
@@ -1577,3 +1946,27 @@ components:
       type: apiKey
       in: header
       name: X-API-Key
+  headers:
+    X-Request-ID:
+      description: the request's id (echoed when the client sent a valid one)
+      schema:
+        type: string
+    Retry-After:
+      description: seconds to wait before retrying
+      schema:
+        type: integer
+    Idempotent-Replayed:
+      description: '''true'' when the answer is the one of an earlier request with the same Idempotency-Key
+        (or upload)'
+      schema:
+        type: string
+        enum:
+        - 'true'
+    Location:
+      description: the new upload's URL
+      schema:
+        type: string
+    Upload-Offset:
+      description: bytes of the upload received so far
+      schema:
+        type: integer

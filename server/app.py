@@ -14,6 +14,7 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.openapi.utils import get_openapi
 
 from . import viewer
+from .api.openapi_headers import declare_headers
 from .api.routes import jobs, localize, maps, probes, uploads, verify
 from .api.schemas import LocalizeRequest
 from .core.auth import KeyRing
@@ -88,5 +89,6 @@ def _openapi(app: FastAPI) -> dict:
         if path.startswith("/v1/"):
             for op in ops.values():
                 op["security"] = [{"bearer": []}, {"apiKey": []}]
+    declare_headers(schema)
     app.openapi_schema = schema
     return schema

@@ -252,3 +252,25 @@ def test_upload_cut_mid_way_resumes_from_the_server_offset(live_server, tmp_path
         assert time.monotonic() - t0 < 30
         time.sleep(0.05)
     assert m["state"] == "ready" and m["num_images"] == 40, m
+
+
+def test_openapi_names_operations_and_declares_headers():
+    from cloudvision_vps.server.app import create_app
+    from cloudvision_vps.server.core.settings import Settings
+
+    schema = create_app(Settings(_env_file=None), engine_factory=lambda s: None).openapi()
+    ops = {op["operationId"]: op for p in schema["paths"].values() for op in p.values()}
+    assert {"create_map", "list_maps", "list_jobs", "get_job", "create_upload", "append_upload",
+            "commit_upload", "localize"} <= set(ops)
+    create = ops["create_map"]
+    assert any(p["name"] == "Idempotency-Key" and p["in"] == "header" for p in create["parameters"])
+    assert "Idempotent-Replayed" in create["responses"]["202"]["headers"]
+    assert "Upload-Offset" in ops["append_upload"]["responses"]["204"]["headers"]
+    assert "Location" in ops["create_upload"]["responses"]["201"]["headers"]
+    for op in ops.values():
+        for status, resp in op["responses"].items():
+            assert "X-Request-ID" in resp["headers"], (op["operationId"], status)
+            if status == "503":
+                assert "Retry-After" in resp["headers"]
+    assert not {"409", "413", "415"} & set(ops["list_maps"]["responses"])
+    assert {"limit", "page_token"} <= {p["name"] for p in ops["list_maps"]["parameters"]}
