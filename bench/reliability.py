@@ -197,7 +197,8 @@ def main(argv=None) -> int:
             f" --issue17 {args.issue17}"
         fig["elapsed_min"] = round((time.monotonic() - t0) / 60, 1)
         args.issue17.write_text(json.dumps(fig, indent=1) + "\n")
-        logger.info("wrote %s", args.issue17)
+        args.issue17.with_suffix(".md").write_text(issue17.render_md(fig))
+        logger.info("wrote %s and its .md", args.issue17)
         return 0
     fig = {}
     with tempfile.TemporaryDirectory(prefix="cloudvision-reliability-") as tmp_name:

@@ -100,3 +100,54 @@ def run_all(tmp: Path, quick: bool = False) -> dict:
     for n in (32, 64):
         out[f"overload_{n}"] = run_overload(tmp, n, 8 if quick else 20)
     return out
+
+
+def render_md(fig: dict) -> str:
+    """The Markdown section of docs/RELIABILITY.md for these runs."""
+    s = fig["starvation"]
+    w = fig["workload"]
+    md = [
+        f"Written by `{fig['command']}` ({fig['cpus']} CPUs shared with other work: load "
+        f"average {s['loadavg_alone']} at the start; {fig['elapsed_min']} min). Workload: "
+        f"640x480 PNG queries on a map of {w['num_images']} images of {w['width']}x{w['height']}"
+        f" and {w['num_points']} points (`make_toy_map`), real engine, one uvicorn process "
+        "with the default settings. Timings on this shared machine are only comparable within "
+        "one run: read the ratios.",
+        "",
+        "### Slow and heavy clients beside a normal robot",
+        "",
+        "8 connections that send the headers and 1 kB of a localize body, then nothing (a new "
+        "one replaces each the server cuts), and 8 clients looping on a 6000x6000 16-bit PNG "
+        f"({s['huge_png_bytes'] // 1000} kB, 216 MB decoded); one SDK robot localizing "
+        f"{s['requests']} times in a row, alone and then with them.",
+        "",
+        "| robot | ok | failures | p50 | p95 | load average |",
+        "|---|---|---|---|---|---|",
+        f"| alone | {s['alone']['ok']} | {s['alone']['failures'] or 0} | {s['alone']['p50_ms']} ms "
+        f"| {s['alone']['p95_ms']} ms | {s['loadavg_alone']} |",
+        f"| with 8 stalled + 8 huge-image clients | {s['loaded']['ok']} | "
+        f"{s['loaded']['failures'] or 0} | {s['loaded']['p50_ms']} ms | {s['loaded']['p95_ms']} "
+        f"ms | {s['loadavg_loaded']} |",
+        "",
+        f"**p95 ratio loaded / alone: {s['p95_ratio']}** (p50: {s['p50_ratio']}). The stalled "
+        f"connections got {s['stalled']['answers']} (408 = cut by the body timeout, 503 = "
+        f"refused at the door), the huge images {s['heavy']['statuses']} (422 from the PNG "
+        f"header, never decoded); server RSS {s['rss_mb_before_after'][0]} -> "
+        f"{s['rss_mb_before_after'][1]} MB.",
+        "",
+        "### Overload: 32 and 64 clients, no retries",
+        "",
+        "| clients | requests | 200 | 503 | errors | server 503 p50 / p99 | server 200 p50 / p99 | "
+        "client 200 p99 | refusal p99 / admitted p99 | load average |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for n in (32, 64):
+        o = fig[f"overload_{n}"]
+        md.append(f"| {n} | {o['requests']} | {o['ok']} | {o['overloaded_503']} | "
+                  f"{o['errors'] or 0} | {o['server_503_p50_ms']} / {o['server_503_p99_ms']} ms | "
+                  f"{o['server_200_p50_ms']} / {o['server_200_p99_ms']} ms | "
+                  f"{o['client_200_p99_ms']} ms | {o['refusal_over_admitted_p99']} | "
+                  f"{o['loadavg']} |")
+    md += ["", "Server times are the access log's (first middleware to the last byte of the "
+           "answer); every 503 carried `Retry-After`."]
+    return "\n".join(md) + "\n"

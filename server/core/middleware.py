@@ -3,8 +3,9 @@
 
 - ``AdmissionMiddleware``: a localize request is refused (503 ``overloaded`` + ``Retry-After``)
   before anything else is done for it (no auth, no body, no thread hop) when every processing
-  slot is taken or ``max_pending`` localize requests are already inside the app (reading
-  their bodies, waiting or running). The refusal closes the connection, its body unread.
+  slot is taken or about to be (requests admitted a moment ago whose bodies are arriving), or
+  ``max_pending`` localize requests are already inside the app (reading their bodies, waiting
+  or running). The refusal closes the connection, its body unread.
 - ``CatchAllMiddleware``: an exception no handler turned into an answer becomes the JSON 500
   body *here*, so it is not re-raised to the server, which would reset the keep-alive
   connection (Starlette's ``ServerErrorMiddleware`` answers and then re-raises).
@@ -63,17 +64,53 @@ class CatchAllMiddleware:
             await send_error(scope, send, 500, "internal", "internal server error")
 
 
+class _Ticket:
+    """One admitted localize request while it is *young*: admitted less than ``young_s`` ago
+    and its body not yet in. Young requests count against the slots at admission (each is
+    about to want one), so a burst is refused at the door instead of after its body; a body
+    still arriving after ``young_s`` stops counting (a stalled client cannot lock others out;
+    the body timeout ends it)."""
+
+    __slots__ = ("owner", "young", "timer")
+
+    def __init__(self, owner: "AdmissionMiddleware", young_s: float):
+        import asyncio
+
+        self.owner = owner
+        self.young = True
+        owner.young += 1
+        self.timer = asyncio.get_running_loop().call_later(young_s, self.done)
+
+    def done(self) -> None:
+        """The body is in (or the request ended, or it is no longer young); idempotent."""
+        if self.young:
+            self.young = False
+            self.owner.young -= 1
+            self.timer.cancel()
+
+
 class AdmissionMiddleware:
     """See the module docstring. ``services`` is the app's ``Services`` (its ``limiter`` and
-    ``settings`` exist once the app started; before, requests pass to the not-ready 503)."""
+    ``settings`` exist once the app started; before, requests pass to the not-ready 503).
+    A request is refused when every slot is held; or when at least half of them are held and
+    the slots held plus the young admitted requests (``_Ticket``) reach ``max_inflight`` (only
+    then could those young ones find no slot once their bodies are in: with free slots, clients
+    whose requests are refused on their content, e.g. huge images, must not shut others out);
+    or when ``max_pending`` requests are inside. The route calls
+    ``scope["state"]["admission"].done()`` once its body is in."""
+
+    YOUNG_S = 0.5
 
     def __init__(self, app, services):
         self.app = app
         self.services = services
         self.pending = 0
+        self.young = 0
 
     def _refusal(self, limiter, max_pending: int) -> str | None:
-        if limiter.current >= limiter.limit:
+        busy = limiter.current
+        if busy >= limiter.limit or (busy >= limiter.limit // 2
+                                     and busy + self.young >= limiter.limit):
             return f"{limiter.limit} localize requests in flight; retry later"
         if self.pending >= max_pending:
             return f"{max_pending} localize requests pending; retry later"
@@ -96,10 +133,13 @@ class AdmissionMiddleware:
                              {"Retry-After": s.retry_after_s, "Connection": "close"})
             return
         self.pending += 1
+        ticket = _Ticket(self, self.YOUNG_S)
+        scope.setdefault("state", {})["admission"] = ticket
         self.services.metrics.pending.set(self.pending)
         try:
             await self.app(scope, receive, send)
         finally:
+            ticket.done()
             self.pending -= 1
             self.services.metrics.pending.set(self.pending)
 

@@ -47,26 +47,58 @@ def _code(answer) -> str:
     return answer.json()["error"]["code"]
 
 
-def test_stalled_bodies_are_cut_and_hold_no_slot(tmp_path):
+def test_stalled_bodies_are_cut_and_hold_no_slot(tmp_path, monkeypatch):
+    from cloudvision_vps.server.core.middleware import AdmissionMiddleware
+
+    monkeypatch.setattr(AdmissionMiddleware, "YOUNG_S", 0.05)
     engine = FakeEngine()
-    d = _driver(tmp_path, engine, max_pending=16)
+    d = _driver(tmp_path, engine, max_pending=16, localize_body_timeout_s=3.0)
     body, headers = _query()
     url = f"/v1/maps/{d.map_id}/localize"
 
     async def scenario():
-        stalled = [asyncio.ensure_future(d.arequest("POST", url, headers, body, chunk=100,
-                                                    stall_after=1)) for _ in range(6)]
-        await asyncio.sleep(0.05)  # all six are reading their bodies (2 slots exist)
+        stalled = []
+        for _ in range(6):  # more stalled bodies than the 2 slots
+            stalled.append(asyncio.ensure_future(d.arequest("POST", url, headers, body,
+                                                            chunk=100, stall_after=1)))
+            await asyncio.sleep(0.1)  # each is no longer 'young' when the next arrives
         normal = await d.arequest("POST", url, headers, body)
         return normal, await asyncio.gather(*stalled)
 
     try:
         normal, stalled = d.run(scenario())
-        assert normal.status == 200, normal.body
+        assert normal.status == 200, normal.body  # six bodies stalled, no slot taken
         for r in stalled:
             assert r.status == 408 and _code(r) == "request_timeout", r.body
             assert r.headers.get("connection") == "close"
         assert d.app.state.services.limiter.current == 0
+    finally:
+        d.stop()
+
+
+def test_a_burst_is_refused_at_the_door_not_after_its_body(tmp_path):
+    gate = threading.Event()
+    engine = FakeEngine(gate=gate)
+    d = _driver(tmp_path, engine, max_pending=16, localize_body_timeout_s=2.0)
+    body, headers = _query()
+    url = f"/v1/maps/{d.map_id}/localize"
+
+    async def scenario():
+        busy = asyncio.ensure_future(d.arequest("POST", url, headers, body))
+        while not engine.calls:  # one of the 2 slots held
+            await asyncio.sleep(0.01)
+        arriving = asyncio.ensure_future(d.arequest("POST", url, headers, body, chunk=100,
+                                                    stall_after=1))
+        await asyncio.sleep(0.05)  # admitted, its body arriving: the other slot spoken for
+        read: list[int] = []
+        refused = await d.arequest("POST", url, headers, body, received=read)
+        gate.set()
+        return refused, read, await busy, await arriving
+
+    try:
+        refused, read, busy, arriving = d.run(scenario())
+        assert refused.status == 503 and _code(refused) == "overloaded" and read == []
+        assert busy.status == 200 and arriving.status == 408
     finally:
         d.stop()
 

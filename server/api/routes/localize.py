@@ -168,6 +168,9 @@ async def localize(request: Request, principal: RobotKey, map_id: MapId,
     try:
         form = await _parse_form(request, limit, _BodyTimer(s.localize_body_timeout_s,
                                                             s.localize_min_body_rate))
+        ticket = request.scope.get("state", {}).get("admission")
+        if ticket is not None:  # the body is in: admission stops counting it as arriving
+            ticket.done()
         if "image" not in form or "request" not in form:
             raise InvalidQuery("invalid_input", "multipart body needs parts 'image' and "
                                                 f"'request', got {sorted(form.keys())}")
