@@ -44,6 +44,10 @@ def register(cli) -> None:
                    help="ground-truth poses of the --queries images: 'name tx ty tz qx qy qz qw' "
                         "lines, camera-to-map (TUM form; name = file name, name without extension "
                         "or rgb.txt timestamp); needs --camera")
+    p.add_argument("--gt-format", default="cloudvision", choices=("cloudvision", "tum", "hloc", "kitti"),
+                   help="layout of --gt (as localize --poses-format): cloudvision/tum camera-to-map "
+                        "'name|timestamp tx ty tz qx qy qz qw', hloc map-to-camera 'name qw qx qy "
+                        "qz tx ty tz', kitti 3x4 camera-to-map (line k = k-th image by name)")
     p.add_argument("--camera", metavar="MODEL:p1,...",
                    help="query colour camera, COLMAP model and order (--gt: required; --tum: "
                         "default TUM's published FULL_OPENCV freiburg1 calibration, e.g. "
@@ -217,7 +221,7 @@ def _load(args, requested, maps_dir: Path, build_opts: dict):
         if not args.camera:
             raise CommandError("--gt needs --camera MODEL:p1,... (the query camera)")
         return maps, read_pose_file_queries(args.queries, args.gt, _camera(args.camera, args.queries),
-                                            "poses"), str(args.map)
+                                            "poses", args.gt_format), str(args.map)
     kw = {}
     fmt = args.queries_format
     if fmt in ("7scenes", "auto"):

@@ -246,29 +246,36 @@ def _resolve_image(folder: Path, name: str, tum: dict[str, Path]) -> Path | None
 
 
 def read_pose_file_queries(folder: str | Path, poses_file: str | Path, camera: Camera,
-                           fmt: str = "poses") -> QuerySet:
-    """Queries = the images of ``folder`` named in ``poses_file`` (``name tx ty tz qx qy qz qw``,
-    camera-to-map, see the module doc), all seen by ``camera``; every listed image is a query."""
+                           fmt: str = "poses", pose_format: str = "cloudvision") -> QuerySet:
+    """Queries = the images of ``folder`` named in ``poses_file``, all seen by ``camera``;
+    every listed image is a query. ``pose_format``: ``cloudvision`` or ``tum`` (``name tx ty
+    tz qx qy qz qw``, camera-to-map, see the module doc), ``hloc`` (``name qw qx qy qz tx ty
+    tz``, map-to-camera), ``kitti`` (3x4 camera-to-map, line k = the k-th image of ``folder``
+    by name); the layouts of ``cloudvision_vps.client.posesfile``."""
+    from cloudvision_vps.client.posesfile import parse_pose_line
+
     root, poses_file = Path(folder), Path(poses_file)
     if not root.is_dir():
         raise QuerySetError(root, "query folder not found")
     if not poses_file.is_file():
         raise QuerySetError(poses_file, "poses file not found")
     tum = _tum_rgb_list(root)
+    ordered = sorted(p.name for p in root.iterdir() if p.suffix.lower() in IMAGE_EXTS)
     queries = []
     for lineno, line in enumerate(poses_file.read_text().splitlines(), 1):
         line = line.strip()
         if not line or line.startswith("#"):
             continue
         parts = line.split()
-        if len(parts) != 8:
-            raise QuerySetError(
-                poses_file, f"line {lineno}: expected 'name tx ty tz qx qy qz qw', got {len(parts)} fields")
         try:
-            v = np.array([float(x) for x in parts[1:]])
-            T = Pose.from_quat_xyzw(v[3:], v[:3])
+            _, T = parse_pose_line(line, pose_format)
         except ValueError as exc:
             raise QuerySetError(poses_file, f"line {lineno}: {exc}") from None
+        if pose_format == "kitti":
+            if len(queries) >= len(ordered):
+                raise QuerySetError(poses_file, f"line {lineno}: more poses than the "
+                                                f"{len(ordered)} images of {root}")
+            parts = [ordered[len(queries)]]
         image = _resolve_image(root, parts[0], tum)
         if image is None:
             raise QuerySetError(poses_file, f"line {lineno}: no image {parts[0]!r} in {root} "
