@@ -77,7 +77,11 @@ def train_vocabulary(descriptors: np.ndarray, image_of: np.ndarray, num_images: 
     """Spherical k-means over the map's keypoint descriptors (K, D) float (at most 100 per
     word sampled), idf from ``image_of`` (K,) int (the database image of each descriptor).
     ``size`` >= 16 words, fewer when there are fewer than 4 descriptors per word; None when
-    there are too few descriptors for 16 words (a tiny map)."""
+    there are too few descriptors for 16 words (a tiny map).
+
+    FAISS's k-means, not ``models/kmeans.py`` (the NetVLAD build's): that one is float64 and
+    reproduces the shipped weights bit for bit; this one runs at every ingest, where speed
+    matters (docs/ARCHITECTURE.md, "One implementation per algorithm")."""
     d = np.asarray(descriptors)
     if d.ndim != 2 or len(d) != len(image_of):
         raise ValueError(f"descriptors (K, D) and image_of (K,) expected, got {d.shape}, {np.shape(image_of)}")
