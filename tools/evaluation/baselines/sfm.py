@@ -1,38 +1,41 @@
 """The SfM map of the *dense alignment on an SfM map* row: points triangulated from the
-database images with their known poses (COLMAP's "triangulate with known poses", SIFT flavour).
+database images with their known poses, by COLMAP's point triangulator (``pycolmap``), as
+hloc's ``triangulation.py`` does it.
 
-Recipe:
-1. RootSIFT on every database image;
-2. pairs: each image with its ``neighbours`` nearest database images (camera centres closer
-   than ``max_pair_distance_m``, optical axes within ``max_pair_angle_deg``);
-3. mutual-NN + ratio matches per pair, kept when the Sampson distance to the epipolar geometry
-   given by the known poses is below ``epipolar_px``;
-4. tracks: the kept matches are joined by union-find over (image, keypoint); a track with two
-   keypoints in one image is dropped;
-5. each track is triangulated with ``cv2.triangulatePoints`` from its two observations whose
-   viewing rays make the widest angle (batched per image pair); it is kept when that angle is
-   at least ``min_angle_deg`` and the point lies in front of both cameras within ``reproj_px``;
-   its observations (the co-visibility) are the track's images where it reprojects within
-   ``reproj_px``, and at least ``min_track`` of them are required.
-
-Small baselines give poor depth (depth error ~ z^2 * sigma / (f * baseline)); the widest-angle
-pair and the angle filter are what keeps the map usable.
+Recipe (one ``main``-like function, ``triangulate_map``):
+1. a COLMAP reconstruction with the database images, their cameras and their known poses
+   (no points), and a COLMAP database with the same cameras, rigs, frames and images;
+2. RootSIFT keypoints on every database image (``features.extract_sift``, hloc's SIFT recipe),
+   written to the database (COLMAP pixels: +0.5);
+3. pairs: each image with its ``neighbours`` nearest database images (camera centres closer
+   than ``max_pair_distance_m``, optical axes within ``max_pair_angle_deg``; hloc's
+   ``pairs_from_poses``);
+4. mutual-NN + ratio matches per pair, verified against the known poses (hloc's
+   ``geometric_verification``: Sampson distance to the pair's epipolar geometry below
+   ``epipolar_px``) and written as the pair's two-view geometry;
+5. ``pycolmap.triangulate_points``: COLMAP's triangulation with known poses: multi-view
+   tracks built, continued, merged and completed over all verified matches, points filtered
+   by triangulation angle (``min_angle_deg``) and reprojection error (``max_reproj_px``), and
+   refined by bundle adjustment with the poses and the cameras held fixed.
 
 The result is a ``MapData`` with the same database images (names, cameras, poses, image files)
-as the input map, the triangulated points, their colours and the co-visibility CSR.
+as the input map, the triangulated points, their colours and the co-visibility CSR (each
+point's track).
 """
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+import tempfile
+from dataclasses import asdict, dataclass
+from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 
-from cloudvision_vps.geometry import Camera, Pose
+from cloudvision_vps.geometry import Camera, Pose, skew
 
 from .base import decode_image
-from .features import Features, extract_sift, match_mutual_ratio, undistort_pixels
+from .features import extract_sift, match_mutual_ratio, undistort_pixels
 
 log = logging.getLogger(__name__)
 
@@ -44,10 +47,10 @@ class SfmConfig:
     neighbours: int = 5  # pairs per image
     max_pair_distance_m: float = 3.0
     max_pair_angle_deg: float = 60.0
-    epipolar_px: float = 2.0  # Sampson distance
-    reproj_px: float = 2.0
-    min_angle_deg: float = 1.5
-    min_track: int = 2
+    epipolar_px: float = 2.0  # Sampson distance to the known poses' epipolar geometry
+    min_angle_deg: float = 1.5  # COLMAP's default triangulation angle
+    max_reproj_px: float = 4.0  # COLMAP's default filter / merge / complete error
+    min_track: int = 2  # observations a point needs (COLMAP drops shorter tracks itself)
 
 
 def select_pairs(poses: Sequence[Pose], cfg: SfmConfig) -> list[tuple[int, int]]:
@@ -68,19 +71,6 @@ def select_pairs(poses: Sequence[Pose], cfg: SfmConfig) -> list[tuple[int, int]]
     return sorted(pairs)
 
 
-def _projection(T_map_cam: Pose, K: np.ndarray) -> np.ndarray:
-    T = T_map_cam.inverse()
-    return K @ np.hstack([T.R, T.t[:, None]])
-
-
-def _reproj_error(X: np.ndarray, T_map_cam: Pose, K: np.ndarray, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """-> (pixel error (N,), depth (N,)) of map points X (N, 3) in an undistorted pinhole view."""
-    pc = T_map_cam.inverse().transform(X)
-    z = pc[:, 2]
-    proj = (pc @ K.T)[:, :2] / np.where(np.abs(z) < 1e-9, 1e-9, z)[:, None]
-    return np.linalg.norm(proj - uv, axis=1), z
-
-
 def _sampson(uv_a: np.ndarray, uv_b: np.ndarray, F: np.ndarray) -> np.ndarray:
     xa = np.hstack([uv_a, np.ones((len(uv_a), 1))])
     xb = np.hstack([uv_b, np.ones((len(uv_b), 1))])
@@ -90,60 +80,55 @@ def _sampson(uv_a: np.ndarray, uv_b: np.ndarray, F: np.ndarray) -> np.ndarray:
     return np.sqrt(num / np.maximum(den, 1e-12))
 
 
-def _fundamental(T_a: Pose, K_a: np.ndarray, T_b: Pose, K_b: np.ndarray) -> np.ndarray:
-    from cloudvision_vps.geometry import skew
-
-    T_b_a = T_b.inverse() @ T_a  # camera a -> camera b
+def _fundamental(T_map_a: Pose, K_a: np.ndarray, T_map_b: Pose, K_b: np.ndarray) -> np.ndarray:
+    T_b_a = T_map_b.inverse() @ T_map_a  # camera a -> camera b
     E = skew(T_b_a.t) @ T_b_a.R
     return np.linalg.inv(K_b).T @ E @ np.linalg.inv(K_a)
 
 
-class _UnionFind:
-    def __init__(self, n: int):
-        self.parent = np.arange(n)
-
-    def find(self, x: int) -> int:
-        p = self.parent
-        root = x
-        while p[root] != root:
-            root = p[root]
-        while p[x] != root:
-            p[x], x = root, p[x]
-        return root
-
-    def union(self, a: int, b: int) -> None:
-        ra, rb = self.find(a), self.find(b)
-        if ra != rb:
-            self.parent[max(ra, rb)] = min(ra, rb)
+def _colmap_camera(pycolmap, camera: Camera, camera_id: int):
+    """Our camera (COLMAP model and parameter order, pixel centres at integers) -> COLMAP's
+    (pixel centres at +0.5: the principal point moves by half a pixel)."""
+    params = np.asarray(camera.params, dtype=np.float64).copy()
+    n_focal = 1 if camera.model in ("SIMPLE_PINHOLE", "SIMPLE_RADIAL", "RADIAL") else 2
+    params[n_focal:n_focal + 2] += 0.5
+    return pycolmap.Camera(model=camera.model, width=camera.width, height=camera.height,
+                           params=params, camera_id=camera_id)
 
 
-def _world_bearings(uv: np.ndarray, T_map_cam: Pose, K: np.ndarray) -> np.ndarray:
-    """(N, 2) undistorted pixels -> (N, 3) unit viewing rays in the map frame."""
-    rays = np.hstack([uv, np.ones((len(uv), 1))]) @ np.linalg.inv(K).T
-    rays = rays @ T_map_cam.R.T
-    return rays / np.linalg.norm(rays, axis=1, keepdims=True)
+def _known_pose_model(pycolmap, cams: Sequence[Camera], poses: Sequence[Pose], names: Sequence[str]):
+    """A reconstruction with the images, cameras and known poses, and no points (ids 1..M)."""
+    rec = pycolmap.Reconstruction()
+    for i, (cam, T_map_cam, name) in enumerate(zip(cams, poses, names), start=1):
+        rec.add_camera_with_trivial_rig(_colmap_camera(pycolmap, cam, i))
+        T_cam_map = T_map_cam.inverse()
+        cam_from_world = pycolmap.Rigid3d(pycolmap.Rotation3d(T_cam_map.R), T_cam_map.t)
+        rec.add_image_with_trivial_frame(pycolmap.Image(name=name, camera_id=i, image_id=i),
+                                         cam_from_world)
+    return rec
 
 
-def _tracks(edges: list[tuple[int, int]], image_of: np.ndarray, num_nodes: int) -> list[np.ndarray]:
-    """Union-find over match edges -> consistent tracks (node arrays, one node per image)."""
-    uf = _UnionFind(num_nodes)
-    for a, b in edges:
-        uf.union(a, b)
-    groups: dict[int, set[int]] = {}
-    for a, b in edges:
-        groups.setdefault(uf.find(a), set()).update((a, b))
-    out = []
-    for nodes in groups.values():
-        n = np.array(sorted(nodes))
-        if len(np.unique(image_of[n])) == len(n):
-            out.append(n)
-    return out
+def _database(pycolmap, path: Path, rec):
+    """A COLMAP database with the reconstruction's cameras, rigs, frames and images."""
+    db = pycolmap.Database.open(str(path))
+    for cam in rec.cameras.values():
+        db.write_camera(cam, use_camera_id=True)
+    for rig in rec.rigs.values():
+        db.write_rig(rig, use_rig_id=True)
+    for frame in rec.frames.values():
+        db.write_frame(frame, use_frame_id=True)
+    for image in rec.images.values():
+        db.write_image(image, use_image_id=True)
+    return db
 
 
 def triangulate_map(map_data, config: SfmConfig = SfmConfig(),
                     images_rgb: Sequence[np.ndarray] | None = None):
     """Build the SfM ``MapData`` from ``map_data``'s database images and poses (see module doc)."""
-    import cv2
+    try:
+        import pycolmap
+    except ImportError as exc:  # pragma: no cover - depends on the install
+        raise ImportError("the SfM baseline needs pycolmap: pip install 'cloudvision-vps[mapping]'") from exc
 
     from cloudvision_vps.mapstore.format import MapData
 
@@ -152,78 +137,79 @@ def triangulate_map(map_data, config: SfmConfig = SfmConfig(),
         decode_image(im.data, f"map image {im.name}") for im in map_data.images]
     cams: list[Camera] = [im.camera for im in map_data.images]
     poses: list[Pose] = [im.T_map_cam for im in map_data.images]
-    Ks = [c.K for c in cams]
-    feats: list[Features] = [extract_sift(rgb, cfg.max_keypoints) for rgb in imgs]
-    offset = np.concatenate([[0], np.cumsum([len(f) for f in feats])]).astype(np.int64)
-    image_of = np.repeat(np.arange(len(feats)), np.diff(offset))
-    uv_all = np.concatenate([undistort_pixels(c, f.keypoints) for c, f in zip(cams, feats)]
-                            or [np.zeros((0, 2))]).reshape(-1, 2)
-    bearing = np.concatenate([_world_bearings(uv_all[offset[i]:offset[i + 1]], poses[i], Ks[i])
-                              for i in range(len(feats))] or [np.zeros((0, 3))]).reshape(-1, 3)
-    # ---- pairwise matches, verified against the known epipolar geometry
+    names = [im.name for im in map_data.images]
+    feats = [extract_sift(rgb, cfg.max_keypoints) for rgb in imgs]
     pairs = select_pairs(poses, cfg)
-    edges: list[tuple[int, int]] = []
-    for i, j in pairs:
-        m = match_mutual_ratio(feats[i].descriptors, feats[j].descriptors, cfg.ratio)
-        if len(m) == 0:
-            continue
-        na, nb = offset[i] + m[:, 0], offset[j] + m[:, 1]
-        ok = _sampson(uv_all[na], uv_all[nb], _fundamental(poses[i], Ks[i], poses[j], Ks[j])) <= cfg.epipolar_px
-        edges.extend(zip(na[ok].tolist(), nb[ok].tolist()))
-    tracks = _tracks(edges, image_of, int(offset[-1]))
-    # ---- per track: the widest-angle observation pair
-    best: dict[tuple[int, int], list[tuple[int, int, int]]] = {}  # (img a, img b) -> (track, node a, node b)
-    for t, nodes in enumerate(tracks):
-        cosang = bearing[nodes] @ bearing[nodes].T
-        a, b = np.unravel_index(np.argmin(cosang), cosang.shape)
-        if np.degrees(np.arccos(np.clip(cosang[a, b], -1, 1))) < cfg.min_angle_deg:
-            continue
-        na, nb = (nodes[a], nodes[b]) if image_of[nodes[a]] < image_of[nodes[b]] else (nodes[b], nodes[a])
-        best.setdefault((int(image_of[na]), int(image_of[nb])), []).append((t, int(na), int(nb)))
-    points, obs_img = [], []
-    for (i, j), items in best.items():
-        _, na, nb = (np.array(x) for x in zip(*items))
-        Xh = cv2.triangulatePoints(_projection(poses[i], Ks[i]), _projection(poses[j], Ks[j]),
-                                   uv_all[na].T.astype(np.float64), uv_all[nb].T.astype(np.float64))
-        w = np.where(np.abs(Xh[3]) > 1e-12, Xh[3], np.nan)
-        X = (Xh[:3] / w).T
-        for (t, _, _), x in zip(items, X):
-            if not np.all(np.isfinite(x)):
+    with tempfile.TemporaryDirectory(prefix="cloudvision-sfm-") as tmp:
+        tmp = Path(tmp)
+        image_dir = tmp / "images"
+        image_dir.mkdir()
+        for im in map_data.images:  # COLMAP reads them for the point colours
+            (image_dir / im.name).write_bytes(im.data)
+        # ---- 1. known poses; 2. keypoints
+        rec = _known_pose_model(pycolmap, cams, poses, names)
+        db = _database(pycolmap, tmp / "database.db", rec)
+        for i, f in enumerate(feats, start=1):
+            db.write_keypoints(i, (f.keypoints + 0.5).astype(np.float32))
+        # ---- 3. pairs; 4. matches verified against the known poses
+        num_matches = num_verified = 0
+        for i, j in pairs:
+            m = match_mutual_ratio(feats[i].descriptors, feats[j].descriptors, cfg.ratio)
+            if len(m) == 0:
                 continue
-            nodes = tracks[t]
-            seen = []
-            for n in nodes:
-                im = int(image_of[n])
-                err, z = _reproj_error(x[None], poses[im], Ks[im], uv_all[n][None])
-                if z[0] > 0 and err[0] <= cfg.reproj_px:
-                    seen.append(im)
-            if i in seen and j in seen and len(seen) >= cfg.min_track:
-                points.append(x)
-                obs_img.append(seen)
-    P = np.asarray(points, dtype=np.float32).reshape(-1, 3)
-    rows: list[list[int]] = [[] for _ in imgs]
-    for pid, seen in enumerate(obs_img):
+            uv_i = undistort_pixels(cams[i], feats[i].keypoints[m[:, 0]])
+            uv_j = undistort_pixels(cams[j], feats[j].keypoints[m[:, 1]])
+            F = _fundamental(poses[i], cams[i].K, poses[j], cams[j].K)
+            inliers = m[_sampson(uv_i, uv_j, F) <= cfg.epipolar_px].astype(np.uint32)
+            db.write_matches(i + 1, j + 1, m.astype(np.uint32))
+            tvg = pycolmap.TwoViewGeometry()
+            tvg.config = pycolmap.TwoViewGeometryConfiguration.CALIBRATED
+            tvg.inlier_matches = inliers
+            db.write_two_view_geometry(i + 1, j + 1, tvg)
+            num_matches += len(m)
+            num_verified += len(inliers)
+        db.close()
+        # ---- 5. COLMAP's triangulation with known poses
+        options = pycolmap.IncrementalPipelineOptions()
+        options.triangulation.min_angle = cfg.min_angle_deg
+        options.triangulation.merge_max_reproj_error = cfg.max_reproj_px
+        options.triangulation.complete_max_reproj_error = cfg.max_reproj_px
+        options.mapper.filter_max_reproj_error = cfg.max_reproj_px
+        options.mapper.filter_min_tri_angle = cfg.min_angle_deg
+        options.num_threads = 2
+        (tmp / "sparse").mkdir()
+        rec = pycolmap.triangulate_points(rec, tmp / "database.db", image_dir, tmp / "sparse",
+                                          options=options, refine_intrinsics=False)
+    _check_poses_kept(rec, poses)
+    P, colors, rows = [], [], [[] for _ in imgs]
+    for p in rec.points3D.values():
+        seen = sorted({el.image_id - 1 for el in p.track.elements})
+        if len(seen) < cfg.min_track:
+            continue
         for im in seen:
-            rows[im].append(pid)
+            rows[im].append(len(P))
+        P.append(p.xyz)
+        colors.append(p.color)
+    P = np.asarray(P, dtype=np.float32).reshape(-1, 3)
     indptr = np.concatenate([[0], np.cumsum([len(r) for r in rows])]).astype(np.int64)
     indices = np.array([p for r in rows for p in r], dtype=np.int32)
-    colors = _sample_colors(P, obs_img, imgs, poses, cams)
     meta = {
         "source": "sfm-triangulation", "parent_source": map_data.metadata.get("source"),
-        "build": {"pairs": len(pairs), "matches": len(edges), "tracks": len(tracks), **cfg.__dict__},
+        "build": {"triangulator": f"pycolmap {pycolmap.__version__} triangulate_points",
+                  "pairs": len(pairs), "matches": num_matches, "verified_matches": num_verified,
+                  **asdict(cfg)},
     }
-    log.info("SfM map: %d images, %d pairs, %d tracks, %d points", len(imgs), len(pairs), len(tracks), len(P))
+    log.info("SfM map: %d images, %d pairs, %d verified matches, %d points", len(imgs),
+             len(pairs), num_verified, len(P))
     return MapData(points=P, images=list(map_data.images), covis_indptr=indptr,
-                   covis_indices=indices, colors=colors, metadata=meta)
+                   covis_indices=indices, colors=np.asarray(colors, np.uint8).reshape(-1, 3),
+                   metadata=meta)
 
 
-def _sample_colors(P, obs_img, imgs, poses, cams) -> np.ndarray:
-    """(N, 3) uint8 colour of each point from its first observing image."""
-    out = np.zeros((len(P), 3), np.uint8)
-    for pid, seen in enumerate(obs_img):
-        im = seen[0]
-        uv, ok = cams[im].project(poses[im].inverse().transform(P[pid:pid + 1]))
-        if ok[0]:
-            u, v = np.rint(uv[0]).astype(int)
-            out[pid] = imgs[im][v, u]
-    return out
+def _check_poses_kept(rec, poses: Sequence[Pose], tol_m: float = 1e-6) -> None:
+    """The triangulator must not move the known poses (the map frame is theirs)."""
+    for image_id, image in rec.images.items():
+        T_cam_map = poses[image_id - 1].inverse()
+        t = np.asarray(image.cam_from_world().translation)
+        if not np.allclose(t, T_cam_map.t, atol=tol_m):
+            raise RuntimeError(f"COLMAP moved the known pose of {image.name}: {t} != {T_cam_map.t}")
