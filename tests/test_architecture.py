@@ -27,6 +27,7 @@ CONTRACTS = (
     "The robot SDK imports geometry and wire types only",
     "The map format sits below the robot SDK",
     "Map store layers: the format at the bottom",
+    "Store checks use the store's API: no backend module, no database module",
     "No import cycles between sibling modules",
 )
 
@@ -83,13 +84,16 @@ def test_the_code_keeps_the_layer_contracts(tmp_path):
      "Map store layers: the format at the bottom"),
     ("mapstore/store/_probe.py", "from . import local\n",  # local imports check, check this
      "No import cycles between sibling modules"),
+    ("mapstore/store/_probe.py", "from .pg import Database\n",  # cloud_check imports this
+     "Store checks use the store's API"),
 ])
 def test_a_broken_contract_fails(tmp_path, module, source, contract):
     """The check sees imports of every kind (top level, in functions, under TYPE_CHECKING)."""
     root = mirror(tmp_path / "src")
     (root / "cloudvision_vps" / module).write_text(source)
     if module.startswith("mapstore/store/"):
-        check = root / "cloudvision_vps" / "mapstore" / "store" / "check.py"
+        checker = "cloud_check.py" if "pg" in source else "check.py"
+        check = root / "cloudvision_vps" / "mapstore" / "store" / checker
         check.write_text(check.read_text() + "\nfrom . import _probe  # noqa\n")
     out = lint_imports(root)
     report = out.stdout + out.stderr
