@@ -8,7 +8,7 @@ import pytest
 
 from reliability import load, procs
 
-ACCESS = re.compile(r"cloudvision\.server\.access: POST /v1/maps/\S+/localize (\d{3}) "
+ACCESS = re.compile(r"cloudvision_vps\.server\.access: POST /v1/maps/\S+/localize (\d{3}) "
                     r"([\d.]+)ms")
 
 
