@@ -7,7 +7,6 @@ from __future__ import annotations
 import argparse
 import json
 import resource
-import sys
 import time
 
 GROUP_HELP = "build, inspect, upload and list maps"
@@ -82,7 +81,7 @@ def cmd_build(args: argparse.Namespace) -> int:
         db_list=args.db_list, voxel=args.voxel, raw=args.raw, poses=args.poses,
         min_range=args.min_range, max_range=args.max_range, outlier_removal=args.outliers,
         flying_threshold=None if args.no_flying_filter else args.flying_threshold,
-        remove_dynamic=not args.keep_moving, progress=args.progress,
+        remove_dynamic=not args.keep_moving, calibration=args.calibration, progress=args.progress,
     )
     try:
         rec = read_recording(args.source, args.format, **_reader_options(args))
@@ -90,16 +89,6 @@ def cmd_build(args: argparse.Namespace) -> int:
             raise UsageError(f"{args.source}: the recording has no poses; use --poses kiss-icp "
                                "or --pose-file")
         m = build_map(rec, opt)
-        if args.refine_calibration:
-            from cloudvision_vps.mapstore.build.calibration import refine_calibration
-
-            report = refine_calibration(m, progress=opt.progress)
-            print(f"calibration refinement ({report['num_residuals']} observations, "
-                  f"{'applied' if report['applied'] else 'NOT applied: too few'}): reprojection "
-                  f"error RMS {report['rmse_before_px']:.2f} -> {report['rmse_after_px']:.2f} px, "
-                  f"median {report['median_before_px']:.2f} -> {report['median_after_px']:.2f} px; "
-                  f"correction {report['delta_t_m'] * 100:.1f} cm, {report['delta_r_deg']:.2f} deg, "
-                  f"camera {report['camera_after']['params']}", file=sys.stderr)
         out = write_map(m, args.out, overwrite=args.overwrite)
     except RecordingError as exc:  # the recording named on the command line: exit 2
         raise UsageError(str(exc)) from None
@@ -118,6 +107,17 @@ def cmd_build(args: argparse.Namespace) -> int:
     print(f"  voxel {s['voxel']} m  poses {args.poses}  time {time.perf_counter() - t0:.1f} s "
           f"(points {s['points_s']:.1f} s, co-visibility {s['covis_s']:.1f} s)  peak memory "
           f"{peak_mb:.0f} MiB")
+    cal = m.metadata.get("calibration_refinement")
+    if cal and "error" in cal:
+        print(f"  calibration refinement not run: {cal['error']}")
+    elif cal:
+        print(f"  calibration refinement {'applied' if cal['applied'] else 'NOT applied'} "
+              f"({cal['rule']}): held-out median {cal['holdout_median_before_px']:.2f} -> "
+              f"{cal['holdout_median_after_px']:.2f} px over {cal['holdout_observations']} "
+              f"observations; camera {cal['camera_after']['model']} "
+              f"{[round(x, 4) for x in cal['camera_after']['params']]}, extrinsic correction "
+              f"{1000 * cal['delta_t_m']:.1f} mm / {cal['delta_r_deg']:.2f} deg "
+              f"({s.get('calibration_s', 0):.0f} s)")
     if s.get("dynamic"):
         d = s["dynamic"]
         print(f"  moving objects: {d['dynamic_removed']:,} of {d['points_in']:,} points removed "
@@ -209,8 +209,12 @@ def register(cli) -> None:
     g.add_argument("--pose-file", help="poses to use instead of the recording's (KITTI or TUM form)")
     g.add_argument("--depth-intrinsics", help="fx,fy,cx,cy of the depth camera (7scenes, tum-rgbd)")
     g.add_argument("--camera", help="colour camera MODEL:p1,p2,... (COLMAP order)")
-    g.add_argument("--refine-calibration", action="store_true",
-                   help="refine database intrinsics/extrinsic from the recording (slow)")
+    g.add_argument("--calibration", choices=("auto", "on", "off"), default="auto",
+                   help="refine the database camera (intrinsics, distortion) and its extrinsic "
+                        "against the map: auto (default, depth/LiDAR recordings) keeps it when "
+                        "held-out images' reprojection error falls >= 10 %%; on: always; off")
+    g.add_argument("--refine-calibration", dest="calibration", action="store_const", const="on",
+                   help="same as --calibration on")
     g = p.add_argument_group("points")
     g.add_argument("--voxel", type=float, help="voxel size in metres (default 0.05 LiDAR, 0.02 depth)")
     g.add_argument("--raw", action="store_true", help="keep raw points (no voxel downsampling)")

@@ -1,227 +1,227 @@
-"""Calibration refinement of the database camera from the recording itself.
+"""Calibration refinement of the database camera against the map (database images + map only,
+never queries).
 
-Unknowns: one extrinsic correction ``Delta`` shared by all database images
-(``T_map_cam_true = T_map_cam @ Delta``, which is what an error in ``T_cam_lidar`` does: the
-map points, placed through the LiDAR poses, are unaffected) and the intrinsics (focal lengths;
-optionally the principal point).
+What it estimates: the colour camera of the database images (``fx, fy, cx, cy, k1, k2`` by
+default, OpenCV distortion; ``p1, p2, k3`` on request) and one extrinsic correction ``Delta``
+shared by all database images, ``T_map_cam_new = T_map_cam @ Delta``: the error of the
+camera-to-depth (RGB-D) or camera-to-LiDAR extrinsic, which moves the images but not the map
+points (those were placed through the range sensor). For a depth recording the corrected
+extrinsic is ``T_cam_depth_new = Delta^-1 @ T_cam_depth``, for LiDAR ``T_cam_lidar_new =
+Delta^-1 @ T_cam_lidar``.
 
-Observations: SIFT matches between pairs of database images (ratio test + RANSAC on the
-fundamental matrix), lifted to 3D through the map: a keypoint's ray meets the plane fitted to
-the co-visible map points projecting next to it. The residual is the reprojection error of
-that 3D point in the other image, both ways. Robust least squares (scipy, Huber) over the
-parameters (Cauchy loss); the outer loop re-selects the planes with the new estimate and
-drops the observations whose error exceeds a shrinking gate (``gates_px``): wrong matches on
-repetitive texture and rays grazing a plane give errors of hundreds of pixels.
+How: SIFT tracks over co-visible database images (``calib_tracks``), each track's 3-D point
+started on the map (the map depth under its keypoints) and held to the plane of the map points
+around it, then a joint robust least squares over all database images (``calib_solve``) in
+rounds that drop observations beyond a shrinking gate.
 
-The principal point is off by default: to first order a principal-point shift equals a
-rotation of the camera (``d c / f`` radians), so the two trade against each other and noise
-leaks into both. Only database images are used, never query images.
+When it is kept (``apply="auto"``, the map build's default): every ``holdout``-th database
+image is held out; the camera is fitted on the others, and the held-out images' reprojection
+error (their keypoints against the track points fitted without them) is measured with the
+recorded calibration and with the fitted one. The refinement is kept when the held-out median
+error falls by at least ``margin`` (10 %) over at least ``min_holdout`` observations; it is then
+refitted on all database images. ``apply=True`` keeps it regardless, ``False`` only reports.
 """
 from __future__ import annotations
 
 import logging
+import time
 from dataclasses import replace
 
 import numpy as np
 
-from cloudvision_vps.geometry import Camera, Pose
+from cloudvision_vps.geometry import Camera, Pose, so3_exp
+
+from .calib_solve import INTR, NG, Problem, camera_of, fit_planes, intrinsics_of, solve
+from .calib_tracks import Tracks, database_tracks
 
 log = logging.getLogger(__name__)
 
-
-def _gray(data: bytes) -> np.ndarray:
-    import cv2
-
-    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_GRAYSCALE)
-    if img is None:
-        raise ValueError("cannot decode a database image")
-    return img
+DEFAULT_FREE = ("fx", "fy", "cx", "cy", "k1", "k2")
+GATES_PX = (25.0, 8.0, 4.0)
 
 
-def match_pairs(images, pairs, max_features: int = 4000, ratio: float = 0.8):
-    """SIFT matches -> list of (i, j, uv_i (K, 2), uv_j (K, 2)) after RANSAC on F."""
-    import cv2
-
-    sift = cv2.SIFT_create(nfeatures=max_features)
-    feats = {}
-    for k in sorted({i for p in pairs for i in p}):
-        kp, desc = sift.detectAndCompute(_gray(images[k].data), None)
-        feats[k] = (np.array([p.pt for p in kp], np.float64).reshape(-1, 2), desc)
-    bf = cv2.BFMatcher(cv2.NORM_L2)
-    out = []
-    for i, j in pairs:
-        (pi, di), (pj, dj) = feats[i], feats[j]
-        if di is None or dj is None or len(di) < 8 or len(dj) < 8:
-            continue
-        knn = bf.knnMatch(di, dj, k=2)
-        good = [m[0] for m in knn if len(m) == 2 and m[0].distance < ratio * m[1].distance]
-        if len(good) < 15:
-            continue
-        a = pi[[m.queryIdx for m in good]]
-        b = pj[[m.trainIdx for m in good]]
-        _, mask = cv2.findFundamentalMat(a, b, cv2.FM_RANSAC, 1.5, 0.999)
-        if mask is None:
-            continue
-        keep = mask.ravel().astype(bool)
-        if keep.sum() >= 15:
-            out.append((i, j, a[keep], b[keep]))
-    return out
+def camera_difference_px(cam_a: Camera, cam_b: Camera, R_b_a: np.ndarray | None = None,
+                         step: int = 16) -> dict:
+    """Pixel displacement between two cameras over a grid of ``cam_a``'s image: each pixel's
+    ray through ``cam_a``, rotated by ``R_b_a`` (camera a -> b), projected by ``cam_b``."""
+    u, v = np.meshgrid(np.arange(0, cam_a.width, step), np.arange(0, cam_a.height, step))
+    uv = np.stack([u.ravel(), v.ravel()], -1).astype(float)
+    rays = cam_a.unproject(uv)
+    if R_b_a is not None:
+        rays = rays @ np.asarray(R_b_a).T
+    proj, ok = cam_b.project(rays)
+    d = np.linalg.norm(proj[ok] - uv[ok], axis=1)
+    return {"mean_px": float(d.mean()), "median_px": float(np.median(d)),
+            "max_px": float(d.max()), "p90_px": float(np.percentile(d, 90))}
 
 
-def _intrinsics(cam0: Camera, x: np.ndarray, pp: bool) -> np.ndarray:
-    """x = (xi (6), focal scale x, focal scale y, cx shift, cy shift); a shared focal keeps
-    x[7] == x[6] (the caller ties them)."""
-    fx, fy = cam0.fx * (1 + x[6]), cam0.fy * (1 + x[7])
-    cx, cy = cam0.c + (x[8:10] if pp else 0.0)
-    return np.array([fx, fy, cx, cy])
-
-
-def _poses(T_map_cams, x):
-    D = Pose.exp(x[:6])
-    return [T @ D for T in T_map_cams]
-
-
-def _planes(points, rows, cam: Camera, T: Pose, uv: np.ndarray, k: int = 10, radius: float = 15.0):
-    """For each keypoint (K, 2): the plane (X0 (3,), n (3,)) of the co-visible map points
-    projecting nearest to it, or NaN when there are too few / they do not form a plane."""
+def _lift(map_data, tracks: Tracks, cam: Camera, max_spread: float = 0.1) -> np.ndarray:
+    """Start point of each track (T, 3): the median of its keypoints' rays taken to the map
+    depth under them (front-most co-visible points within 3 px); NaN where none lifts or the
+    lifts disagree by more than ``max_spread`` metres."""
     from scipy.spatial import cKDTree
 
-    P = points[rows].astype(np.float64)
-    pc = T.inverse().transform(P)
-    proj, ok = cam.project(pc)
-    P, proj = P[ok], proj[ok]
-    X0 = np.full((len(uv), 3), np.nan)
-    N = np.full((len(uv), 3), np.nan)
-    if len(P) < k:
-        return X0, N
-    dist, idx = cKDTree(proj).query(uv, k=k, distance_upper_bound=radius)
-    for m in range(len(uv)):
-        sel = idx[m][np.isfinite(dist[m])]
-        if len(sel) < 5:
+    lifted = np.full((len(tracks.image), 3), np.nan)
+    for i, im in enumerate(map_data.images):
+        sel = np.flatnonzero(tracks.image == i)
+        rows = map_data.covisible(i)
+        if len(sel) == 0 or len(rows) < 8:
             continue
-        Q = P[sel]
-        c = Q.mean(0)
-        _, s, Vt = np.linalg.svd(Q - c)
-        if s[2] > 0.3 * s[1] or s[2] / np.sqrt(len(sel)) > 0.02:  # not planar (an edge, a corner)
+        Pc = im.T_map_cam.inverse().transform(map_data.points[rows])
+        proj, ok = cam.project(Pc)
+        proj, z = proj[ok], Pc[ok, 2]
+        dist, idx = cKDTree(proj).query(tracks.uv[sel], k=8, distance_upper_bound=3.0)
+        zz = np.where(np.isfinite(dist), z[np.minimum(idx, len(z) - 1)], np.inf)
+        zmin = zz.min(1)
+        front = zz <= (zmin[:, None] * 1.05 + 0.02)
+        depth = np.array([np.median(r[f]) if np.isfinite(m) else np.nan
+                          for r, f, m in zip(zz, front, zmin)])
+        rays = cam.unproject(tracks.uv[sel])
+        lifted[sel] = im.T_map_cam.transform(rays * depth[:, None])
+    X = np.full((tracks.num_tracks, 3), np.nan)
+    order = np.argsort(tracks.track, kind="stable")
+    starts = np.searchsorted(tracks.track[order], np.arange(tracks.num_tracks))
+    for t, group in enumerate(np.split(order, starts[1:])):
+        L = lifted[group]
+        L = L[np.isfinite(L[:, 0])]
+        if len(L) == 0:
             continue
-        X0[m], N[m] = c, Vt[2]
-    return X0, N
+        med = np.median(L, 0)
+        if np.median(np.linalg.norm(L - med, axis=1)) <= max_spread:
+            X[t] = med
+    return X
 
 
-def _residuals(x, data, cam0, T_map_cams, pp):
-    fx, fy, cx, cy = _intrinsics(cam0, x, pp)
-    T = _poses(T_map_cams, x)
-    res = []
-    for i, j, uv_i, uv_j, X0, N in data:
-        Ti, Tj = T[i], T[j]
-        ray_c = np.stack([(uv_i[:, 0] - cx) / fx, (uv_i[:, 1] - cy) / fy, np.ones(len(uv_i))], -1)
-        ray = ray_c @ Ti.R.T
-        s = np.einsum("ij,ij->i", N, X0 - Ti.t) / np.einsum("ij,ij->i", N, ray)
-        X = Ti.t + s[:, None] * ray
-        pc = (X - Tj.t) @ Tj.R
-        z = np.where(pc[:, 2] > 1e-3, pc[:, 2], 1e-3)
-        res.append(np.stack([fx * pc[:, 0] / z + cx - uv_j[:, 0], fy * pc[:, 1] / z + cy - uv_j[:, 1]], -1).ravel())
-    return np.concatenate(res) if res else np.zeros(0)
+class _Fitter:
+    """Runs the gated rounds of ``calib_solve.solve`` on a set of observations."""
+
+    def __init__(self, map_data, free, sigma_plane, plane_radius, scale_px):
+        from scipy.spatial import cKDTree
+
+        ims = map_data.images
+        self.cam0 = ims[0].camera
+        T_cam_map = [im.T_map_cam.inverse() for im in ims]
+        self.R = np.stack([T.R for T in T_cam_map])
+        self.t = np.stack([T.t for T in T_cam_map])
+        self.points = map_data.points.astype(np.float64)
+        self.tree = cKDTree(self.points)
+        self.g0 = np.r_[intrinsics_of(self.cam0), np.zeros(6)]
+        self.free = np.array([INTR.index(f) for f in free] + list(range(9, NG)))
+        w, h = self.cam0.width, self.cam0.height
+        f = self.g0[0]
+        self.prior = np.r_[0.1 * f, 0.1 * f, 0.1 * w, 0.1 * h, 1.0, 1.0, 0.05, 0.05, 2.0,
+                           [0.1] * 3, [0.2] * 3]
+        self.sigma_plane, self.radius, self.scale = sigma_plane, plane_radius, scale_px
+
+    def run(self, tracks: Tracks, mask: np.ndarray, X: np.ndarray, g: np.ndarray,
+            free_globals: bool, gates=GATES_PX):
+        """Fit on the observations ``mask`` of ``tracks`` whose track has a start point.
+        -> (g, X (num_tracks, 3), NaN for the tracks not fitted), per-observation error (inf
+        where not fitted), the observations kept by the last gate)."""
+        keep = mask & np.isfinite(X[tracks.track, 0])
+        X = X.copy()
+        for gate in gates:
+            obs = np.flatnonzero(keep)
+            cnt = np.bincount(tracks.track[obs], minlength=tracks.num_tracks)
+            obs = obs[cnt[tracks.track[obs]] >= 2]
+            if len(obs) == 0:
+                raise ValueError("no feature track left within the gate: cannot refine")
+            ids, local = np.unique(tracks.track[obs], return_inverse=True)
+            P, N = fit_planes(self.tree, self.points, X[ids], self.radius)
+            pb = Problem(self.R, self.t, tracks.image[obs], local.ravel(), tracks.uv[obs], P, N, g,
+                         self.free if free_globals else np.zeros(0, int), self.sigma_plane, self.prior)
+            g, Xs, e = solve(pb, g, X[ids], self.scale)
+            X[:] = np.nan
+            X[ids] = Xs
+            err = np.full(len(tracks.image), np.inf)
+            err[obs] = e
+            keep = err < gate
+        return g, X, err, keep
+
+    def errors(self, tracks: Tracks, mask: np.ndarray, X: np.ndarray, g: np.ndarray) -> np.ndarray:
+        """Pixel error of the observations ``mask`` given fixed points and parameters (NaN
+        elsewhere and where the track has no point)."""
+        obs = np.flatnonzero(mask & np.isfinite(X[tracks.track, 0]))
+        pb = Problem(self.R, self.t, tracks.image[obs], tracks.track[obs], tracks.uv[obs],
+                     np.zeros((0, 3)), np.zeros((0, 3)), g, np.zeros(0, int), 1.0, self.prior)
+        e = np.full(len(tracks.image), np.nan)
+        e[obs] = np.linalg.norm(pb.predict(g, X) - pb.uv, axis=1)
+        return e
 
 
 def refine_calibration(
-    map_data, gaps=(1, 2), principal_point: bool = False, gates_px=(40.0, 15.0, 6.0, 4.0),
-    scale_px: float = 1.5, max_features: int = 4000, progress: bool = False, apply: bool = True,
-    min_observations: int = 300, separate_focals: bool = False,
+    map_data, apply="auto", free=DEFAULT_FREE, holdout: int = 5, margin: float = 0.10,
+    min_holdout: int = 50, max_features: int = 2000, max_tracks: int = 8000, pairs_per_image: int = 5,
+    sigma_plane: float | None = None, scale_px: float = 1.5, progress: bool = False,
 ) -> dict:
-    """Estimate and (``apply``) write into ``map_data`` the corrected database poses and camera.
-
-    All database images must share one pinhole camera. Pairs are images ``gaps`` apart in
-    the map's order. -> report: rmse_before_px, rmse_after_px, num_residuals, delta_t_m,
-    delta_r_deg, Delta (4x4 list), camera_before, camera_after, applied. With fewer than
-    ``min_observations`` lifted matches the estimate is not trusted and not applied (logged).
-    The errors before/after are over the same final observations (RMS of the 2-D error of
-    those within the first gate before refinement, and medians).
-    """
-    from scipy.optimize import least_squares
-
+    """Estimate the database camera and extrinsic correction; write them into ``map_data``
+    when ``apply`` is True, or when it is "auto" and the held-out error fell (see the module
+    doc). -> report (JSON-able), also stored as ``metadata["calibration_refinement"]``."""
+    t0, c0 = time.perf_counter(), time.process_time()
     ims = map_data.images
-    if len(ims) < 2:
-        raise ValueError("calibration refinement needs at least two database images")
+    if len(ims) < 3:
+        raise ValueError("calibration refinement needs at least three database images")
     cam0 = ims[0].camera
-    if any(im.camera != cam0 for im in ims) or not cam0.is_pinhole:
-        raise ValueError("calibration refinement needs one pinhole camera for all database images")
+    if any(im.camera != cam0 for im in ims):
+        raise ValueError("calibration refinement needs one camera for all database images")
+    bad = set(free) - set(INTR)
+    if bad:
+        raise ValueError(f"unknown camera parameter(s) {sorted(bad)}; valid: {list(INTR)}")
+    voxel = (map_data.metadata.get("build") or {}).get("voxel_used") or 0.02
+    sigma = sigma_plane or 0.1 * voxel
+    fit = _Fitter(map_data, free, sigma, max(3 * voxel, 0.05), scale_px)
+    tracks = database_tracks(map_data, max_features, pairs_per_image)
+    if tracks.num_tracks > max_tracks:  # keep the longest tracks (bounded run time)
+        length = np.bincount(tracks.track)
+        top = np.argsort(-length, kind="stable")[:max_tracks]
+        tracks = tracks.subset(np.isin(tracks.track, top))
+    X0 = _lift(map_data, tracks, cam0)
+    n_lifted = int(np.isfinite(X0[:, 0]).sum())
+    log.info("calibration: %d of %d tracks lift onto the map", n_lifted, tracks.num_tracks)
     n = len(ims)
-    pairs = sorted({(i, i + g) for g in gaps for i in range(n - g)})
-    matches = match_pairs(ims, pairs, max_features)
-    if not matches:
-        raise ValueError("no image pair has enough SIFT matches for calibration refinement")
-    T0 = [im.T_map_cam for im in ims]
-    x = np.zeros(10)
-    # one focal scale for fx and fy unless asked (real lenses have square pixels; a free
-    # aspect ratio is poorly constrained by short trajectories), principal point on request
-    free = np.arange(8) if separate_focals else np.arange(7)
-    if principal_point:
-        free = np.r_[free, [8, 9]]
-    tie = not separate_focals
-
-    def expand(xf):
-        xx = x.copy()
-        xx[free] = xf
-        if tie:
-            xx[7] = xx[6]
-        return xx
-    rows = [map_data.covisible(i) for i in range(n)]
-    after = None
-    it = enumerate(gates_px)
-    if progress:
-        from tqdm import tqdm
-
-        it = tqdm(it, total=len(gates_px), desc="calibration", leave=False)
-    for rnd, gate in it:
-        cam = Camera.pinhole(cam0.width, cam0.height, *_intrinsics(cam0, x, principal_point))
-        T = _poses(T0, x)
-        data = []
-        for i, j, a, b in matches:
-            for (p, q, ua, ub) in ((i, j, a, b), (j, i, b, a)):
-                X0, N = _planes(map_data.points, rows[p], cam, T[p], ua)
-                ok = np.all(np.isfinite(N), axis=1)
-                if ok.sum() < 5:
-                    continue
-                d = (p, q, ua[ok], ub[ok], X0[ok], N[ok])
-                e = np.linalg.norm(_residuals(x, [d], cam0, T0, principal_point).reshape(-1, 2), axis=1)
-                keep = e < gate
-                if keep.sum() >= 5:
-                    data.append(tuple(v[keep] if isinstance(v, np.ndarray) else v for v in d))
-        if not data:
-            raise ValueError("no SIFT match lifts onto the map within the gate: cannot refine")
-
-        def fun(xf):
-            return _residuals(expand(xf), data, cam0, T0, principal_point)
-
-        r0 = fun(x[free])
-        sol = least_squares(fun, x[free], loss="cauchy", f_scale=scale_px, x_scale="jac")
-        x[:] = expand(sol.x)
-        r = fun(x[free])
-        after = float(np.sqrt(np.mean(r ** 2)))
-        log.info("calibration round %d (gate %.0f px): %d observations, rms %.2f -> %.2f px",
-                 rnd, gate, r.size // 2, float(np.sqrt(np.mean(r0 ** 2))), after)
-    # before / after on the same (final) observations: the recorded calibration vs the refined
-    e0 = np.linalg.norm(fun(np.zeros(len(free))).reshape(-1, 2), axis=1)
-    e1 = np.linalg.norm(r.reshape(-1, 2), axis=1)
-    before = float(np.sqrt(np.mean(e0[e0 < gates_px[0]] ** 2)))
-    after = float(np.sqrt(np.mean(e1 ** 2)))
-    D = Pose.exp(x[:6])
-    cam1 = Camera.pinhole(cam0.width, cam0.height, *_intrinsics(cam0, x, principal_point))
+    held = (np.arange(n) % holdout == holdout // 2) if holdout else np.zeros(n, bool)
+    held_obs = held[tracks.image]
+    g0 = fit.g0.copy()
+    _, Xb, eb, kb = fit.run(tracks, ~held_obs, X0, g0, free_globals=False)
+    g1, Xa, ea, ka = fit.run(tracks, ~held_obs, X0, g0, free_globals=True)
+    hb, ha = fit.errors(tracks, held_obs, Xb, g0), fit.errors(tracks, held_obs, Xa, g1)
+    both = np.isfinite(hb) & np.isfinite(ha)
+    med_b = float(np.median(hb[both])) if both.any() else float("nan")
+    med_a = float(np.median(ha[both])) if both.any() else float("nan")
+    helps = bool(both.sum() >= min_holdout and med_a <= (1 - margin) * med_b)
+    do_apply = helps if apply == "auto" else bool(apply)
+    g, err, keep = g1, ea, ka
+    if do_apply and held.any():  # refit on every database image, from the training fit
+        Xs = np.where(np.isfinite(Xa[:, :1]), Xa, X0)
+        g, _, err, keep = fit.run(tracks, np.ones(len(tracks.image), bool), Xs, g1,
+                                  free_globals=True, gates=GATES_PX[-1:])
+    Rd, d = so3_exp(g[9:12]), g[12:15]
+    D = Pose(Rd, d)
+    cam1 = camera_of(g[:9], cam0.width, cam0.height)
     report = {
-        "rmse_before_px": before, "rmse_after_px": after, "num_residuals": int(r.size // 2),
-        "median_before_px": float(np.median(e0)), "median_after_px": float(np.median(e1)),
-        "gate_px": float(gates_px[-1]),
-        "num_pairs": len(matches), "delta_t_m": float(np.linalg.norm(D.t)),
-        "delta_r_deg": float(np.degrees(np.linalg.norm(x[3:6]))), "Delta": D.matrix().tolist(),
+        "applied": do_apply, "mode": str(apply), "helps": helps,
+        "rule": f"held-out median reprojection error falls by >= {margin:.0%} over >= {min_holdout} "
+                f"observations (every {holdout}-th database image held out)",
+        "holdout_median_before_px": med_b, "holdout_median_after_px": med_a,
+        "holdout_observations": int(both.sum()),
+        "train_median_before_px": float(np.median(eb[kb])) if kb.any() else None,
+        "train_median_after_px": float(np.median(ea[ka])) if ka.any() else None,
+        "final_median_px": float(np.median(err[keep])) if keep.any() else None,
+        "final_observations": int(keep.sum()), "tracks": int(tracks.num_tracks),
+        "tracks_lifted": n_lifted, "pairs": int(tracks.num_pairs),
         "camera_before": cam0.to_dict(), "camera_after": cam1.to_dict(),
-        "principal_point": principal_point, "separate_focals": separate_focals,
+        "free": list(free) + ["extrinsic"],
+        "Delta_T_cam_old_cam_new": D.matrix().tolist(),
+        "delta_t_m": float(np.linalg.norm(d)), "delta_r_deg": float(np.degrees(np.linalg.norm(g[9:12]))),
+        "camera_change": camera_difference_px(cam0, cam1),
+        "wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0,
     }
-    report["applied"] = bool(apply and len(e1) >= min_observations)
-    if apply and not report["applied"]:
-        log.warning("calibration refinement: only %d observations (< %d): not applied",
-                    len(e1), min_observations)
-    if report["applied"]:
+    log.info("calibration refinement %s: held-out median %.2f -> %.2f px (%d obs), camera %s, "
+             "extrinsic correction %.1f mm / %.2f deg, %.0f s (cpu %.0f s)",
+             "applied" if do_apply else "not applied", med_b, med_a, int(both.sum()),
+             np.round(cam1.params, 4).tolist(), 1000 * report["delta_t_m"], report["delta_r_deg"],
+             report["wall_s"], report["cpu_s"])
+    if do_apply:
         map_data.images = [replace(im, camera=cam1, T_map_cam=im.T_map_cam @ D) for im in ims]
-        map_data.metadata = {**map_data.metadata, "calibration_refinement": report}
+    map_data.metadata = {**map_data.metadata, "calibration_refinement": report}
     return report

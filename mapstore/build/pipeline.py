@@ -3,7 +3,8 @@
 1. frames (``frames``) -> 2. poses (given or kiss-icp) -> 3. points in the map frame
 (LiDAR scans, back-projected depth with the flying-pixel filter, or the folder's cloud),
 voxel-downsampled in chunks unless ``raw`` -> 4. optional statistical outlier removal ->
-5. database images (every N-th / min motion / list) -> 6. co-visibility -> MapData.
+5. database images (every N-th / min motion / list) -> 6. co-visibility -> MapData ->
+7. calibration refinement of the database camera (``calibration``; auto: kept when it helps).
 LiDAR scans: after 3/4, points on things that moved during the recording are removed (free-space
 carving, ``dynamic.py``; ``remove_dynamic=False`` keeps them) and each database image's
 co-visibility drops the points its own scan saw hidden behind a mover.
@@ -64,6 +65,7 @@ class BuildOptions:
     covis_abs_tol: float = 0.05
     remove_dynamic: bool = True          # LiDAR: remove points on moving objects (dynamic.py)
     dynamic_scan_step: int = 1           # ... testing with every N-th scan
+    calibration: str = "auto"            # database camera refinement: "auto" | "on" | "off"
     progress: bool = False
     stats: dict = field(default_factory=dict, repr=False)  # filled in: timings, counts
 
@@ -250,9 +252,37 @@ def build_map(recording: Recording, options: BuildOptions | None = None):
     }
     if dyn is not None:
         meta["dynamic"] = dyn
-    log.info("map: %d points, %d images, %.1f s", len(points), len(images), timings["total_s"])
-    return MapData(points=points, images=images, covis_indptr=indptr, covis_indices=indices,
-                   intensity=None if inten is None else inten.astype(np.float32), metadata=meta)
+    m = MapData(points=points, images=images, covis_indptr=indptr, covis_indices=indices,
+                intensity=None if inten is None else inten.astype(np.float32), metadata=meta)
+    _refine_calibration(m, kind, opt)
+    log.info("map: %d points, %d images, %.1f s", len(points), len(images), time.perf_counter() - t0)
+    return m
+
+
+def _refine_calibration(m, kind: str, opt: BuildOptions) -> None:
+    """Calibration refinement (``calibration.py``): "auto" runs it on depth / LiDAR recordings
+    with >= 3 database images and keeps it when it helps on held-out images; "on" keeps it
+    always (and fails loudly). The co-visibility stays the one computed with the recorded
+    camera (the correction moves projections by a few pixels; the engine projects again)."""
+    if opt.calibration not in ("auto", "on", "off"):
+        raise ValueError(f"calibration must be auto, on or off, got {opt.calibration!r}")
+    if opt.calibration == "off" or (opt.calibration == "auto" and (kind not in ("depth", "lidar")
+                                                                   or m.num_images < 3)):
+        return
+    from .calibration import refine_calibration
+
+    t = time.perf_counter()
+    try:
+        rep = refine_calibration(m, apply="auto" if opt.calibration == "auto" else True,
+                                 progress=opt.progress)
+    except ValueError as exc:
+        if opt.calibration == "on":
+            raise
+        log.warning("calibration refinement skipped: %s", exc)
+        m.metadata["calibration_refinement"] = {"applied": False, "error": str(exc)}
+        return
+    opt.stats["calibration_s"] = time.perf_counter() - t
+    m.metadata["timings"]["calibration_s"] = round(opt.stats["calibration_s"], 3)
 
 
 def _jsonable(v) -> bool:
