@@ -21,7 +21,8 @@ import pytest
 pytest.importorskip("importlinter")
 
 REPO = Path(__file__).resolve().parents[1]
-LINT_IMPORTS = Path(sys.executable).with_name("lint-imports")
+# the ``lint-imports`` console script, run by this interpreter (no PATH lookup)
+LINT_IMPORTS = [sys.executable, "-c", "from importlinter.cli import lint_imports_command as m; m()"]
 CONTRACTS = (
     "Layers: each imports only the layers below it",
     "The robot SDK imports geometry and wire types only",
@@ -61,7 +62,7 @@ def mirror(dest: Path) -> Path:
 def lint_imports(root: Path) -> subprocess.CompletedProcess:
     env = {**os.environ, "PYTHONPATH": str(root)}
     return subprocess.run(
-        [str(LINT_IMPORTS), "--config", str(REPO / "pyproject.toml"), "--no-cache"],
+        [*LINT_IMPORTS, "--config", str(REPO / "pyproject.toml"), "--no-cache"],
         cwd=root, env=env, capture_output=True, text=True, timeout=300)
 
 
