@@ -9,6 +9,8 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any, Mapping
 
+from . import calibration
+
 LOSSES = ("squared", "cauchy", "barron0", "huber")
 INDEX_TYPES = ("flat", "ivfpq")
 KEYPOINTS = ("orb", "sift")
@@ -90,7 +92,7 @@ class EngineConfig:
     polish: bool = True                   # re-align the best on the references nearest to it
     inlier_threshold: float = 0.5         # squared feature residual norm counted as support
     min_support: float = 0.3              # fraction of points with low residual to accept
-    min_confidence: float = 0.2           # below: not_localized
+    min_confidence: float = calibration.MIN_CONFIDENCE  # P(within 25 cm, 5 deg) below this: not_localized (per request: safety vs recall)
     sparse_fraction: float = 0.3          # results with fewer keypoint inliers than this x the most are out ...
     sparse_min_inliers: int = 8           # ... when the most is at least this
     sparse_accept: int = 20               # keypoint inliers that accept a pose below min_support ...
@@ -121,6 +123,8 @@ class EngineConfig:
                     "pnp_pool_m", "pnp_pool_angle_deg", "pnp_pool_step_m"):
             if not float(getattr(self, key)) > 0:
                 raise ValueError(f"EngineConfig.{key} must be > 0, got {getattr(self, key)!r}")
+        if not 0.0 <= float(self.min_confidence) <= 1.0:
+            raise ValueError(f"EngineConfig.min_confidence must be in [0, 1], got {self.min_confidence!r}")
         for key in ("deep_references", "sparse_min_inliers", "sparse_accept", "bow_size", "bow_shortlist",
                     "spread_check", "early_accept_inliers"):
             if int(getattr(self, key)) < 0:

@@ -63,6 +63,14 @@ def spread_references(T_map_cam_db: "retrieve.CameraCentres | list[Pose]", retri
     return out
 
 
+def poses_agree(T_a: Pose, T_b: Pose, max_m: float, max_deg: float) -> bool:
+    """Do two poses (both ``T_map_cam``, or both ``T_cam_map`` inverted by the caller) agree:
+    camera centres within ``max_m`` and rotations within ``max_deg``? The one test of "same
+    pose" of the engine (PnP clusters, known hypotheses, the verdict's agreement)."""
+    dt, dr = T_a.distance(T_b)
+    return dt <= max_m and dr <= max_deg
+
+
 def cluster_poses(cands: list[PnPCandidate], agree_m: float, agree_deg: float) -> list[PnPCandidate]:
     """Merge candidates whose poses agree within (``agree_m``, ``agree_deg``): the one with
     most inliers represents its cluster, ``votes`` counts the members. Ranked by votes, then
@@ -71,8 +79,7 @@ def cluster_poses(cands: list[PnPCandidate], agree_m: float, agree_deg: float) -
     for c in sorted(cands, key=lambda c: -c.num_inliers):
         T = c.T_cam_map.inverse()
         for k, r in enumerate(reps):
-            dt, dr = r.T_cam_map.inverse().distance(T)
-            if dt <= agree_m and dr <= agree_deg:
+            if poses_agree(r.T_cam_map.inverse(), T, agree_m, agree_deg):
                 reps[k] = PnPCandidate(r.reference, r.T_cam_map, r.num_inliers, r.votes + 1)
                 break
         else:

@@ -182,6 +182,12 @@ class AlignResult:
     H: np.ndarray
     sigma2: float
     history: tuple = field(default=(), repr=False)
+    #: per valid point at the solution (finest level): its score ``w rho' J^T r`` (n, 6),
+    #: its projection (n, 2) in that level's pixels and d uv / d delta (n, 2, 6), for
+    #: ``pose_covariance``
+    scores: np.ndarray | None = field(default=None, repr=False, compare=False)
+    score_uv: np.ndarray | None = field(default=None, repr=False, compare=False)
+    score_J: np.ndarray | None = field(default=None, repr=False, compare=False)
 
     @property
     def success(self) -> bool:
@@ -197,6 +203,7 @@ class Evaluation:
     residuals: np.ndarray | None = None   # (N, C)
     J_pose: np.ndarray | None = None      # (N, 2, 6) d uv / d delta
     grad_uv: np.ndarray | None = None     # (N, C, 2)
+    uv: np.ndarray | None = None          # (N, 2) projections (level pixels)
 
 
 def _check_points(points: np.ndarray) -> np.ndarray:
@@ -233,7 +240,7 @@ def evaluate(points: np.ndarray, level: Level, T_cam_map: Pose, opts: LMOptions,
     if jacobians:
         # d p_cam / d delta = [I, -[p_cam]x] for the left update exp(delta) @ T.
         J_pose = np.concatenate([J_uv, -J_uv @ skew(p_cam)], axis=2)
-        ev.residuals, ev.J_pose, ev.grad_uv = r, J_pose, grad
+        ev.residuals, ev.J_pose, ev.grad_uv, ev.uv = r, J_pose, grad, uv
     return ev
 
 
@@ -260,6 +267,71 @@ def normal_equations(ev: Evaluation, opts: LMOptions) -> tuple[np.ndarray, np.nd
     dof = max(int(m.sum()) * r.shape[1] - 6, 1)
     sigma2 = float(np.sum(wt * ev.sq_norms[m]) / dof)
     return g, H, sigma2
+
+
+def score_terms(ev: Evaluation, opts: LMOptions) -> tuple[np.ndarray, np.ndarray]:
+    """Per valid point, its term of the gradient ``w rho' J^T r`` (n, 6) (they sum to ``g``
+    of ``normal_equations``) and its projection (n, 2): what ``pose_covariance`` clusters.
+    Needs an evaluation with jacobians."""
+    m = ev.valid
+    _, drho = robust_loss(opts.loss, ev.sq_norms[m], opts.loss_scale)
+    wt = ev.weights[m] * drho
+    Gtr = (np.transpose(ev.grad_uv[m], (0, 2, 1)) @ ev.residuals[m][:, :, None])[:, :, 0]
+    psi = np.einsum("nki,nk->ni", ev.J_pose[m], Gtr.astype(np.float64) * wt[:, None])
+    return psi, ev.uv[m]
+
+
+def _cells(uv: np.ndarray, cell_px: float) -> tuple[np.ndarray, int]:
+    """Cell index (n,) of each projection on a grid of ``cell_px`` pixels, and the count."""
+    key = np.floor(np.asarray(uv, np.float64) / cell_px).astype(np.int64)
+    _, inv = np.unique(key[:, 0] * (1 << 32) + key[:, 1], return_inverse=True)
+    return inv.reshape(-1), int(inv.max()) + 1 if len(inv) else 0
+
+
+def pose_covariance(result: "AlignResult", cell_px: float, floor_px: float) -> np.ndarray | None:
+    """(6, 6) covariance of the left perturbation ``delta`` of ``result.T_cam_map`` (solver
+    frame), or None (failed alignment, singular Hessian, non-finite numbers).
+
+    Two terms (engine README, "Covariance"):
+
+    - the spread of the dense residuals, cluster-robust: ``H^-1 B H^-1`` with
+      ``B = G/(G-1) sum_c s_c s_c^T``, ``s_c`` the sum of the score terms ``w rho' J^T r`` of
+      the points projecting into image cell ``c`` (``cell_px`` pixels of the finest level,
+      ``G`` cells). Neighbouring residuals are correlated (the features are smooth over a
+      few pixels, a misplaced map point shifts its neighbours' residuals alike), so points
+      of one cell are not independent observations: ``sigma2 H^-1``, which treats them so,
+      was 5-10x too small in standard deviation;
+    - a floor for the model error the residuals cannot show, which does not average out
+      over the points (map points quantised to voxels, reference features from other
+      viewpoints, calibration, rolling shutter): the covariance of a pose whose every cell
+      is off by ``floor_px`` pixels of the finest level, ``floor_px^2 (mean_c Jbar_c^T
+      Jbar_c)^-1`` with ``Jbar_c`` the mean d uv / d delta (2, 6) of the cell's points. It
+      keeps the geometry of the view (depth, spread of the points) but not their number."""
+    if not result.success or result.scores is None or len(result.scores) < 6:
+        return None
+    H = np.asarray(result.H, np.float64)
+    if H.shape != (6, 6) or not np.all(np.isfinite(H)):
+        return None
+    try:
+        if np.linalg.cond(H) > 1e14:
+            return None
+        H_inv = np.linalg.inv(H)
+        cell, G = _cells(result.score_uv, cell_px)
+        S = np.zeros((G, 6))
+        np.add.at(S, cell, result.scores)
+        B = S.T @ S * (G / max(G - 1, 1))
+        J = np.zeros((G, 2, 6))
+        np.add.at(J, cell, np.asarray(result.score_J, np.float64))
+        J /= np.bincount(cell, minlength=G)[:, None, None]
+        info = np.einsum("gki,gkj->ij", J, J) / G
+        if np.linalg.cond(info) > 1e14:
+            return None
+        cov = H_inv @ B @ H_inv + floor_px ** 2 * np.linalg.inv(info)
+    except np.linalg.LinAlgError:
+        return None
+    if not np.all(np.isfinite(cov)):
+        return None
+    return 0.5 * (cov + cov.T)
 
 
 def optimizer_step(g: np.ndarray, H: np.ndarray, lambda_: float, eps: float = 1e-9) -> np.ndarray:
@@ -354,7 +426,12 @@ def solve_level(points: np.ndarray, level: Level, T_init: Pose, opts: LMOptions,
             g, H, sigma2 = normal_equations(ev, opts)
     if H is None:
         H = np.zeros((6, 6))
-    return AlignResult(T, status, message, cost, it, n_valid, H, sigma2, tuple(history))
+    scores = score_uv = score_J = None
+    if status in SUCCESS:
+        scores, score_uv = score_terms(ev, opts)
+        score_J = ev.J_pose[ev.valid]
+    return AlignResult(T, status, message, cost, it, n_valid, H, sigma2, tuple(history),
+                       scores, score_uv, score_J)
 
 
 def align(points: np.ndarray, levels: list[Level], T_init: Pose, opts: LMOptions,
@@ -386,4 +463,5 @@ def align(points: np.ndarray, levels: list[Level], T_init: Pose, opts: LMOptions
             continue
         T = result.T_cam_map
     return AlignResult(result.T_cam_map, result.status, result.message, result.cost, total_it,
-                       result.num_points, result.H, result.sigma2, result.history)
+                       result.num_points, result.H, result.sigma2, result.history,
+                       result.scores, result.score_uv, result.score_J)

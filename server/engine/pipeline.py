@@ -22,7 +22,8 @@ from cloudvision_vps.geometry import Camera, Pose
 from . import bow, lm, retrieve, select
 from .config import EngineConfig
 from .factory import Stages, build_stages, keypoint_initializer
-from .hypotheses import PnPCandidate, cluster_poses, distinct_places, place_group, spread_references
+from .hypotheses import (PnPCandidate, cluster_poses, distinct_places, place_group, poses_agree,
+                         spread_references)
 from .ingest import prepare_map
 from .init import QueryMatches
 from .networks import DenseFeatureNet, GlobalDescriptorNet, check_image, resolve_model
@@ -184,6 +185,7 @@ class Localizer:
         timer.cpu["total"] = 1e3 * (time.process_time() - c_start)
         details = {"cpu_ms": dict(timer.cpu), "hypotheses": [h.source for h in hyps], "supports": supports,
                    "support": verdict.support, "best": verdict.best, "sparse": sparse,
+                   "verdict_features": verdict.features,
                    "lm": [(r.status, r.iterations, r.cost) for r in results]}
         if not verdict.localized:
             return LocalizationResult(NOT_LOCALIZED, None, None, verdict.confidence, names,
@@ -374,8 +376,8 @@ class Localizer:
         out, agreeing = [], 0
         for c in cluster_poses(cands, st.pnp_agree_m, st.pnp_agree_deg):
             T = c.T_cam_map.inverse()
-            if any((lambda d: d[0] <= st.pnp_agree_m and d[1] <= st.pnp_agree_deg)(
-                    h.T_cam_map.inverse().distance(T)) for h in known):
+            if any(poses_agree(h.T_cam_map.inverse(), T, st.pnp_agree_m, st.pnp_agree_deg)
+                   for h in known):
                 agreeing += c.votes
                 continue
             kind = "pnp" if size[c.reference] == 1 else f"pool{size[c.reference]}"

@@ -40,8 +40,11 @@ class Prior:
 @dataclass(frozen=True)
 class LocalizationResult:
     """``status`` "localized" | "not_localized"; ``T_map_cam`` (None when not localized);
-    ``covariance`` (6, 6) over (x, y, z, rot_x, rot_y, rot_z), left perturbation of
-    ``T_map_cam`` (metres, radians); ``confidence`` in [0, 1]; ``references``: names of the
+    ``covariance`` (6, 6) of the error ``delta`` = (x, y, z, rot_x, rot_y, rot_z) with
+    ``T_true = exp(delta) T_map_cam`` (SE(3) left perturbation, map-frame axes, metres,
+    radians), calibrated (engine README, "Covariance"); ``confidence``: the probability that
+    the pose is within (``calibration.CORRECT_M``, ``calibration.CORRECT_DEG``) of the truth
+    (engine README, "Confidence"), also when not localized; ``references``: names of the
     database images used; ``num_points`` aligned; ``timings_ms`` per stage; ``message``."""
 
     status: str

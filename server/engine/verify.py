@@ -19,7 +19,8 @@ import numpy as np
 
 from cloudvision_vps.geometry import Pose
 
-from . import lm
+from . import calibration, lm
+from .hypotheses import poses_agree
 
 
 @dataclass(frozen=True)
@@ -42,6 +43,7 @@ class Verdict:
     confidence: float
     support: float
     message: str
+    features: dict | None = None   # verdict_features of ``best`` (None: nothing aligned)
 
 
 def support_fraction(points: np.ndarray, level: lm.Level, T_cam_map: Pose, opts: lm.LMOptions,
@@ -53,28 +55,65 @@ def support_fraction(points: np.ndarray, level: lm.Level, T_cam_map: Pose, opts:
     return float(np.mean(ev.valid & (ev.sq_norms < threshold)))
 
 
-def covariance_map_cam(H: np.ndarray, sigma2: float, T_cam_map: Pose) -> np.ndarray | None:
-    """(6, 6) covariance of the left perturbation of T_map_cam over (x, y, z, rx, ry, rz), or
-    None when H is singular or the numbers are not finite."""
-    H = np.asarray(H, dtype=np.float64)
-    if H.shape != (6, 6) or not np.all(np.isfinite(H)) or not np.isfinite(sigma2):
-        return None
-    try:
-        if np.linalg.cond(H) > 1e14:
-            return None
-        cov_d = sigma2 * np.linalg.inv(H)
-    except np.linalg.LinAlgError:
+def covariance_map_cam(cov_cam: np.ndarray | None, T_cam_map: Pose) -> np.ndarray | None:
+    """(6, 6) covariance of the solver's left perturbation of ``T_cam_map`` -> that of the
+    left perturbation of T_map_cam over (x, y, z, rx, ry, rz) (None stays None)."""
+    if cov_cam is None:
         return None
     A = T_cam_map.inverse().adjoint()
-    cov = A @ cov_d @ A.T
+    cov = A @ np.asarray(cov_cam, np.float64) @ A.T
     return 0.5 * (cov + cov.T)
+
+
+def pose_covariance(result: lm.AlignResult) -> np.ndarray | None:
+    """The calibrated covariance of an aligned pose (left perturbation of T_map_cam), or None
+    when the geometry is degenerate."""
+    cov = lm.pose_covariance(result, calibration.COV_CELL_PX, calibration.COV_FLOOR_PX)
+    return covariance_map_cam(cov, result.T_cam_map)
+
+
+def candidates(results: list[lm.AlignResult], sparse: list[int], sparse_fraction: float,
+               sparse_min_inliers: int) -> list[int]:
+    """Indices of the successful results the keypoints do not contradict: with at least
+    ``sparse_min_inliers`` inliers somewhere, those with fewer than ``sparse_fraction`` x
+    the most are out."""
+    ok = [i for i, r in enumerate(results) if r.success]
+    most = max((sparse[i] for i in ok), default=0)
+    if most >= sparse_min_inliers:
+        ok = [i for i in ok if sparse[i] >= sparse_fraction * most]
+    return ok
+
+
+def verdict_features(T_map_cam: list[Pose], supports: list[float], sparse: list[int],
+                     ok: list[int], best: int, agree_m: float, agree_deg: float) -> dict:
+    """What the confidence is a function of, for the chosen result ``best`` among the
+    candidates ``ok``: its ``support``, its keypoint inliers (``log_inliers`` = log(1 + n)),
+    ``margin`` (its support minus the best support of a candidate at another pose: an
+    aliased place has a close runner-up) and ``agree`` (1 when another candidate reached the
+    same pose), plus ``agreeing`` (their count, for the message)."""
+    others = [i for i in ok if i != best]
+    same = [i for i in others if poses_agree(T_map_cam[i], T_map_cam[best], agree_m, agree_deg)]
+    rival = max((supports[i] for i in others if i not in same), default=0.0)
+    return {"support": float(supports[best]), "log_inliers": float(np.log1p(sparse[best])),
+            "margin": float(supports[best] - rival), "agree": float(bool(same)),
+            "agreeing": len(same)}
+
+
+def confidence(features: dict, keypoints: bool = True) -> float:
+    """P(pose within (CORRECT_M, CORRECT_DEG)) of the logistic model in ``calibration``;
+    ``keypoints`` False (the engine ran without them): the model of the dense evidence
+    alone, fitted on the same samples (no keypoint inliers is then no evidence against)."""
+    bias, weights = ((calibration.CONFIDENCE_BIAS, calibration.CONFIDENCE_WEIGHTS) if keypoints
+                     else (calibration.DENSE_CONFIDENCE_BIAS, calibration.DENSE_CONFIDENCE_WEIGHTS))
+    z = bias + sum(w * features[k] for k, w in weights.items())
+    return float(1.0 / (1.0 + np.exp(-np.clip(z, -50.0, 50.0))))
 
 
 class Verifier:
     """Chooses among aligned hypotheses and decides whether to trust the result."""
 
-    def __init__(self, inlier_threshold: float = 0.5, min_support: float = 0.25,
-                 min_confidence: float = 0.2, agree_m: float = 0.05, agree_deg: float = 2.0,
+    def __init__(self, inlier_threshold: float = 0.5, min_support: float = 0.3,
+                 min_confidence: float = calibration.MIN_CONFIDENCE, agree_m: float = 0.05, agree_deg: float = 2.0,
                  sparse_fraction: float = 0.3, sparse_min_inliers: int = 8,
                  sparse_accept: int = 20, sparse_min_support: float = 0.2):
         self.inlier_threshold = float(inlier_threshold)
@@ -107,36 +146,30 @@ class Verifier:
         if not ok:
             why = "; ".join(f"{h.source}: {r.status} ({r.message})" for h, r in zip(hypotheses, results))
             return Verdict(False, None, None, None, 0.0, 0.0, f"alignment failed: {why or 'no hypotheses'}")
-        sparse = list(sparse) if sparse is not None else [0] * len(results)
-        most = max(sparse[i] for i in ok)
-        if most >= self.sparse_min_inliers:  # a pose the keypoints contradict is out
-            ok = [i for i in ok if sparse[i] >= self.sparse_fraction * most]
+        keypoints = sparse is not None
+        sparse = list(sparse) if keypoints else [0] * len(results)
+        ok = candidates(results, sparse, self.sparse_fraction, self.sparse_min_inliers)
         best = max(ok, key=lambda i: (supports[i], -results[i].cost))
         res, sup, sp = results[best], supports[best], sparse[best]
         T_map_cam = res.T_cam_map.inverse()
-        agree = sum(
-            1 for i in ok if i != best
-            and (lambda d: d[0] <= self.agree_m and d[1] <= self.agree_deg)(
-                results[i].T_cam_map.inverse().distance(T_map_cam))
-        )
-        ms = max(self.min_support, 0.05)  # confidence 0 at half the threshold, 1 at twice it
-        conf = float(np.clip((sup - 0.5 * ms) / (1.5 * ms), 0.0, 1.0))
-        if len(ok) > 1:
-            conf = float(np.clip(conf * (0.8 + 0.2 * agree / (len(ok) - 1)) + 0.1 * (agree > 0), 0, 1))
+        feats = verdict_features([r.T_cam_map.inverse() for r in results], supports, sparse, ok,
+                                 best, self.agree_m, self.agree_deg)
+        conf = confidence(feats, keypoints)
         # wide baselines: dense features that differ between the views, keypoints agree
         sparse_ok = sp >= self.sparse_accept and sup >= self.sparse_min_support
-        if sparse_ok:
-            conf = max(conf, float(np.clip((sp - 0.5 * self.sparse_accept) / (1.5 * self.sparse_accept), 0, 1)))
-        cov = covariance_map_cam(res.H, res.sigma2, res.T_cam_map)
+        cov = pose_covariance(res)
         src = hypotheses[best].source
         if sup < self.min_support and not sparse_ok:
             return Verdict(False, best, None, None, conf, sup,
                            f"support {sup:.2f} below {self.min_support:.2f}, {sp} keypoint inliers "
-                           f"(best: {src})")
+                           f"(best: {src})", feats)
         if conf < self.min_confidence:
-            return Verdict(False, best, None, None, conf, sup, f"confidence {conf:.2f} too low")
+            return Verdict(False, best, None, None, conf, sup,
+                           f"confidence {conf:.3f} below {self.min_confidence:.3f} (support "
+                           f"{sup:.2f}, {sp} keypoint inliers, best: {src})", feats)
         if cov is None:
-            return Verdict(False, best, None, None, conf, sup, "degenerate geometry (singular Hessian)")
+            return Verdict(False, best, None, None, conf, sup,
+                           "degenerate geometry (singular Hessian)", feats)
         return Verdict(True, best, T_map_cam, cov, conf, sup,
                        f"from {src}: {res.status}, support {sup:.2f}, {sp} keypoint inliers, "
-                       f"{agree} agreeing")
+                       f"{feats['agreeing']} agreeing", feats)

@@ -176,3 +176,24 @@ def simple_features(image: np.ndarray, strides=(1, 2, 4)) -> tuple[list, list]:
         feats.append(np.ascontiguousarray(f, dtype=np.float32))
         confs.append(np.full((h, w), 0.8, dtype=np.float32))
     return feats, confs
+
+
+def scored_result(T_cam_map: Pose, status: str = "converged", cost: float = 1.0,
+                  n: int = 400, noise: float = 0.01, seed: int = 0):
+    """An ``lm.AlignResult`` with consistent per-point score terms (so that the verdict can
+    compute its covariance): ``n`` points spread over a 480x360 image, residual Jacobians
+    (2, 6) of a camera 2 m in front of a wall, residuals ``noise`` per channel."""
+    from cloudvision_vps.server.engine import lm
+
+    rng = np.random.default_rng(seed)
+    uv = rng.uniform([0, 0], [480, 360], size=(n, 2))
+    x, y, z = (uv[:, 0] - 240) / 300 * 2.0, (uv[:, 1] - 180) / 300 * 2.0, np.full(n, 2.0)
+    J = np.zeros((n, 2, 6))
+    J[:, 0, 0], J[:, 0, 2] = 300 / z, -300 * x / z ** 2
+    J[:, 1, 1], J[:, 1, 2] = 300 / z, -300 * y / z ** 2
+    J[:, 0, 3:] = np.stack([-300 * x * y / z ** 2, 300 * (1 + x ** 2 / z ** 2), -300 * y / z], 1)
+    J[:, 1, 3:] = np.stack([-300 * (1 + y ** 2 / z ** 2), 300 * x * y / z ** 2, 300 * x / z], 1)
+    r = rng.normal(0.0, noise, size=(n, 2))
+    H = np.einsum("nki,nkj->ij", J, J)
+    scores = np.einsum("nki,nk->ni", J, r)
+    return lm.AlignResult(T_cam_map, status, "", cost, 5, n, H, noise ** 2, (), scores, uv, J)

@@ -86,6 +86,22 @@ def test_converges_coarse_to_fine(seed):
     assert np.all(np.linalg.eigvalsh(res.H) > 0)
 
 
+def test_align_returns_the_score_terms_of_its_solution():
+    """Per-point score terms at the finest level's solution (for lm.pose_covariance): they
+    sum to the gradient, ~0 at the optimum, and give a positive definite covariance."""
+    from cloudvision_vps.server.engine import calibration
+
+    pts, levels, T0, _ = _problem(dt=0.05, dr=2.0, seed=0)
+    res = lm.align(pts, levels, T0, lm.LMOptions())
+    assert res.success
+    n = res.num_points
+    assert res.scores.shape == (n, 6) and res.score_uv.shape == (n, 2)
+    assert res.score_J.shape == (n, 2, 6)
+    assert np.linalg.norm(res.scores.sum(0)) < 0.05 * np.abs(res.scores).sum()
+    cov = lm.pose_covariance(res, calibration.COV_CELL_PX, calibration.COV_FLOOR_PX)
+    assert cov is not None and np.all(np.linalg.eigvalsh(cov) > 0)
+
+
 def test_optimizer_step_fallbacks():
     rng = np.random.default_rng(0)
     A = rng.normal(size=(6, 6))

@@ -12,7 +12,7 @@ from cloudvision_vps.server.engine import EngineConfig, lm, retrieve, verify
 from cloudvision_vps.server.engine.hypotheses import distinct_places, place_group
 from cloudvision_vps.server.engine.init import Keypoints3D, QueryMatches, SparseInitializer
 
-from synthetic import look_at, perturb
+from synthetic import look_at, perturb, scored_result
 
 CAM = Camera.pinhole(240, 180, 180.0, 180.0, 119.5, 89.5)
 CAM_DISTORTED = Camera("OPENCV", 240, 180, [180.0, 180.0, 119.5, 89.5, -0.2, 0.05, 0.001, -0.001])
@@ -191,15 +191,16 @@ def test_initializer_pnp_needs_enough_matches():
 
 
 # ---------------------------------------------------------------------------- verdict
-H = np.eye(6) * 1e4
 
 
 def _result(x_m: float, cost: float = 1.0, status: str = "converged") -> lm.AlignResult:
-    return lm.AlignResult(Pose(np.eye(3), np.array([x_m, 0.0, 0.0])), status, "", cost, 5, 500, H, 0.01)
+    return scored_result(Pose(np.eye(3), np.array([x_m, 0.0, 0.0])), status, cost)
 
 
 def _verifier() -> verify.Verifier:
-    return verify.Verifier(min_support=0.3, min_confidence=0.2, sparse_fraction=0.3,
+    """The support and keypoint gates alone (min_confidence 0: the calibrated confidence
+    has its own tests in test_confidence.py)."""
+    return verify.Verifier(min_support=0.3, min_confidence=0.0, sparse_fraction=0.3,
                            sparse_min_inliers=8, sparse_accept=20, sparse_min_support=0.1)
 
 
@@ -228,7 +229,7 @@ def test_keypoints_accept_a_weakly_supported_pose():
     v = _verifier()
     one = [_result(0.0)]
     out = v(_hyps(1), one, [0.15], sparse=[25])
-    assert out.localized and out.best == 0 and out.confidence >= 0.2
+    assert out.localized and out.best == 0 and 0.0 <= out.confidence <= 1.0
     assert v(_hyps(1), one, [0.15], sparse=[20]).localized
     weak = v(_hyps(1), one, [0.15], sparse=[19])
     assert not weak.localized and "support" in weak.message

@@ -11,7 +11,7 @@ from cloudvision_vps.server.engine.init import SparseInitializer, depth_buffer
 from cloudvision_vps.server.engine.networks import DenseFeatures
 from cloudvision_vps.server.engine.factory import build_stages
 
-from synthetic import RoomScene, look_at, orbit_poses, perturb, simple_features
+from synthetic import RoomScene, look_at, orbit_poses, perturb, scored_result, simple_features
 
 CAM = Camera.pinhole(240, 180, 180.0, 180.0, 119.5, 89.5)
 
@@ -155,23 +155,24 @@ def test_pnp_recovers_a_wide_offset(kind, dt_m, dr_deg):
 
 
 def test_verifier_prefers_support_and_rejects_weak_results():
-    v = verify.Verifier(min_support=0.2, min_confidence=0.2)
-    H = np.diag([1e4, 1e4, 1e4, 1e5, 1e5, 1e5])
-    good = lm.AlignResult(Pose.identity(), "converged", "", 10.0, 5, 500, H, 0.01)
-    other = lm.AlignResult(Pose.exp(np.array([1.0, 0, 0, 0, 0, 0])), "converged", "", 5.0, 5,
-                           500, H, 0.01)
-    failed = lm.AlignResult(Pose.identity(), "diverged", "moved", np.inf, 5, 0, H, 0.01)
+    v = verify.Verifier(min_support=0.2, min_confidence=0.0)
+    good = scored_result(Pose.identity(), cost=10.0)
+    other = scored_result(Pose.exp(np.array([1.0, 0, 0, 0, 0, 0])), cost=5.0)
+    failed = lm.AlignResult(Pose.identity(), "diverged", "moved", np.inf, 5, 0, np.eye(6), 0.01)
     hs = [verify.Hypothesis(s, Pose.identity()) for s in ("a", "b", "c")]
     out = v(hs, [good, other, failed], [0.8, 0.1, 0.0])
-    assert out.localized and out.best == 0 and out.confidence > 0.5
+    assert out.localized and out.best == 0 and 0.0 <= out.confidence <= 1.0
     np.testing.assert_allclose(out.covariance, out.covariance.T)
     assert np.all(np.linalg.eigvalsh(out.covariance) > 0)
     weak = v(hs[:2], [good, other], [0.1, 0.05])
     assert not weak.localized and "support" in weak.message
     none = v(hs[2:], [failed], [0.0])
     assert not none.localized and "diverged" in none.message
-    singular = lm.AlignResult(Pose.identity(), "converged", "", 1.0, 5, 500, np.zeros((6, 6)), 0.01)
+    singular = lm.AlignResult(Pose.identity(), "converged", "", 1.0, 5, 500, np.zeros((6, 6)), 0.01,
+                              (), good.scores, good.score_uv, good.score_J)
     assert not v(hs[:1], [singular], [0.9]).localized
+    unscored = lm.AlignResult(Pose.identity(), "converged", "", 1.0, 5, 500, good.H, 0.01)
+    assert not v(hs[:1], [unscored], [0.9]).localized  # no covariance: not a pose to report
 
 
 def test_covariance_moves_to_the_map_frame():
@@ -181,13 +182,14 @@ def test_covariance_moves_to_the_map_frame():
     T_cam_map = Pose.exp(np.array([0.3, -0.2, 1.0, 0.2, 0.5, -0.1]))
     A = rng.normal(size=(6, 6))
     H = A @ A.T + 6 * np.eye(6)
-    cov = verify.covariance_map_cam(H * 1e4, 1.0, T_cam_map)
+    cov = verify.covariance_map_cam(np.linalg.inv(H * 1e4), T_cam_map)
     L = np.linalg.cholesky(np.linalg.inv(H * 1e4))
     T0 = T_cam_map.inverse()
     eps = [((Pose.exp(L @ rng.normal(size=6)) @ T_cam_map).inverse() @ T0.inverse()).log()
            for _ in range(4000)]
     emp = np.cov(np.array(eps).T)
     np.testing.assert_allclose(emp, cov, atol=0.1 * np.abs(cov).max())
+    assert verify.covariance_map_cam(None, T_cam_map) is None
 
 
 def test_config_factory_and_validation():

@@ -1,0 +1,36 @@
+"""Fitted constants of the covariance and the confidence (``verify``), and how they were made.
+
+Fitted on the synthetic worlds only and checked, unchanged, on the real sets; the command,
+the data and the figures are in the engine README ("Covariance", "Confidence") and in
+``bench/results/calibration/``:
+
+    python bench/calibrate_fit.py DUMPS... --out bench/results/calibration
+
+(the dumps from ``bench/calibrate_dump.py``, one per query set; the exact list is in
+``bench/results/calibration/command.txt``).
+"""
+from __future__ import annotations
+
+#: the confidence is P(camera centre within CORRECT_M and rotation within CORRECT_DEG)
+CORRECT_M = 0.25
+CORRECT_DEG = 5.0
+
+#: covariance: image cells (finest-level pixels) within which dense residuals are treated as
+#: one observation: the score terms of points closer than this are correlated (mean cosine
+#: 0.19 at 0-2 px, 0.035 at 8-16 px, 0.013 at 16-32 px on the small world; 0.08 at 16-32 px,
+#: 0.05 at 32-64 px on 7-Scenes)
+COV_CELL_PX = 32.0
+#: ... and the model-error floor: pixels (finest level) of reprojection error common to the
+#: whole view, fitted for a mean NEES of 6 over the right poses of the synthetic sets
+COV_FLOOR_PX = 0.1087
+
+#: logistic model of the confidence on ``verify.verdict_features`` (``agree`` carries no
+#: weight: agreeing PnP poses are merged before alignment, so it was 0 in every fit sample)
+CONFIDENCE_BIAS = -11.5525
+CONFIDENCE_WEIGHTS = {"support": 4.4367, "log_inliers": 2.4847, "margin": 6.0231}
+#: ... and of the dense evidence alone (the engine run without keypoints), same samples
+DENSE_CONFIDENCE_BIAS = -5.2447
+DENSE_CONFIDENCE_WEIGHTS = {"support": 8.0287, "margin": 8.0300}
+#: default acceptance: the lowest confidence >= 0.5 with <= 0.5 % wrong among the accepted
+#: synthetic poses (and <= 0.5 % expected by the model)
+MIN_CONFIDENCE = 0.5

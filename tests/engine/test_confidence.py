@@ -1,0 +1,116 @@
+"""The calibrated covariance (lm.pose_covariance) and confidence (verify): what each term of
+the model does, the verdict features, the acceptance threshold per request."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cloudvision_vps.geometry import Pose
+from cloudvision_vps.server.engine import calibration, lm, verify
+from cloudvision_vps.server.engine.hypotheses import poses_agree
+
+from synthetic import scored_result
+
+
+def _with(res: lm.AlignResult, **changes) -> lm.AlignResult:
+    d = {k: getattr(res, k) for k in res.__dataclass_fields__}
+    d.update(changes)
+    return lm.AlignResult(**d)
+
+
+def test_independent_residuals_give_the_classical_covariance():
+    """White residuals, one point per cell: the cluster-robust term is sigma2 H^-1."""
+    res = scored_result(Pose.identity(), n=6000, noise=0.02, seed=1)
+    cov = lm.pose_covariance(res, cell_px=1e-3, floor_px=0.0)
+    classical = res.sigma2 * np.linalg.inv(res.H)
+    ratio = np.diag(cov) / np.diag(classical)
+    assert np.all((ratio > 0.8) & (ratio < 1.25)), ratio
+
+
+def test_repeated_observations_do_not_shrink_the_covariance():
+    """Each point observed four times with the same residual (fully correlated neighbours):
+    sigma2 H^-1 shrinks four-fold, the clustered covariance does not move."""
+    res = scored_result(Pose.identity(), n=800, seed=2)
+    rep = _with(res, H=4 * res.H, scores=np.repeat(res.scores, 4, 0),
+                score_uv=np.repeat(res.score_uv, 4, 0), score_J=np.repeat(res.score_J, 4, 0))
+    a = lm.pose_covariance(res, 32.0, 0.0)
+    b = lm.pose_covariance(rep, 32.0, 0.0)
+    np.testing.assert_allclose(b, a, rtol=1e-6)
+    assert np.all(np.diag(rep.sigma2 * np.linalg.inv(rep.H)) < 0.3 * np.diag(a))
+
+
+def test_floor_is_the_covariance_of_a_common_pixel_error():
+    """floor_px^2 (mean Jbar^T Jbar)^-1: independent of the number of points, quadratic in
+    floor_px, and what a whole-view pixel error of that size moves the pose by."""
+    res = scored_result(Pose.identity(), n=2000, seed=3)
+    base = lm.pose_covariance(res, 32.0, 0.0)
+    f1 = lm.pose_covariance(res, 32.0, 0.5) - base
+    f2 = lm.pose_covariance(res, 32.0, 1.0) - base
+    np.testing.assert_allclose(f2, 4 * f1, rtol=1e-6)
+    half = _with(res, scores=res.scores[::2], score_uv=res.score_uv[::2], score_J=res.score_J[::2])
+    f_half = lm.pose_covariance(half, 32.0, 1.0) - lm.pose_covariance(half, 32.0, 0.0)
+    np.testing.assert_allclose(np.diag(f_half), np.diag(f2), rtol=0.25)
+    # Monte Carlo: 1 px of error per cell, the same for the cell's points
+    rng = np.random.default_rng(0)
+    cell, G = lm._cells(res.score_uv, 32.0)
+    J = res.score_J.astype(np.float64)
+    Jinv = np.linalg.pinv(J.reshape(-1, 6))
+    deltas = []
+    for _ in range(3000):
+        e = rng.normal(size=(G, 2))[cell]            # (n, 2) px, common within a cell
+        deltas.append(Jinv @ e.reshape(-1))
+    emp = np.cov(np.array(deltas).T)
+    assert np.all(np.diag(emp) <= np.diag(f2) * 1.05)  # the floor bounds the cell-wise error
+    assert np.all(np.diag(f2) <= 1e-2)
+
+
+def test_covariance_refuses_degenerate_results():
+    res = scored_result(Pose.identity(), n=50)
+    assert lm.pose_covariance(_with(res, status="diverged"), 32.0, 0.1) is None
+    assert lm.pose_covariance(_with(res, scores=None), 32.0, 0.1) is None
+    assert lm.pose_covariance(_with(res, H=np.zeros((6, 6))), 32.0, 0.1) is None
+    assert lm.pose_covariance(_with(res, H=np.full((6, 6), np.nan)), 32.0, 0.1) is None
+
+
+# ----------------------------------------------------------------------------- confidence
+def test_poses_agree_is_one_rule():
+    a = Pose.identity()
+    assert poses_agree(a, Pose(np.eye(3), np.array([0.04, 0, 0])), 0.05, 2.0)
+    assert not poses_agree(a, Pose(np.eye(3), np.array([0.06, 0, 0])), 0.05, 2.0)
+    assert not poses_agree(a, Pose.exp(np.array([0, 0, 0, 0, 0, np.radians(2.5)])), 0.05, 2.0)
+
+
+def test_verdict_features():
+    poses = [Pose(np.eye(3), np.array([x, 0.0, 0.0])) for x in (0.0, 0.01, 1.0)]
+    f = verify.verdict_features(poses, [0.8, 0.6, 0.5], [40, 10, 3], [0, 1, 2], 0, 0.05, 2.0)
+    assert f["support"] == 0.8 and f["log_inliers"] == pytest.approx(np.log(41))
+    assert f["agree"] == 1.0 and f["agreeing"] == 1
+    assert f["margin"] == pytest.approx(0.3)           # the rival at 1 m has 0.5
+    alone = verify.verdict_features(poses[:1], [0.8], [40], [0], 0, 0.05, 2.0)
+    assert alone["margin"] == 0.8 and alone["agree"] == 0.0
+
+
+def test_confidence_is_a_probability_that_grows_with_the_evidence():
+    base = {"support": 0.5, "log_inliers": np.log1p(30), "margin": 0.5, "agree": 0.0}
+    p = verify.confidence(base)
+    assert 0.0 <= p <= 1.0
+    for key, more in (("support", 0.9), ("log_inliers", np.log1p(200)), ("margin", 0.9)):
+        assert verify.confidence({**base, key: more}) >= p, key
+    weak = {"support": 0.05, "log_inliers": 0.0, "margin": 0.0, "agree": 0.0}
+    assert verify.confidence(weak) < calibration.MIN_CONFIDENCE
+    # without keypoints (use_sparse_init off) their absence is no evidence against the pose
+    dense = {"support": 0.9, "log_inliers": 0.0, "margin": 0.9, "agree": 0.0}
+    assert verify.confidence(dense, keypoints=False) > calibration.MIN_CONFIDENCE
+    assert verify.confidence(weak, keypoints=False) < calibration.MIN_CONFIDENCE
+    assert verify.confidence({**dense, "margin": 0.05}, keypoints=False) < verify.confidence(
+        dense, keypoints=False)  # a close rival at another pose lowers it
+
+
+def test_min_confidence_trades_recall_for_safety():
+    res = [scored_result(Pose.identity())]
+    hyp = [verify.Hypothesis("h", Pose.identity())]
+    p = verify.Verifier(min_confidence=0.0)(hyp, res, [0.6], [60]).confidence
+    assert verify.Verifier(min_confidence=p)(hyp, res, [0.6], [60]).localized
+    out = verify.Verifier(min_confidence=min(p + 1e-6, 1.0))(hyp, res, [0.6], [60])
+    assert not out.localized and "confidence" in out.message and out.confidence == p
+    assert verify.Verifier().min_confidence == calibration.MIN_CONFIDENCE
