@@ -34,12 +34,43 @@ def operations(base_url: str) -> list[tuple[str, str]]:
     return sorted((m.upper(), p) for p, ops in spec["paths"].items() for m in ops)
 
 
-SUCCESS = {("POST", "/v1/maps"): 202, ("DELETE", "/v1/maps/{map_id}"): 204}
+SUCCESS = {("POST", "/v1/maps"): 202, ("DELETE", "/v1/maps/{map_id}"): 204,
+           ("POST", "/v1/uploads"): 201, ("PATCH", "/v1/uploads/{upload_id}"): 204,
+           ("POST", "/v1/uploads/{upload_id}/commit"): 202,
+           ("DELETE", "/v1/uploads/{upload_id}"): 204}
+
+
+def new_upload(server, hdrs: dict, archive, complete: bool) -> str:
+    """An upload session of the caller's own key (another key's upload is a 404), or of the
+    scout's when the caller may not create one; ``complete``: with every byte sent."""
+    data = archive.read_bytes()
+    r = httpx.post(f"{server.base_url}/v1/uploads", headers={**hdrs, "Upload-Length": str(len(data))},
+                   timeout=30)
+    if r.status_code != 201:
+        hdrs = procs.headers("scout")
+        r = httpx.post(f"{server.base_url}/v1/uploads",
+                       headers={**hdrs, "Upload-Length": str(len(data))}, timeout=30)
+    upload_id = r.json()["upload_id"]
+    if complete:
+        httpx.patch(f"{server.base_url}/v1/uploads/{upload_id}", content=data, timeout=30,
+                    headers={**hdrs, "Upload-Offset": "0",
+                             "Content-Type": "application/offset+octet-stream"}).raise_for_status()
+    return upload_id
 
 
 def call(server, method: str, path: str, hdrs: dict, archive, query, map_id: str):
     url = server.base_url + path.replace("{map_id}", map_id).replace(
         "{job_id}", server.job_id)
+    if "{upload_id}" in path:
+        upload_id = new_upload(server, hdrs, archive, complete=path.endswith("/commit"))
+        url = url.replace("{upload_id}", upload_id)
+    if (method, path) == ("POST", "/v1/uploads"):
+        return httpx.post(url, headers={**hdrs, "Upload-Length": str(archive.stat().st_size)},
+                          timeout=30)
+    if (method, path) == ("PATCH", "/v1/uploads/{upload_id}"):
+        return httpx.patch(url, content=archive.read_bytes(), timeout=30,
+                           headers={**hdrs, "Upload-Offset": "0",
+                                    "Content-Type": "application/offset+octet-stream"})
     if path == "/v1/maps/{map_id}/localize":
         image, camera = query
         return httpx.post(url, headers=hdrs, timeout=30,
