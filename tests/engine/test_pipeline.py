@@ -102,6 +102,22 @@ def test_dense_only_from_reference_needs_small_offset(world):
         assert dt < 0.02 and dr < 0.5
 
 
+def test_min_confidence_per_request_trades_recall_for_safety(world):
+    """The calibrated confidence is reported either way; a request asking for more than it
+    gets not_localized (and no pose), one asking for less gets the pose."""
+    scene, db, loc, pm = world
+    (T_true, img), = _queries(scene, db, 1, 0.04, 2.0, seed=1)
+    res = loc.localize(pm, img, CAM, options={"use_sparse_init": False})
+    assert res.localized and 0.0 < res.confidence <= 1.0
+    assert set(res.details["verdict_features"]) >= {"support", "log_inliers", "margin"}
+    strict = loc.localize(pm, img, CAM, options={"use_sparse_init": False,
+                                                 "min_confidence": min(res.confidence + 1e-6, 1.0)})
+    assert not strict.localized and strict.T_map_cam is None and "confidence" in strict.message
+    assert strict.confidence == pytest.approx(res.confidence)
+    with pytest.raises(ValueError, match="min_confidence"):
+        loc.localize(pm, img, CAM, options={"min_confidence": 1.5})
+
+
 def test_prior_skips_retrieval(world):
     scene, db, loc, pm = world
     (T_true, img), = _queries(scene, db, 1, 0.05, 3.0, seed=2)
