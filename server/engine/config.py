@@ -57,7 +57,7 @@ class EngineConfig:
     num_keypoints: int = 1000             # per image
     keypoint_max_side: int | None = 320   # detect on the image resized to this max side
     match_ratio: float = 0.85             # Lowe ratio test
-    pnp_method: str = "magsac"            # "magsac" (4.5 ms for 80 matches), "usac_fast" (2.2 ms, measured 1-2 % less accurate), "usac_default", "ransac"
+    pnp_method: str = "poselib"           # PoseLib LO-RANSAC + refinement (server.engine.pnp; bench/README.md: as accurate as OpenCV "magsac" on tum-fr1-rpy / 7-Scenes, 60-150x less time per call); OpenCV: "magsac", "usac_fast", "usac_default", "ransac"
     pnp_threshold_px: float = 4.0         # RANSAC reprojection threshold
     pnp_min_inliers: int = 12
     anchor_weight: float = 0.1            # keypoint matches consistent with a PnP start join its LM (all but the finest level) with this weight each ...
