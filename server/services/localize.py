@@ -1,18 +1,19 @@
-"""One localize query: parse the request, check and decode the image, run the engine, and
-shape the answer (docs/api.md "Localize"). Blocking parts run in a worker thread."""
+"""One localize query: build it from the request's values, check and decode the image, run
+the engine, and shape the answer (docs/api.md "Localize"). Blocking parts run in a worker
+thread. The request's JSON and wire schema are the API layer's (api/routes/localize.py):
+this module imports nothing of it."""
 from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from pydantic import ValidationError
 
 from cloudvision_vps.geometry import Camera, Pose
 
-from ..api.schemas import LocalizeRequest
 from .engine import Engine, PriorSpec
 
 logger = logging.getLogger(__name__)
@@ -28,23 +29,23 @@ class InvalidQuery(ValueError):
 
 @dataclass
 class Query:
-    request: LocalizeRequest
+    """A localize request in the engine's terms (built by ``make_query``)."""
     camera: Camera
     prior: PriorSpec | None
     options: dict
+    timestamp: float | None = None
 
 
-def _pydantic_message(exc: ValidationError) -> str:
-    parts = []
-    for err in exc.errors()[:5]:
-        loc = ".".join(str(x) for x in err.get("loc", ()))
-        parts.append(f"{loc}: {err.get('msg', 'invalid')}" if loc else err.get("msg", ""))
-    return "; ".join(parts)
+@dataclass(frozen=True)
+class PriorValues:
+    """A pose prior as the request states it: ``T_map_cam``'s translation (m) and rotation
+    (quaternion x, y, z, w), and its standard deviations."""
+    translation: Sequence[float]
+    rotation_xyzw: Sequence[float]
+    sigma_translation_m: float
+    sigma_rotation_deg: float
 
 
-# bounds of the request part (a camera, a prior and options nest 3 levels deep)
-REQUEST_MAX_BYTES = 64 * 1024
-REQUEST_MAX_DEPTH = 8
 # a camera is refused unless its intrinsics describe a possible camera of its image size:
 # focal lengths 0.01..1000 x the longer side (fields of view ~178 deg to 0.06 deg), fx/fy
 # within 1:10, principal point within one image size of the image, distortion |k| <= 1000
@@ -53,45 +54,31 @@ _MAX_FOCAL_RATIO = 10.0
 _MAX_DISTORTION = 1e3
 
 
-def parse_query(text: str | bytes) -> Query:
-    """The ``request`` part (JSON) -> Query; raises InvalidQuery. The camera's values are
-    checked against its image by ``check_camera`` (after ``check_image_header``, so that an
-    image bomb is named as such whatever camera comes with it)."""
-    from ..core.jsonlimits import loads_limited
-
+def make_query(model: str, width: int, height: int, params: Sequence[float], *,
+               prior: PriorValues | None = None, options: dict | None = None,
+               timestamp: float | None = None) -> Query:
+    """A request's values (already checked against the wire schema by the API layer) ->
+    Query; raises InvalidQuery. The camera's values are checked against its image by
+    ``check_camera`` (after ``check_image_header``, so that an image bomb is named as such
+    whatever camera comes with it)."""
     try:
-        doc = loads_limited(text, REQUEST_MAX_BYTES, REQUEST_MAX_DEPTH, nonfinite=True)
-    except ValueError as exc:
-        raise InvalidQuery("invalid_input", f"request: not valid JSON ({exc})") from None
-    if not isinstance(doc, dict):
-        raise InvalidQuery("invalid_input", "request: must be a JSON object")
-    camera_doc = doc.get("camera")
-    try:
-        req = LocalizeRequest.model_validate(doc)
-    except ValidationError as exc:
-        camera_only = all(str((e.get("loc") or ("",))[0]) == "camera" for e in exc.errors())
-        code = "invalid_camera" if camera_only and isinstance(camera_doc, dict) else "invalid_input"
-        raise InvalidQuery(code, f"request: {_pydantic_message(exc)}") from None
-    try:
-        camera = Camera(req.camera.model, req.camera.width, req.camera.height, req.camera.params)
+        camera = Camera(model, width, height, params)
     except ValueError as exc:
         raise InvalidQuery("invalid_camera", f"request.camera: {exc}") from None
-    prior = None
-    if req.prior is not None:
-        q = req.prior.rotation
-        qv = np.array([q.x, q.y, q.z, q.w])
+    prior_spec = None
+    if prior is not None:
+        qv = np.asarray(prior.rotation_xyzw, dtype=np.float64)
         if not 0.5 < np.linalg.norm(qv) < 1.5:
             raise InvalidQuery("invalid_input", "request.prior.rotation: not a unit quaternion")
-        t = np.asarray(req.prior.translation)
-        if not np.all(np.abs(t) < 1e9) or not (1e-9 < req.prior.sigma_translation_m < 1e9) \
-                or not (1e-9 < req.prior.sigma_rotation_deg <= 360):
+        t = np.asarray(prior.translation)
+        if not np.all(np.abs(t) < 1e9) or not (1e-9 < prior.sigma_translation_m < 1e9) \
+                or not (1e-9 < prior.sigma_rotation_deg <= 360):
             raise InvalidQuery("invalid_input", "request.prior: translation within 1e9 m, "
                                "sigma_translation_m in (1e-9, 1e9), sigma_rotation_deg in "
                                "(1e-9, 360] please")
-        prior = PriorSpec(Pose.from_quat_xyzw(qv, t), req.prior.sigma_translation_m,
-                          req.prior.sigma_rotation_deg)
-    options = req.options.model_dump(exclude_none=True) if req.options else {}
-    return Query(req, camera, prior, options)
+        prior_spec = PriorSpec(Pose.from_quat_xyzw(qv, t), prior.sigma_translation_m,
+                               prior.sigma_rotation_deg)
+    return Query(camera, prior_spec, dict(options or {}), timestamp)
 
 
 def check_camera(camera: Camera) -> None:

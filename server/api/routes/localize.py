@@ -9,13 +9,15 @@ from fastapi import APIRouter, Request
 from fastapi.concurrency import run_in_threadpool
 from starlette.datastructures import UploadFile
 from starlette.formparsers import MultiPartException, MultiPartParser
+from pydantic import ValidationError
 from starlette.requests import ClientDisconnect
 
 from cloudvision_vps.mapstore.store import MapConflict, MapNotFound
 
 from ...core.errors import ApiError, request_id_of
-from ...services.localize import InvalidQuery, check_camera, check_image_header, parse_query
-from ...services.localize import response_body, run_query
+from ...core.jsonlimits import loads_limited
+from ...services.localize import InvalidQuery, PriorValues, Query, check_camera
+from ...services.localize import check_image_header, make_query, response_body, run_query
 from ...services.maps import MapUnhealthy
 from ..deps import MapId, RobotKey, ServicesDep
 from ..schemas import ErrorBody, LocalizeRequest, LocalizeResponse
@@ -32,6 +34,42 @@ def map_unhealthy(map_id: str, reason: str) -> ApiError:
 
 
 _REQUEST_PART_LIMIT = 64 * 1024
+# bounds of the request part (a camera, a prior and options nest 3 levels deep)
+REQUEST_MAX_BYTES = 64 * 1024
+REQUEST_MAX_DEPTH = 8
+
+
+def _pydantic_message(exc: ValidationError) -> str:
+    parts = []
+    for err in exc.errors()[:5]:
+        loc = ".".join(str(x) for x in err.get("loc", ()))
+        parts.append(f"{loc}: {err.get('msg', 'invalid')}" if loc else err.get("msg", ""))
+    return "; ".join(parts)
+
+
+def parse_query(text: str | bytes) -> Query:
+    """The ``request`` part (JSON) -> the service's Query; raises InvalidQuery (422)."""
+    try:
+        doc = loads_limited(text, REQUEST_MAX_BYTES, REQUEST_MAX_DEPTH, nonfinite=True)
+    except ValueError as exc:
+        raise InvalidQuery("invalid_input", f"request: not valid JSON ({exc})") from None
+    if not isinstance(doc, dict):
+        raise InvalidQuery("invalid_input", "request: must be a JSON object")
+    camera_doc = doc.get("camera")
+    try:
+        req = LocalizeRequest.model_validate(doc)
+    except ValidationError as exc:
+        camera_only = all(str((e.get("loc") or ("",))[0]) == "camera" for e in exc.errors())
+        code = "invalid_camera" if camera_only and isinstance(camera_doc, dict) else "invalid_input"
+        raise InvalidQuery(code, f"request: {_pydantic_message(exc)}") from None
+    prior = None
+    if req.prior is not None:
+        q = req.prior.rotation
+        prior = PriorValues(req.prior.translation, (q.x, q.y, q.z, q.w),
+                            req.prior.sigma_translation_m, req.prior.sigma_rotation_deg)
+    options = req.options.model_dump(exclude_none=True) if req.options else {}
+    return make_query(req.camera.model, req.camera.width, req.camera.height, req.camera.params,
+                      prior=prior, options=options, timestamp=req.timestamp)
 
 _MULTIPART_BODY = {
     "requestBody": {
@@ -221,7 +259,7 @@ async def localize(request: Request, principal: RobotKey, map_id: MapId,
         if form is not None:
             await form.close()
     body = response_body(result, map_id=map_id, request_id=request_id_of(request),
-                         timestamp=query.request.timestamp, decode_ms=decode_ms,
+                         timestamp=query.timestamp, decode_ms=decode_ms,
                          total_ms=total_ms)
     metrics.localize_total.labels(map_id=map_id, outcome=body["status"]).inc()
     metrics.observe_timings(body["timings_ms"])
