@@ -46,7 +46,7 @@ log = logging.getLogger(__name__)
 
 @dataclass
 class DynamicOptions:
-    max_range: float = 30.0      # m: map points farther from a scan are not tested by it
+    max_range: float = 20.0      # m: map points farther from a scan are not tested by it
     disc: float | None = None    # m: patch radius (None: 0.8 x voxel)
     tol: float = 0.12            # m along the normal: "beyond" / "on" the patch
     min_through: int = 1         # scans that see through a point before it is dynamic
@@ -82,6 +82,8 @@ class RangeImage:
         el = np.arcsin(np.clip(self.d[:, 2], -1, 1))
         self.el0 = float(el.min()) if len(el) else 0.0
         self.n_el = int((el.max() - self.el0) / self.de) + 1 if len(el) else 1
+        top = max(abs(self.el0), abs(float(el.max())) if len(el) else 0.0) + self.de
+        self.sin2_fov = float(np.sin(min(top, np.pi / 2)) ** 2)   # |sin(elevation)|^2 bound
         ia, ie = self._bins(self.d)
         img = np.full((self.n_el, self.n_az), -1, np.int64)
         img[ie, ia] = np.arange(len(self.r))
@@ -146,10 +148,18 @@ def _grow(tree, P: np.ndarray, dynamic: np.ndarray, weak: np.ndarray, radius: fl
           steps: int, k: int = 16) -> np.ndarray:
     """Region growing: a point that few scans hit (``weak``) joins the dynamic points when
     most of its neighbours within ``radius`` are dynamic (the part of a mover's trail that no
-    scan could see through, e.g. where a cart ahead of the scout was when the run ended)."""
+    scan could see through, e.g. where a cart ahead of the scout was when the run ended).
+    Only weak points next to the current dynamic ones are examined, ring by ring."""
+    from scipy.spatial import cKDTree
+
     dyn = dynamic.copy()
+    frontier = np.flatnonzero(dyn)
     for _ in range(steps):
         cand = np.flatnonzero(weak & ~dyn)
+        if cand.size == 0 or frontier.size == 0:
+            break
+        d, _ = cKDTree(P[frontier]).query(P[cand], k=1, distance_upper_bound=radius)
+        cand = cand[np.isfinite(d)]
         if cand.size == 0:
             break
         _, nb = tree.query(P[cand], k=k + 1, distance_upper_bound=radius)
@@ -159,7 +169,8 @@ def _grow(tree, P: np.ndarray, dynamic: np.ndarray, weak: np.ndarray, radius: fl
         join = (valid.sum(1) >= 3) & (n_dyn * 2 > valid.sum(1))
         if not join.any():
             break
-        dyn[cand[join]] = True
+        frontier = cand[join]
+        dyn[frontier] = True
     return dyn
 
 
@@ -177,6 +188,7 @@ def find_dynamic(points: np.ndarray, scans: Sequence[Callable[[], np.ndarray]],
     disc = opt.disc or 0.8 * voxel
     normals = estimate_normals(P, opt.normal_radius or 3.0 * voxel)
     tree = cKDTree(P)
+    P32 = P.astype(np.float32)
     if opt.az_step_deg is None and len(scans):
         opt = dataclasses.replace(opt, az_step_deg=azimuth_step_deg(scans[0]()))
     through = np.zeros(N, np.int32)
@@ -191,15 +203,16 @@ def find_dynamic(points: np.ndarray, scans: Sequence[Callable[[], np.ndarray]],
         img = RangeImage(scans[i](), opt.az_step_deg, opt.el_step_deg)
         if len(img.r) == 0:
             continue
-        ids = np.asarray(tree.query_ball_point(T.t, opt.max_range), np.int64)
+        R = T.R
+        q = P32 - T.t.astype(np.float32)             # in range, in the vertical field of view
+        d2 = np.einsum("ij,ij->i", q, q)
+        h = (q @ R[:, 2].astype(np.float32))         # height along the sensor's z axis
+        ids = np.flatnonzero((d2 < opt.max_range ** 2) & (d2 > 0.09) & (h * h < d2 * img.sin2_fov))
         if ids.size == 0:
             continue
-        R = T.R
-        p = (P[ids] - T.t) @ R                       # sensor frame
+        p = q[ids].astype(np.float64) @ R            # sensor frame
         n = normals[ids] @ R
         rng = np.linalg.norm(p, axis=1)
-        keep = rng > 0.3
-        ids, p, n, rng = ids[keep], p[keep], n[keep], rng[keep]
         inside, lo, hi = img.candidates(p / rng[:, None])
         ids, p, n, lo, hi = ids[inside], p[inside], n[inside], lo[inside], hi[inside]
         th1, h1, _ = _patch_test(img, lo, p, n, disc, opt.tol)

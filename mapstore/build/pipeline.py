@@ -64,7 +64,7 @@ class BuildOptions:
     covis_rel_tol: float = 0.05
     covis_abs_tol: float = 0.05
     remove_dynamic: bool = True          # LiDAR: remove points on moving objects (dynamic.py)
-    dynamic_scan_step: int = 1           # ... testing with every N-th scan
+    dynamic_scan_step: int = 2           # ... testing with every N-th scan (5 Hz of a 10 Hz LiDAR)
     calibration: str = "auto"            # database camera refinement: "auto" | "on" | "off"
     progress: bool = False
     stats: dict = field(default_factory=dict, repr=False)  # filled in: timings, counts
