@@ -28,7 +28,7 @@ import numpy as np
 #: TUM mocap ~mm, but 5-10 ms of time-stamp offset at 78 deg/s: ~0.4 deg, and ~5 mm
 GT_NOISE = {"7scenes": (0.01, 0.5), "tum": (0.005, 0.4)}
 CHI2_95 = {3: 7.815, 6: 12.592}
-FEATURES = ("support", "log_inliers", "margin")
+FEATURES = ("support", "log_inliers", "margin", "log_sigma_t")
 
 
 def real_kind(name: str) -> str | None:
@@ -54,7 +54,7 @@ def is_correct(r: dict, c) -> bool:
 def features(r: dict, cfg, best: int | None = None) -> dict | None:
     """``verify.verdict_features`` of the verdict's choice (or of candidate ``best``)."""
     from cloudvision_vps.geometry import Pose
-    from cloudvision_vps.server.engine import verify
+    from cloudvision_vps.server.engine import calibration as cal, lm, verify
 
     if r.get("best") is None:
         return None
@@ -62,33 +62,16 @@ def features(r: dict, cfg, best: int | None = None) -> dict | None:
     sparse = r["sparses"] or [0] * len(results)
     ok = verify.candidates(results, sparse, cfg.sparse_fraction, cfg.sparse_min_inliers)
     poses = [Pose.from_matrix(np.asarray(T), check=False) for T in r["poses"]]
+    cov = None
+    if r.get("score_J") is not None:
+        cov = lm.pose_covariance(SimpleNamespace(success=True, H=r["H"], scores=r["scores"],
+                                                 score_uv=r["score_uv"], score_J=r["score_J"]),
+                                 cal.COV_CELL_PX, cal.COV_FLOOR_PX)
     f = verify.verdict_features(poses, r["supports"], sparse, ok, r["best"] if best is None else best,
-                                0.05, 2.0)
+                                0.05, 2.0, cov)
     f["candidates"] = len(ok)
     f["ok"] = ok
     return f
-
-
-def candidate_samples(r: dict, cfg, c) -> list[tuple[dict, float, bool]]:
-    """Every candidate of a query as if the verdict had chosen it: (features, correct,
-    passes the gate). The chosen results of the benchmark are nearly all right; the other
-    candidates (aligned from aliased or wrong starts) give the wrong poses with the
-    support, inliers and margins that a wrong choice would have."""
-    out = []
-    for i in r["features"]["ok"]:
-        f = features(r, cfg, i)
-        if r["negative"] or "T_true" not in r:
-            right = False
-        else:
-            T, T_true = np.asarray(r["poses"][i]), np.asarray(r["T_true"])
-            dt = np.linalg.norm(T[:3, 3] - T_true[:3, 3])
-            cos = (np.trace(T[:3, :3].T @ T_true[:3, :3]) - 1) / 2
-            right = dt < c.CORRECT_M and np.degrees(np.arccos(np.clip(cos, -1, 1))) < c.CORRECT_DEG
-        sp = (r["sparses"] or [0] * len(r["supports"]))[i]
-        gate = r["supports"][i] >= cfg.min_support or (sp >= cfg.sparse_accept and
-                                                      r["supports"][i] >= cfg.sparse_min_support)
-        out.append((f, float(right), bool(gate)))
-    return out
 
 
 def localized_before(r: dict, cfg) -> bool:
@@ -106,6 +89,11 @@ def localized_before(r: dict, cfg) -> bool:
         conf = max(conf, float(np.clip((sp - 0.5 * cfg.sparse_accept) / (1.5 * cfg.sparse_accept), 0, 1)))
     regular = np.all(np.isfinite(r["H"])) and np.linalg.cond(r["H"]) <= 1e14
     return bool((sup >= cfg.min_support or sparse_ok) and conf >= 0.2 and regular)
+
+
+def passes_gate(r: dict, cfg) -> bool:
+    return bool(r["support"] >= cfg.min_support or
+                (r["sparse"] >= cfg.sparse_accept and r["support"] >= cfg.sparse_min_support))
 
 
 def passes_gate(r: dict, cfg) -> bool:
@@ -242,11 +230,12 @@ def main() -> int:
     X = np.array([[r["features"][k] for k in FEATURES] for r in rows])
     y = np.array([float(r["correct"]) for r in rows])
     is_syn = np.array([r["real"] is None for r in rows])
-    aug = [smp for r in rows if r["real"] is None for smp in candidate_samples(r, cfg, cal)]
-    Xa = np.array([[f[k] for k in FEATURES] for f, _, _ in aug])
-    ya = np.array([yy for _, yy, _ in aug])
-    ga = np.array([g for _, _, g in aug])
-    summary["fit_samples"] = {"candidates": len(aug), "wrong": int(np.sum(ya == 0)),
+    # fit on the chosen pose of every synthetic query (the worlds' robot runs, right, and
+    # the queries from another synthetic room, wrong); candidates other than the chosen one
+    # have no covariance in the dumps
+    Xa, ya = X[is_syn], y[is_syn]
+    ga = np.array([passes_gate(r, cfg) for r in rows])[is_syn]
+    summary["fit_samples"] = {"queries": int(len(ya)), "wrong": int(np.sum(ya == 0)),
                               "wrong_passing_gate": int(np.sum((ya == 0) & ga))}
     if args.check:
         w = np.array([cal.CONFIDENCE_BIAS] + [cal.CONFIDENCE_WEIGHTS[k] for k in FEATURES])
@@ -272,20 +261,19 @@ def main() -> int:
 
     if args.check:
         thr = cal.MIN_CONFIDENCE
-    else:  # lowest threshold with <= 0.5 % wrong among the accepted synthetic candidates
-        # (each candidate as if chosen) and among the accepted synthetic queries, and <= 0.5 %
-        # expected by the model itself (mean 1 - p over the accepted candidates: the guard
-        # where the data hold too few wrong poses that pass the gate to tell)
-        # and at least 0.5: a localized pose is more likely right than wrong also where the
-        # synthetic data cannot tell
+    else:  # lowest threshold with <= 0.5 % wrong among the accepted synthetic queries
+        # (the chosen poses) and among the accepted synthetic queries, and at least
+        # 0.5 (a localized pose more likely right than wrong also where the data cannot tell)
         thr = 0.999
         for t in np.linspace(0.5, 0.999, 500):
             acc = ga & (pa >= t)
-            expected = float(np.mean(1 - pa[acc])) if acc.any() else 0.0
-            if (np.sum(acc & (ya == 0)) <= 0.005 * max(np.sum(acc), 1) and expected <= 0.005
+            if (np.sum(acc & (ya == 0)) <= 0.005 * max(np.sum(acc), 1)
                     and wrong_rate(t, is_syn)[0] <= 0.005):
                 thr = float(t)
                 break
+    acc = ga & (pa >= thr)  # what the model itself expects among them: mean 1 - p
+    summary["expected_wrong_at_threshold"] = float(np.mean(1 - pa[acc])) if acc.any() else 0.0
+    summary["wrong_candidates_passing_gate_and_threshold"] = int(np.sum(acc & (ya == 0)))
     summary["confidence"] = {"bias": float(w[0]), "weights": dict(zip(FEATURES, map(float, w[1:]))),
                              "min_confidence": thr}
     per_set = []
@@ -307,15 +295,16 @@ def main() -> int:
                         "recall_5cm2deg_after": rec(new),
                         "changed_queries": int(np.sum(old != new))})
     summary["acceptance"] = per_set
-    summary["reliability"] = {"synthetic candidates (fit)": reliability(pa, ya),
-                              "synthetic": reliability(p[is_syn], y[is_syn]),
+    summary["reliability"] = {"synthetic": reliability(p[is_syn], y[is_syn]),
                               "real": reliability(p[~is_syn], y[~is_syn])}
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
+    (out / "calibration.md").write_text(markdown(summary))
     _plot(out / "reliability.png", p, y, is_syn)
     print(json.dumps({k: summary[k] for k in ("cov_floor_px", "confidence", "dense_confidence",
-                                              "fit_samples")}, indent=1))
+                                              "fit_samples", "expected_wrong_at_threshold",
+                                              "wrong_candidates_passing_gate_and_threshold")}, indent=1))
     for row in cov_rows:
         m = row["model"]
         g = row.get("model_plus_gt_noise")
@@ -332,6 +321,42 @@ def main() -> int:
     for k, v in summary["reliability"].items():
         print(k, v)
     return 0
+
+
+def markdown(summary: dict) -> str:
+    """The README tables: NEES per set, acceptance before / after, reliability."""
+    lines = ["| set | right poses | median error | NEES 6-DoF mean (expected 6) | in 95 % ellipsoid "
+             "| translation NEES (3) / in 95 % | rotation NEES (3) / in 95 % | before: sigma2 H^-1 NEES / in 95 % |",
+             "|---|---|---|---|---|---|---|---|"]
+    for row in summary["covariance"]:
+        for key, label in (("model", ""), ("model_plus_gt_noise", " + GT noise")):
+            m = row.get(key)
+            if m is None:
+                continue
+            old = row["sigma2_inv_H"]
+            lines.append(f"| {row['set']}{label} | {m['n']} | {row['median_dt_mm']:.1f} mm, "
+                         f"{row['median_dr_deg']:.3f}° | {m['nees6_mean']:.2f} | {m['in95_6']:.0%} | "
+                         f"{m['nees_t_mean']:.2f} / {m['in95_t']:.0%} | {m['nees_r_mean']:.2f} / "
+                         f"{m['in95_r']:.0%} | {old['nees6_mean']:.0f} / {old['in95_6']:.0%} |")
+    lines += ["", "| set | queries | localized before / after | wrong-but-localized before / after "
+              "| (5 cm, 2°) before / after | decisions changed |", "|---|---|---|---|---|---|"]
+    for a in summary["acceptance"]:
+        lines.append(f"| {a['set']} | {a['n']} | {a['localized_before']} / {a['localized_after']} | "
+                     f"{a['wrong_localized_before']:.1%} / {a['wrong_localized_after']:.1%} | "
+                     f"{a['recall_5cm2deg_before']:.1%} / {a['recall_5cm2deg_after']:.1%} | "
+                     f"{a['changed_queries']} |")
+    lines += ["", "| predicted | synthetic queries (fit): n / observed "
+              "| real queries (check): n / observed |", "|---|---|---|"]
+    rel = summary["reliability"]
+    bins = sorted({b["bin"] for v in rel.values() for b in v})
+    for b in bins:
+        cells = []
+        for key in ("synthetic", "real"):
+            hit = [x for x in rel[key] if x["bin"] == b]
+            cells.append(f"{hit[0]['n']} / {hit[0]['observed']:.2f} (mean p {hit[0]['predicted']:.2f})"
+                         if hit else "-")
+        lines.append(f"| {b} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
 
 
 def _plot(path: Path, p: np.ndarray, y: np.ndarray, is_syn: np.ndarray) -> None:

@@ -22,15 +22,18 @@ CORRECT_DEG = 5.0
 COV_CELL_PX = 32.0
 #: ... and the model-error floor: pixels (finest level) of reprojection error common to the
 #: whole view, fitted for a mean NEES of 6 over the right poses of the synthetic sets
-COV_FLOOR_PX = 0.1087
+COV_FLOOR_PX = 0.1086
 
-#: logistic model of the confidence on ``verify.verdict_features`` (``agree`` carries no
-#: weight: agreeing PnP poses are merged before alignment, so it was 0 in every fit sample)
-CONFIDENCE_BIAS = -11.5525
-CONFIDENCE_WEIGHTS = {"support": 4.4367, "log_inliers": 2.4847, "margin": 6.0231}
+#: logistic model of the confidence on ``verify.verdict_features``, fitted on the chosen
+#: poses of the synthetic queries (``agree`` carries no weight: agreeing PnP poses are merged
+#: before alignment, so it was 0 in every fit sample)
+CONFIDENCE_BIAS = -39.1671
+CONFIDENCE_WEIGHTS = {"support": 6.0341, "log_inliers": 4.0474, "margin": 3.8368,
+                      "log_sigma_t": -4.4621}
 #: ... and of the dense evidence alone (the engine run without keypoints), same samples
-DENSE_CONFIDENCE_BIAS = -5.2447
-DENSE_CONFIDENCE_WEIGHTS = {"support": 8.0287, "margin": 8.0300}
+DENSE_CONFIDENCE_BIAS = -17.8888
+DENSE_CONFIDENCE_WEIGHTS = {"support": 11.0113, "margin": 4.3997, "log_sigma_t": -2.5404}
 #: default acceptance: the lowest confidence >= 0.5 with <= 0.5 % wrong among the accepted
-#: synthetic poses (and <= 0.5 % expected by the model)
-MIN_CONFIDENCE = 0.5
+#: synthetic queries (the 4 wrong poses of queries from another room that pass the support
+#: / keypoint gates have confidence <= 0.6068)
+MIN_CONFIDENCE = 0.607

@@ -65,11 +65,11 @@ def covariance_map_cam(cov_cam: np.ndarray | None, T_cam_map: Pose) -> np.ndarra
     return 0.5 * (cov + cov.T)
 
 
-def pose_covariance(result: lm.AlignResult) -> np.ndarray | None:
-    """The calibrated covariance of an aligned pose (left perturbation of T_map_cam), or None
-    when the geometry is degenerate."""
-    cov = lm.pose_covariance(result, calibration.COV_CELL_PX, calibration.COV_FLOOR_PX)
-    return covariance_map_cam(cov, result.T_cam_map)
+def pose_covariance_cam(result: lm.AlignResult) -> np.ndarray | None:
+    """The calibrated covariance of an aligned pose in the solver's frame (left perturbation
+    of T_cam_map: the camera centre's motion in camera axes first), or None when the
+    geometry is degenerate."""
+    return lm.pose_covariance(result, calibration.COV_CELL_PX, calibration.COV_FLOOR_PX)
 
 
 def candidates(results: list[lm.AlignResult], sparse: list[int], sparse_fraction: float,
@@ -85,18 +85,22 @@ def candidates(results: list[lm.AlignResult], sparse: list[int], sparse_fraction
 
 
 def verdict_features(T_map_cam: list[Pose], supports: list[float], sparse: list[int],
-                     ok: list[int], best: int, agree_m: float, agree_deg: float) -> dict:
+                     ok: list[int], best: int, agree_m: float, agree_deg: float,
+                     cov_cam: np.ndarray | None = None) -> dict:
     """What the confidence is a function of, for the chosen result ``best`` among the
     candidates ``ok``: its ``support``, its keypoint inliers (``log_inliers`` = log(1 + n)),
     ``margin`` (its support minus the best support of a candidate at another pose: an
-    aliased place has a close runner-up) and ``agree`` (1 when another candidate reached the
-    same pose), plus ``agreeing`` (their count, for the message)."""
+    aliased place has a close runner-up), ``log_sigma_t`` (log of the RMS camera-centre
+    sigma in metres of its covariance ``cov_cam`` (solver frame): a wrong pose is held
+    loosely by points that do not fit; 0, i.e. 1 m, without one) and ``agree`` (1 when
+    another candidate reached the same pose), plus ``agreeing`` (their count)."""
     others = [i for i in ok if i != best]
     same = [i for i in others if poses_agree(T_map_cam[i], T_map_cam[best], agree_m, agree_deg)]
     rival = max((supports[i] for i in others if i not in same), default=0.0)
     return {"support": float(supports[best]), "log_inliers": float(np.log1p(sparse[best])),
             "margin": float(supports[best] - rival), "agree": float(bool(same)),
-            "agreeing": len(same)}
+            "agreeing": len(same), "log_sigma_t": float(
+                0.5 * np.log(max(np.trace(cov_cam[:3, :3]), 1e-12)) if cov_cam is not None else 0.0)}
 
 
 def confidence(features: dict, keypoints: bool = True) -> float:
@@ -152,12 +156,13 @@ class Verifier:
         best = max(ok, key=lambda i: (supports[i], -results[i].cost))
         res, sup, sp = results[best], supports[best], sparse[best]
         T_map_cam = res.T_cam_map.inverse()
+        cov_cam = pose_covariance_cam(res)
         feats = verdict_features([r.T_cam_map.inverse() for r in results], supports, sparse, ok,
-                                 best, self.agree_m, self.agree_deg)
+                                 best, self.agree_m, self.agree_deg, cov_cam)
         conf = confidence(feats, keypoints)
         # wide baselines: dense features that differ between the views, keypoints agree
         sparse_ok = sp >= self.sparse_accept and sup >= self.sparse_min_support
-        cov = pose_covariance(res)
+        cov = covariance_map_cam(cov_cam, res.T_cam_map)
         src = hypotheses[best].source
         if sup < self.min_support and not sparse_ok:
             return Verdict(False, best, None, None, conf, sup,

@@ -82,24 +82,31 @@ def test_poses_agree_is_one_rule():
 
 def test_verdict_features():
     poses = [Pose(np.eye(3), np.array([x, 0.0, 0.0])) for x in (0.0, 0.01, 1.0)]
-    f = verify.verdict_features(poses, [0.8, 0.6, 0.5], [40, 10, 3], [0, 1, 2], 0, 0.05, 2.0)
+    cov = np.diag([1e-6, 2e-6, 1e-6, 1e-8, 1e-8, 1e-8])
+    f = verify.verdict_features(poses, [0.8, 0.6, 0.5], [40, 10, 3], [0, 1, 2], 0, 0.05, 2.0, cov)
     assert f["support"] == 0.8 and f["log_inliers"] == pytest.approx(np.log(41))
     assert f["agree"] == 1.0 and f["agreeing"] == 1
     assert f["margin"] == pytest.approx(0.3)           # the rival at 1 m has 0.5
+    assert f["log_sigma_t"] == pytest.approx(np.log(2e-3))
     alone = verify.verdict_features(poses[:1], [0.8], [40], [0], 0, 0.05, 2.0)
     assert alone["margin"] == 0.8 and alone["agree"] == 0.0
+    assert alone["log_sigma_t"] == 0.0                 # no covariance: as if 1 m
 
 
 def test_confidence_is_a_probability_that_grows_with_the_evidence():
-    base = {"support": 0.5, "log_inliers": np.log1p(30), "margin": 0.5, "agree": 0.0}
+    base = {"support": 0.5, "log_inliers": np.log1p(30), "margin": 0.5, "agree": 0.0,
+            "log_sigma_t": np.log(0.005)}
     p = verify.confidence(base)
     assert 0.0 <= p <= 1.0
-    for key, more in (("support", 0.9), ("log_inliers", np.log1p(200)), ("margin", 0.9)):
+    for key, more in (("support", 0.9), ("log_inliers", np.log1p(200)), ("margin", 0.9),
+                      ("log_sigma_t", np.log(0.002))):
         assert verify.confidence({**base, key: more}) >= p, key
-    weak = {"support": 0.05, "log_inliers": 0.0, "margin": 0.0, "agree": 0.0}
+    assert verify.confidence({**base, "log_sigma_t": 0.0}) < 1e-6  # degenerate: no covariance
+    weak = {"support": 0.05, "log_inliers": 0.0, "margin": 0.0, "agree": 0.0,
+            "log_sigma_t": np.log(0.005)}
     assert verify.confidence(weak) < calibration.MIN_CONFIDENCE
     # without keypoints (use_sparse_init off) their absence is no evidence against the pose
-    dense = {"support": 0.9, "log_inliers": 0.0, "margin": 0.9, "agree": 0.0}
+    dense = {**weak, "support": 0.9, "margin": 0.9}
     assert verify.confidence(dense, keypoints=False) > calibration.MIN_CONFIDENCE
     assert verify.confidence(weak, keypoints=False) < calibration.MIN_CONFIDENCE
     assert verify.confidence({**dense, "margin": 0.05}, keypoints=False) < verify.confidence(

@@ -245,7 +245,10 @@ def test_without_keypoints_the_verdict_is_the_dense_one():
     out = v(_hyps(3), res, [0.5, 0.7, 0.2])
     assert out.localized and out.best == 1
     same = v(_hyps(3), res, [0.5, 0.7, 0.2], sparse=[0, 0, 0])
-    assert same.best == 1 and same.confidence == out.confidence
+    assert same.best == 1 and same.localized == out.localized
+    # the confidence differs on purpose: keypoints that ran and found no inlier are evidence
+    # against the pose, keypoints that did not run are none (the dense-only model)
+    assert same.confidence < out.confidence
     low = v(_hyps(2), res[:2], [0.25, 0.2])
     assert not low.localized and low.best == 0 and "support" in low.message
     assert v(_hyps(1), res[:1], [0.31]).localized
