@@ -1,10 +1,11 @@
 """A real server on loopback in a subprocess, and the process helpers around it.
 
 ``LocalServer`` (``uvicorn cloudvision_vps.server.app:create_app`` on a port bound here),
-``wait_ready`` (poll ``/readyz`` until 200, failing early with the log if the process exits),
-``log_tail`` and ``stop_process`` (SIGTERM, then SIGKILL). Used by ``cloudvision demo``, by the
-tests that need a real server (tests/client/test_real_server.py, tests/server/) and by the
-benches (bench/perf/server.py). Top layer (docs/ARCHITECTURE.md): it starts the server as a
+``start_process`` (any server command, its output to a log file, until ready), ``wait_ready``
+(poll ``/readyz`` until 200, failing early with the log if the process exits), ``log_tail``,
+``stop_process`` (SIGTERM, then SIGKILL), ``free_port`` and ``listen_socket`` (loopback).
+Used by ``cloudvision demo``, by the tests that need a real server (tests/server/,
+tests/client/, tests/deploy/) and by the benches (bench/perf/, bench/reliability/). Top layer (docs/ARCHITECTURE.md): it starts the server as a
 program, importing nothing of it.
 """
 from __future__ import annotations
@@ -18,7 +19,45 @@ import sys
 import time
 from pathlib import Path
 
-__all__ = ["LocalServer", "log_tail", "stop_process", "wait_ready"]
+__all__ = ["HOST", "LocalServer", "free_port", "listen_socket", "log_tail", "start_process",
+           "stop_process", "wait_ready"]
+
+HOST = "127.0.0.1"  # loopback only
+
+
+def free_port(host: str = HOST) -> int:
+    """A port nothing listens on at the moment (bound and released: another process may take
+    it before the caller does; ``listen_socket`` has no such race)."""
+    with socket.socket() as s:
+        s.bind((host, 0))
+        return s.getsockname()[1]
+
+
+def listen_socket(host: str = HOST, backlog: int = 128) -> socket.socket:
+    """A listening TCP socket on a free loopback port, to hand to a server process
+    (``pass_fds``). TCP_NODELAY is set on it: accepted sockets inherit it (Linux), which saves
+    Nagle's ~40 ms on every response of a server that does not set it itself (``uvicorn
+    --fd`` treats the socket as a Unix socket and never does)."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+    sock.bind((host, 0))
+    sock.listen(backlog)
+    return sock
+
+
+def start_process(cmd: list[str], url: str, log_path: Path, timeout_s: float,
+                  interval_s: float = 0.2, **popen_kw) -> subprocess.Popen:
+    """``cmd`` in a subprocess, its stdout and stderr appended to ``log_path``, until
+    ``url/readyz`` answers 200 (``wait_ready``); stopped again if it does not."""
+    with open(log_path, "ab") as logf:
+        proc = subprocess.Popen(cmd, stdout=logf, stderr=subprocess.STDOUT, **popen_kw)
+    try:
+        wait_ready(proc, url, timeout_s, lambda: log_tail(log_path), interval_s)
+    except BaseException:
+        stop_process(proc)
+        raise
+    return proc
 
 
 class LocalServer:
@@ -36,14 +75,7 @@ class LocalServer:
         self.url = ""
 
     def start(self) -> "LocalServer":
-        sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        # uvicorn --fd treats the socket as a Unix socket and never sets TCP_NODELAY on the
-        # connections it accepts; accepted sockets inherit it from the listener (Linux), which
-        # saves Nagle's ~40 ms on every response.
-        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        sock.bind(("127.0.0.1", 0))
-        sock.listen(128)
+        sock = listen_socket()  # TCP_NODELAY on the listener: uvicorn --fd never sets it
         self.url = f"http://127.0.0.1:{sock.getsockname()[1]}"
         env = {k: v for k, v in os.environ.items() if not k.startswith("CLOUDVISION_")}
         env.update(CLOUDVISION_STORE_DIR=str(self.store_dir),
@@ -72,9 +104,10 @@ class LocalServer:
         stop_process(self.proc)
 
 
-def wait_ready(proc: subprocess.Popen, url: str, timeout_s: float, tail) -> None:
-    """Poll ``url/readyz`` until 200; raise with ``tail()`` (the server log) if ``proc``
-    exits first or ``timeout_s`` passes."""
+def wait_ready(proc: subprocess.Popen, url: str, timeout_s: float, tail,
+               interval_s: float = 0.2) -> None:
+    """Poll ``url/readyz`` every ``interval_s`` until 200; raise RuntimeError with ``tail()``
+    (the server log) if ``proc`` exits first or ``timeout_s`` passes."""
     import httpx
 
     deadline = time.monotonic() + timeout_s
@@ -87,7 +120,7 @@ def wait_ready(proc: subprocess.Popen, url: str, timeout_s: float, tail) -> None
                 return
         except httpx.HTTPError:
             pass
-        time.sleep(0.2)
+        time.sleep(interval_s)
     raise RuntimeError(f"server not ready after {timeout_s:g} s:\n{tail()}")
 
 

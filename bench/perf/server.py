@@ -18,7 +18,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from cloudvision_vps.localserver import log_tail, stop_process, wait_ready
+from cloudvision_vps.localserver import listen_socket, log_tail, stop_process, wait_ready
 
 log = logging.getLogger(__name__)
 
@@ -57,10 +57,7 @@ class BenchServer:
         return self.proc.pid
 
     def start(self) -> None:
-        sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        sock.bind(("127.0.0.1", 0))
-        sock.listen(128)
+        sock = listen_socket()
         self.url = f"http://127.0.0.1:{sock.getsockname()[1]}"
         env = {k: v for k, v in os.environ.items() if not k.startswith("CLOUDVISION_")}
         env.update(CLOUDVISION_STORE_DIR=str(self.store),

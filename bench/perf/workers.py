@@ -10,7 +10,6 @@ import json
 import os
 import secrets
 import shutil
-import socket
 import subprocess
 import sys
 import tempfile
@@ -18,6 +17,8 @@ import time
 from pathlib import Path
 
 import common
+
+from cloudvision_vps.localserver import free_port
 
 
 def parse_configs(text: str) -> list[tuple[int, int]]:
@@ -36,9 +37,7 @@ class WorkersServer:
 
     def __init__(self, store: Path, workers: int, engine: dict, settings: dict, keys: dict):
         self.store, self.workers, self.keys = store, workers, keys
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", 0))
-            port = s.getsockname()[1]
+        port = free_port()
         self.url = f"http://127.0.0.1:{port}"
         env = {k: v for k, v in os.environ.items() if not k.startswith("CLOUDVISION_")}
         env.update(CLOUDVISION_API_KEYS=json.dumps({v: k for k, v in keys.items()}),

@@ -4,18 +4,15 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
-import httpx
+from cloudvision_vps.localserver import HOST, free_port, start_process
 
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parents[1]
-HOST = "127.0.0.1"  # never any other address
 
 KEYS = {
     "robot": "rel-robot-key-7f3a9c1e5b2d4f60",
@@ -23,12 +20,6 @@ KEYS = {
     "admin": "rel-admin-key-5d2b8f0a6c4e1a37",
 }
 API_KEYS = {key: role for role, key in KEYS.items()}
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind((HOST, 0))
-        return s.getsockname()[1]
 
 
 def rss_bytes(pid: int) -> int:
@@ -68,21 +59,9 @@ class ServerProcess:
 
     # ---------------------------------------------------------------- lifetime
     def start(self, timeout: float = 60.0) -> "ServerProcess":
-        with open(self.log_path, "ab") as log:
-            self.proc = subprocess.Popen(self.cmd, env=self.env, stdout=log,
-                                         stderr=subprocess.STDOUT, cwd=REPO)
-        t0 = time.monotonic()
-        while time.monotonic() - t0 < timeout:
-            if self.proc.poll() is not None:
-                raise RuntimeError(f"server exited ({self.proc.returncode}):\n{self.tail()}")
-            try:
-                if httpx.get(f"{self.base_url}/readyz", timeout=1).status_code == 200:
-                    return self
-            except httpx.TransportError:
-                pass
-            time.sleep(0.05)
-        self.kill()
-        raise RuntimeError(f"server not ready in {timeout} s:\n{self.tail()}")
+        self.proc = start_process(self.cmd, self.base_url, self.log_path, timeout,
+                                  interval_s=0.05, env=self.env, cwd=REPO)
+        return self
 
     def restart(self, timeout: float = 60.0) -> "ServerProcess":
         """Start again on the same store (a new port may be needed if the old one lingers)."""

@@ -4,10 +4,7 @@ from __future__ import annotations
 
 import json
 import os
-import socket
-import subprocess
 import sys
-import time
 from pathlib import Path
 
 import httpx
@@ -17,6 +14,7 @@ pytest.importorskip("fastapi")
 pytest.importorskip("uvicorn")
 
 from cloudvision_vps.client import Client  # noqa: E402
+from cloudvision_vps.localserver import free_port, start_process, stop_process  # noqa: E402
 
 SERVER_TESTS = Path(__file__).resolve().parents[1] / "server"
 sys.path.insert(0, str(SERVER_TESTS.parent))
@@ -45,31 +43,16 @@ def big_archive(folder: Path, num_images: int = 4) -> Path:
 
 @pytest.fixture
 def base_url(tmp_path):
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    port = free_port()
     env = {**os.environ, "CLOUDVISION_STORE_DIR": str(tmp_path / "store"), "OMP_NUM_THREADS": "1",
            "CLOUDVISION_API_KEYS": json.dumps(API_KEYS)}
-    proc = subprocess.Popen([sys.executable, str(SERVER_TESTS / "serve_fake.py"), str(port)], env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     base = f"http://127.0.0.1:{port}"
-    t0 = time.monotonic()
+    proc = start_process([sys.executable, str(SERVER_TESTS / "serve_fake.py"), str(port)], base,
+                         tmp_path / "server.log", 60, env=env)
     try:
-        while True:
-            assert proc.poll() is None, proc.stdout.read().decode()[-3000:]
-            assert time.monotonic() - t0 < 60, "server not ready"
-            try:
-                if httpx.get(f"{base}/readyz", timeout=1).status_code == 200:
-                    break
-            except httpx.TransportError:
-                time.sleep(0.1)
         yield base
     finally:
-        proc.terminate()
-        try:
-            proc.wait(10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
+        stop_process(proc)
 
 
 def test_resumable_upload_survives_a_cut_connection(base_url, tmp_path):

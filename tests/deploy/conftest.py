@@ -8,7 +8,6 @@ import secrets
 import shlex
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -17,6 +16,8 @@ from pathlib import Path
 
 import httpx
 import pytest
+
+from cloudvision_vps.localserver import free_port, start_process, stop_process
 
 REPO = Path(__file__).resolve().parents[2]
 SERVICES = REPO / "scripts" / "services.sh"
@@ -81,12 +82,6 @@ def make_store(env: dict[str, str], cache: Path, lease_s: float = 30.0, **kw):
     return CloudMapStore(config, **kw)
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def auth(role: str) -> dict:
     return {"Authorization": f"Bearer {KEYS[role]}"}
 
@@ -107,26 +102,16 @@ class Replica:
         env = {**os.environ, **self.env, "CLOUDVISION_STORE_DIR": str(self.store_dir),
                "CLOUDVISION_API_KEYS": json.dumps(API_KEYS), "OMP_NUM_THREADS": "1",
                "CLOUDVISION_MAX_UPLOAD_BYTES": "20000000", **extra_env}
-        self.log = open(self.store_dir.parent / f"{self.name}.log", "ab")
-        self.proc = subprocess.Popen([sys.executable, str(HERE / "serve_replica.py"),
-                                      str(self.port)], env=env, stdout=self.log,
-                                     stderr=subprocess.STDOUT)
-        t0 = time.monotonic()
-        while time.monotonic() - t0 < timeout:
-            if self.proc.poll() is not None:
-                raise AssertionError(f"replica {self.name} exited: {self.tail()}")
-            try:
-                if httpx.get(f"{self.url}/readyz", timeout=1).status_code == 200:
-                    return self
-            except httpx.TransportError:
-                pass
-            time.sleep(0.1)
-        self.kill()
-        raise AssertionError(f"replica {self.name} not ready in {timeout}s: {self.tail()}")
+        self.proc = start_process([sys.executable, str(HERE / "serve_replica.py"), str(self.port)],
+                                  self.url, self.log_path, timeout, interval_s=0.1, env=env)
+        return self
+
+    @property
+    def log_path(self) -> Path:
+        return self.store_dir.parent / f"{self.name}.log"
 
     def tail(self) -> str:
-        self.log.flush()
-        return (self.store_dir.parent / f"{self.name}.log").read_text(errors="replace")[-3000:]
+        return self.log_path.read_text(errors="replace")[-3000:]
 
     def kill(self) -> None:
         if self.proc is not None and self.proc.poll() is None:
@@ -134,14 +119,7 @@ class Replica:
             self.proc.wait(10)
 
     def stop(self) -> None:
-        if self.proc is not None and self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(15)
-            except subprocess.TimeoutExpired:
-                self.kill()
-        if getattr(self, "log", None):
-            self.log.close()
+        stop_process(self.proc)
 
 
 @pytest.fixture

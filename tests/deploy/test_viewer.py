@@ -4,7 +4,6 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -14,12 +13,13 @@ import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
+from cloudvision_vps.localserver import free_port, start_process, stop_process
 from cloudvision_vps.server.app import create_app
 from cloudvision_vps.server.core.settings import Settings
 from cloudvision_vps.server.viewer import router
 from server.fakes import API_KEYS, KEYS, FakeEngine
 
-from .conftest import auth, free_port
+from .conftest import auth
 
 HERE = Path(__file__).resolve().parent
 ARTIFACTS = Path(os.environ.get("CLOUDVISION_TEST_ARTIFACTS", HERE.parents[1] / "out" / "tests"))
@@ -121,19 +121,11 @@ def test_viewer_in_headless_chromium(tmp_path, toy_archive):
     port = free_port()
     env = {**os.environ, "CLOUDVISION_STORE_DIR": str(tmp_path / "store"),
            "CLOUDVISION_API_KEYS": json.dumps(API_KEYS), "OMP_NUM_THREADS": "1"}
-    server = subprocess.Popen([sys.executable, str(HERE / "serve_viewer.py"), str(port)],
-                              env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     base = f"http://127.0.0.1:{port}"
+    server = start_process([sys.executable, str(HERE / "serve_viewer.py"), str(port)], base,
+                           tmp_path / "server.log", 30, interval_s=0.1, env=env)
     driver = None
     try:
-        for _ in range(300):
-            try:
-                if httpx.get(f"{base}/readyz", timeout=1).status_code == 200:
-                    break
-            except httpx.TransportError:
-                pass
-            assert server.poll() is None, server.stdout.read().decode()[-3000:]
-            time.sleep(0.1)
         with httpx.Client(base_url=base, timeout=30) as c:
             map_id = _upload_and_wait(c, toy_archive)
         from cloudvision_vps.mapstore.format.synthetic import make_toy_map
@@ -184,8 +176,4 @@ def test_viewer_in_headless_chromium(tmp_path, toy_archive):
     finally:
         if driver is not None:
             driver.quit()
-        server.terminate()
-        try:
-            server.wait(15)
-        except subprocess.TimeoutExpired:
-            server.kill()
+        stop_process(server)

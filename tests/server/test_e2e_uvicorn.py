@@ -4,7 +4,6 @@ from __future__ import annotations
 import json
 import os
 import socket
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -12,37 +11,19 @@ from pathlib import Path
 import httpx
 import pytest
 
-from cloudvision_vps.localserver import stop_process
+from cloudvision_vps.localserver import free_port, start_process, stop_process
 
 from .fakes import API_KEYS, CAMERA, KEYS, query_image
 
 HERE = Path(__file__).resolve().parent
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _start(cmd: list[str], store: Path, port: int, timeout: float = 30.0, **env_extra):
     env = {**os.environ, "CLOUDVISION_STORE_DIR": str(store),
            "CLOUDVISION_API_KEYS": json.dumps(API_KEYS), "CLOUDVISION_MAX_UPLOAD_BYTES": "5000000",
            "OMP_NUM_THREADS": "1", **env_extra}
-    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     base = f"http://127.0.0.1:{port}"
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < timeout:
-        if proc.poll() is not None:
-            raise AssertionError(f"server exited: {proc.stdout.read().decode()[-3000:]}")
-        try:
-            if httpx.get(f"{base}/readyz", timeout=1).status_code == 200:
-                return proc, base
-        except httpx.TransportError:
-            pass
-        time.sleep(0.1)
-    proc.kill()
-    raise AssertionError(f"server not ready in {timeout}s: {proc.stdout.read().decode()[-3000:]}")
+    return start_process(cmd, base, store.parent / "server.log", timeout, env=env), base
 
 
 def _round_trip(base: str, archive: Path, image: bytes, camera: dict, timeout: float = 30.0):
@@ -80,7 +61,7 @@ def _round_trip(base: str, archive: Path, image: bytes, camera: dict, timeout: f
 
 
 def test_uvicorn_round_trip_fake_engine(tmp_path, archive):
-    port = _free_port()
+    port = free_port()
     proc, base = _start([sys.executable, str(HERE / "serve_fake.py"), str(port)],
                         tmp_path / "store", port)
     try:
@@ -108,7 +89,7 @@ def test_uvicorn_round_trip_real_engine(tmp_path, archive):
     reason = _real_engine_missing()
     if reason:
         pytest.skip(reason)
-    port = _free_port()
+    port = free_port()
     proc, base = _start([sys.executable, "-m", "cloudvision_vps.cli.main", "serve", "--port",
                          str(port), "--store", str(tmp_path / "store")],
                         tmp_path / "store", port, timeout=60,
@@ -150,7 +131,7 @@ def _raw_localize(map_id: str) -> bytes:
 
 
 def test_a_500_keeps_the_connection_and_bad_headers_get_the_error_body(tmp_path, archive):
-    port = _free_port()
+    port = free_port()
     proc, base = _start([sys.executable, str(HERE / "serve_fake.py"), str(port)],
                         tmp_path / "store", port, FAKE_FAIL_LOCALIZE="1")
     try:

@@ -6,13 +6,14 @@ import hashlib
 import json
 import os
 import socket
-import subprocess
 import sys
 import time
 from pathlib import Path
 
 import httpx
 import pytest
+
+from cloudvision_vps.localserver import free_port, start_process, stop_process
 
 from .conftest import auth, upload, wait_job
 from .fakes import API_KEYS, KEYS, make_archive
@@ -182,37 +183,18 @@ def test_resumable_upload_refusals(client, archive, settings):
 
 
 # ----------------------------------------------------------------------------- cut mid-way
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.fixture
 def live_server(tmp_path):
-    port = _free_port()
+    port = free_port()
     env = {**os.environ, "CLOUDVISION_STORE_DIR": str(tmp_path / "store"), "OMP_NUM_THREADS": "1",
            "CLOUDVISION_API_KEYS": json.dumps(API_KEYS), "CLOUDVISION_MAX_UPLOAD_BYTES": "50000000"}
-    proc = subprocess.Popen([sys.executable, str(Path(__file__).with_name("serve_fake.py")), str(port)],
-                            env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     base = f"http://127.0.0.1:{port}"
-    t0 = time.monotonic()
+    proc = start_process([sys.executable, str(Path(__file__).with_name("serve_fake.py")), str(port)],
+                         base, tmp_path / "server.log", 60, env=env)
     try:
-        while True:
-            assert proc.poll() is None, proc.stdout.read().decode()[-3000:]
-            assert time.monotonic() - t0 < 60, "server not ready"
-            try:
-                if httpx.get(f"{base}/readyz", timeout=1).status_code == 200:
-                    break
-            except httpx.TransportError:
-                time.sleep(0.1)
         yield port, base
     finally:
-        proc.terminate()
-        try:
-            proc.wait(10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
+        stop_process(proc)
 
 
 def test_upload_cut_mid_way_resumes_from_the_server_offset(live_server, tmp_path):
