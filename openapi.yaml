@@ -1884,6 +1884,16 @@ components:
           default: null
           description: references retrieved
           title: Top K
+        min_confidence:
+          anyOf:
+          - ge: 0
+            le: 1
+            type: number
+          - type: 'null'
+          default: null
+          description: 'accept a pose only if its confidence (the probability that it is within 25 cm
+            and 5 deg) is at least this; default: the server''s (trade recall for safety per request)'
+          title: Min Confidence
       title: LocalizeOptions
       type: object
     PriorIn:

@@ -128,6 +128,10 @@ class LocalizeOptions(BaseModel):
     model_config = ConfigDict(extra="forbid")
     top_k: Annotated[int, Field(ge=1, le=50), BeforeValidator(_integer)] | None = Field(
         None, description="references retrieved")
+    min_confidence: Annotated[Number, Field(ge=0, le=1)] | None = Field(
+        None, description="accept a pose only if its confidence (the probability that it is "
+                          "within 25 cm and 5 deg) is at least this; default: the server's "
+                          "(trade recall for safety per request)")
 
 
 class LocalizeRequest(BaseModel):
