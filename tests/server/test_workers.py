@@ -14,12 +14,12 @@ import httpx
 import pytest
 from fastapi.testclient import TestClient
 
+from cloudvision_vps.localserver import free_port
 from cloudvision_vps.server.app import create_app
 from cloudvision_vps.server.services.leader import LeaderLock
 
 from .conftest import auth, upload, wait_job
 from .fakes import API_KEYS, CAMERA, FakeEngine, query_image
-from .test_e2e_uvicorn import _free_port
 
 TESTS = Path(__file__).resolve().parents[1]
 
@@ -132,7 +132,7 @@ def _wait_job(base: str, job_id: str, timeout: float) -> dict:
 
 @pytest.mark.timeout(120)
 def test_serve_workers_share_one_store(tmp_path, archive):
-    port = _free_port()
+    port = free_port()
     base = f"http://127.0.0.1:{port}"
     env = {**os.environ, "PYTHONPATH": str(TESTS), "OMP_NUM_THREADS": "1",
            "CLOUDVISION_API_KEYS": json.dumps(API_KEYS), "CLOUDVISION_JOB_POLL_S": "0.2",
