@@ -117,8 +117,11 @@ def test_cli_errors(tmp_path, capsys):
     assert "valid: office, small, office-changed, office-moving, small-moving" in capsys.readouterr().err
     (tmp_path / "y").mkdir()
     (tmp_path / "y" / "f").write_text("x")
-    assert main(["world", "generate", "--scenario", "small", "--out", str(tmp_path / "y")]) == 2
-    assert main(["world", "preview", str(tmp_path / "y"), "--out", str(tmp_path / "p.png")]) == 2
+    # exit codes of the CLI conventions (e7b5728): an output folder in the way is a runtime
+    # failure (1), like a folder that is not a world
+    assert main(["world", "generate", "--scenario", "small", "--out", str(tmp_path / "y")]) == 1
+    assert "exists and is not empty" in capsys.readouterr().err
+    assert main(["world", "preview", str(tmp_path / "y"), "--out", str(tmp_path / "p.png")]) == 1
 
 
 def test_cli_generate_and_preview(tmp_path):
