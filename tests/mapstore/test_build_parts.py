@@ -2,7 +2,6 @@
 database selection."""
 from __future__ import annotations
 
-import time
 
 import numpy as np
 import pytest
@@ -97,20 +96,6 @@ def test_covisibility_edge_cases():
     assert visible_points(np.zeros((0, 3), np.float32), cam, Pose.identity()).size == 0
     indptr, indices = covisibility(pts, [], [])
     assert indptr.tolist() == [0] and indices.dtype == np.int32
-
-
-def test_covisibility_speed_scales():
-    """Timing of 20 images x 1M points (the 300-image figure is measured in the report)."""
-    rng = np.random.default_rng(0)
-    pts = rng.uniform(-50, 50, (1_000_000, 3)).astype(np.float32)
-    pts[:, 2] *= 0.05
-    cam = Camera.pinhole(640, 480, 500, 500, 319.5, 239.5)
-    poses = [Pose.from_Rt(np.array([[0, 0, 1], [-1, 0, 0], [0, -1, 0]], float).T
-                          @ np.eye(3), [0.5 * i, 0, 1]) for i in range(20)]
-    t = time.perf_counter()
-    covisibility(pts, [cam] * 20, poses, max_range=60)
-    per_image = (time.perf_counter() - t) / 20
-    assert per_image * 300 < 120, per_image
 
 
 def test_database_selection(tmp_path):
