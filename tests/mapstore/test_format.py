@@ -248,7 +248,7 @@ def test_bad_camera_params(map_dir):
     expect_error(map_dir, "images.json", "bad camera params")
     edit_json(map_dir, "images.json",
               lambda d: d["images"][1]["camera"].update(params=[-50, 50, 30, 20]))
-    expect_error(map_dir, "images.json", "focal length must be positive")
+    expect_error(map_dir, "images.json", "focal length must be a positive normal number")
 
 
 def test_non_rigid_pose(map_dir):
