@@ -79,7 +79,7 @@ def ensure_world(out: Path, preset: str, seed: int) -> Path:
 
 def ensure_map(scout: Path, out: Path, world_stamp: dict) -> Path:
     """The map built from the scout recording (rebuilt unless built from this world)."""
-    params = {"step": "map", "world": world_stamp, "version": STAMP_VERSION}
+    params = {"step": "map", "world": world_stamp, "version": STAMP_VERSION, "calibration": "off"}
     stamp = out.parent / f"{out.name}.stamp.json"
     if _stamp_ok(stamp, params, out / "manifest.json"):
         log.info("reusing the map in %s", out)
@@ -89,7 +89,10 @@ def ensure_map(scout: Path, out: Path, world_stamp: dict) -> Path:
     from cloudvision_vps.mapstore.readers import read_recording
 
     stamp.unlink(missing_ok=True)
-    m = build_map(read_recording(scout, "kitti"), BuildOptions(progress=False))
+    # The built-in world's camera is exact by construction, so the calibration refinement
+    # (on by default for real recordings: `map build --calibration auto`) is measured to change
+    # nothing here (held-out 0.26 -> 0.26 px on `small`) and would cost ~45 s of the demo.
+    m = build_map(read_recording(scout, "kitti"), BuildOptions(progress=False, calibration="off"))
     write_map(m, out, overwrite=True)
     stamp.write_text(json.dumps(params))
     return out
