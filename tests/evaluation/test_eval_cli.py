@@ -54,6 +54,18 @@ def test_eval_command(plane_world, tmp_path, capsys):
     assert (out / "cdf.png").stat().st_size > 1000 and (out / "table.md").is_file()
 
 
+def test_eval_json_prints_only_json(plane_world, tmp_path, capsys):
+    out = tmp_path / "res"
+    rc = main(["eval", "--map", str(plane_world / "map"), "--queries", str(plane_world / "robot"),
+               "--rows", "retrieval", "--retriever", "thumbnail", "--out", str(out), "--json"])
+    assert rc == 0
+    captured = capsys.readouterr()
+    doc = json.loads(captured.out)  # nothing but the JSON on stdout
+    assert [r["key"] for r in doc["rows"]] == ["retrieval"] and doc["rows"][0]["summary"]["n"] == 5
+    assert "queries" not in doc["rows"][0] and doc["outputs"]["json"] == str(out / "results.json")
+    assert "evaluating 5 queries" in captured.err
+
+
 def test_eval_command_errors(plane_world, tmp_path, capsys):
     base = ["eval", "--map", str(plane_world / "map"), "--out", str(tmp_path)]
     assert main(base + ["--queries", str(plane_world / "robot"), "--rows", "bogus"]) == 2
@@ -88,7 +100,7 @@ def test_explicit_7scenes_queries_are_evaluated_whole(plane_world, tmp_path, cap
                "7scenes", "--db-step", "2", "--rows", "retrieval", "--retriever", "thumbnail",
                "--out", str(out)])
     assert rc == 0
-    assert "evaluating 7 queries" in capsys.readouterr().out
+    assert "evaluating 7 queries" in capsys.readouterr().err  # progress on stderr
     assert json.loads((out / "results.json").read_text())["rows"][0]["summary"]["n"] == 7
 
 

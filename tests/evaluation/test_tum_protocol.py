@@ -64,9 +64,9 @@ def test_eval_tum_command(tum_subset, tmp_path, capsys):
                "thumbnail", "--camera", "PINHOLE:525,525,319.5,239.5", "--out", str(out),
                "--negatives", str(SEVEN_SCENES), "--max-negatives", "3"])
     assert rc == 0
-    printed = capsys.readouterr().out
-    assert "evaluating 2 queries (tum" in printed and "Wrong-but-localized" in printed
-    assert "3 negatives" in printed
+    captured = capsys.readouterr()
+    assert "evaluating 2 queries (tum" in captured.err and "3 negatives" in captured.err
+    assert "Wrong-but-localized" in captured.out
     data = json.loads((out / "results.json").read_text())
     assert data["metadata"]["camera"] == "PINHOLE:525,525,319.5,239.5"
     sift = data["rows"][1]

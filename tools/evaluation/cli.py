@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 ROW_HELP = ("retrieval = retrieval only; ours = engine on the LiDAR map; raw = engine on the "
@@ -62,6 +63,9 @@ def register(cli) -> None:
     p.add_argument("--rows", default=None,
                    help=f"comma-separated rows (default: all the given maps allow). {ROW_HELP}")
     p.add_argument("--out", type=Path, default=Path("eval-results"), help="output folder")
+    p.add_argument("--json", action="store_true",
+                   help="print the per-row summaries and the output paths as JSON on stdout "
+                        "instead of the tables (progress stays on stderr)")
     p.add_argument("--max-queries", type=int, default=None, help="evaluate at most N queries (evenly spread)")
     p.add_argument("--db-step", type=int, default=10, help="7-Scenes: database = every N-th frame")
     p.add_argument("--map-depth", default="all", choices=("all", "database"),
@@ -143,13 +147,15 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     left_out = queries.metadata.get("excluded_database_frames")
     if left_out:
         print(f"{len(left_out)} frames of {queries.source} are database images of the map: not "
-              f"queries ({', '.join(left_out[:3])}{', ...' if len(left_out) > 3 else ''})")
+              f"queries ({', '.join(left_out[:3])}{', ...' if len(left_out) > 3 else ''})",
+              file=sys.stderr)
     print(f"evaluating {len(queries)} queries ({queries.format}, {queries.source}); rows: {', '.join(keys)}"
-          + (f"; {len(negatives)} negatives ({negatives.source})" if negatives else ""))
+          + (f"; {len(negatives)} negatives ({negatives.source})" if negatives else ""),
+          file=sys.stderr)
 
     def progress(key: str, i: int, n: int) -> None:
         if i == n or i % max(1, n // 10) == 0:
-            print(f"  {key}: {i}/{n}", flush=True)
+            print(f"  {key}: {i}/{n}", file=sys.stderr, flush=True)
 
     try:
         rows = evaluate(keys, queries, maps, opts, progress, negatives=negatives)
@@ -168,6 +174,12 @@ def _cmd_eval(args: argparse.Namespace) -> int:
                  for k, m in maps.items() if m is not None},
     }
     paths = write_outputs(rows, args.out, meta)
+    if args.json:  # the per-row summaries and the output files; per-query records stay in the file
+        doc = json.loads(Path(paths["json"]).read_text())
+        print(json.dumps({"outputs": {k: str(v) for k, v in paths.items()},
+                          "rows": [{k: r[k] for k in ("key", "label", "map_points", "summary")
+                                    if k in r} for r in doc["rows"]]}, indent=1))
+        return 0
     print()
     print(markdown_table(rows))
     print()
