@@ -248,6 +248,8 @@ def check_answer(r, sent_rid: str) -> None:
         assert all(math.isfinite(v) for v in out.timings_ms.values())
 
 
+@pytest.mark.slow
+@pytest.mark.timeout(2400)  # a hang guard: 10,000 cases took 16.6 min at load average 24
 def test_localize_never_500_and_keeps_the_error_contract(driver):
     count = {"n": 0}
 
