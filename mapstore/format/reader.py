@@ -1,7 +1,6 @@
 """Reading and checking map folders: ``read_map``, ``read_map_metadata``, ``verify_map``."""
 from __future__ import annotations
 
-import hashlib
 import logging
 import os
 import re
@@ -12,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from . import codec
+from .atomic import file_sha256
 from . import layout as L
 from .errors import MapFormatError
 from .model import DatabaseImage, MapData, check_image_data
@@ -112,13 +112,10 @@ def _file_problem(root: Path, rel: str, entry: dict, verify: bool) -> MapFormatE
             rel, f"size is {st.st_size} bytes, manifest.json says {entry['size']} (truncated or altered)"
         )
     if verify:
-        h = hashlib.sha256()
-        with open(path, "rb") as f:
-            for chunk in iter(lambda: f.read(1 << 20), b""):
-                h.update(chunk)
-        if h.hexdigest() != entry["sha256"]:
+        digest = file_sha256(path)
+        if digest != entry["sha256"]:
             return MapFormatError(
-                rel, f"checksum mismatch: sha256 is {h.hexdigest()}, manifest.json says {entry['sha256']}"
+                rel, f"checksum mismatch: sha256 is {digest}, manifest.json says {entry['sha256']}"
             )
     return None
 

@@ -8,16 +8,15 @@ mapping of EngineConfig keys overriding the engine's config for one query (model
 """
 from __future__ import annotations
 
-import hashlib
 import logging
 import time
-from pathlib import Path
 from contextlib import contextmanager
 from typing import Any, Callable, Mapping
 
 import numpy as np
 
 from cloudvision_vps.geometry import Camera, Pose
+from cloudvision_vps.mapstore.format.atomic import file_sha256
 
 from . import bow, lm, retrieve, select
 from .config import EngineConfig
@@ -55,15 +54,6 @@ class _Timer(dict):
             self.cpu[name] = self.cpu.get(name, 0.0) + 1e3 * (time.process_time() - c0)
 
 
-def _sha256(path: Path) -> str:
-    """SHA-256 of a model file: what identifies the model (a file name does not)."""
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def _pan_angles(max_deg: float, step_deg: float) -> list[float]:
     """0, then +-step, +-2 step, ... up to +-max_deg (degrees)."""
     k = int(max_deg // step_deg) if max_deg > 0 and step_deg > 0 else 0
@@ -85,9 +75,9 @@ class Localizer:
         self.global_net = global_net
         self.stages = build_stages(config)
         self._models = {"dense_features": dense.path.name,  # read once: the loaded sessions'
-                        "dense_features_sha256": _sha256(dense.path),  # files may change later
+                        "dense_features_sha256": file_sha256(dense.path),  # files may change later
                         "global_descriptor": global_net.path.name,
-                        "global_descriptor_sha256": _sha256(global_net.path)}
+                        "global_descriptor_sha256": file_sha256(global_net.path)}
 
     @classmethod
     def from_config(cls, config: EngineConfig | Mapping[str, Any] | None = None) -> "Localizer":

@@ -13,13 +13,13 @@ are then checked only by the engine's own loader (a warning is logged).
 """
 from __future__ import annotations
 
-import hashlib
 import json
 import logging
 import os
 import re
 from pathlib import Path
 
+from cloudvision_vps.mapstore.format.atomic import file_sha256
 from cloudvision_vps.mapstore.store import MAP_SUBDIR, PREPARED_SUBDIR
 
 from .redact import public_reason
@@ -31,14 +31,6 @@ _FORMAT = "cloudvision-prepared-checksums"
 _MAP_MANIFEST = f"{MAP_SUBDIR}/manifest.json"
 _HEX64 = re.compile(r"\b([0-9a-f]{12})[0-9a-f]{52}\b")
 _VERSION = 1
-
-
-def sha256_of(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def _files_below(folder: Path) -> list[Path]:
@@ -61,7 +53,7 @@ def write_prepared_checksums(map_folder: Path) -> Path:
         if path.is_symlink():
             raise ValueError(f"{path}: prepared artefacts must be regular files, not links")
         rel = path.relative_to(map_folder).as_posix()
-        files[rel] = {"size": path.stat().st_size, "sha256": sha256_of(path)}
+        files[rel] = {"size": path.stat().st_size, "sha256": file_sha256(path)}
     target = map_folder / PREPARED_CHECKSUMS
     tmp = target.with_suffix(".tmp")
     tmp.write_text(json.dumps({"format": _FORMAT, "version": _VERSION, "files": files},
@@ -98,7 +90,7 @@ def _prepared_problems(map_folder: Path) -> list[str]:
         elif path.stat().st_size != size:
             problems.append(f"{rel}: size mismatch ({path.stat().st_size} bytes, "
                             f"{PREPARED_CHECKSUMS} says {size})")
-        elif sha256_of(path) != sha:
+        elif file_sha256(path) != sha:
             problems.append(f"{rel}: checksum mismatch (sha256 differs from "
                             f"{PREPARED_CHECKSUMS})")
     for path in _files_below(map_folder / PREPARED_SUBDIR):

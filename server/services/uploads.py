@@ -29,13 +29,14 @@ import zipfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+from cloudvision_vps.mapstore.format.atomic import file_sha256  # noqa: F401 - the routes take it from here
+
 from ..core.errors import ApiError
 
 logger = logging.getLogger(__name__)
 KEEP_S = 24 * 3600
 MAX_MANIFEST_BYTES = 1 << 20
 MAX_KEY_LENGTH = 255
-_HASH_CHUNK = 1 << 20
 
 
 # ----------------------------------------------------------------------------- the archive
@@ -65,14 +66,6 @@ def check_archive(path: Path) -> None:
         raise refuse("not a ZIP file (no readable central directory)") from None
     if not isinstance(manifest, dict):
         raise refuse(f"{MANIFEST} is not a JSON object")
-
-
-def file_sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        while chunk := f.read(_HASH_CHUNK):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 # ----------------------------------------------------------------------------- idempotency
