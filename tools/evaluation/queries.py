@@ -99,6 +99,8 @@ def load_rgb(path: Path, camera: Camera | None = None) -> np.ndarray:
 def read_robot_run(folder: str | Path) -> QuerySet:
     """Read a synthetic robot run: ``folder`` holds ``poses.txt`` or is a world folder
     whose ``robot/`` subfolder does."""
+    from cloudvision_vps.client.posesfile import parse_pose_line
+
     root = Path(folder)
     if not (root / "poses.txt").is_file() and (root / "robot" / "poses.txt").is_file():
         root = root / "robot"
@@ -115,20 +117,14 @@ def read_robot_run(folder: str | Path) -> QuerySet:
         line = line.strip()
         if not line or line.startswith("#"):
             continue
-        parts = line.split()
-        if len(parts) != 8:
-            raise QuerySetError(
-                poses_file, f"line {lineno}: expected 'name tx ty tz qx qy qz qw', got {len(parts)} fields"
-            )
         try:
-            v = np.array([float(x) for x in parts[1:]])
-            T = Pose.from_quat_xyzw(v[3:], v[:3])
+            name, T = parse_pose_line(line, "cloudvision")
         except ValueError as exc:
             raise QuerySetError(poses_file, f"line {lineno}: {exc}") from None
-        image = root / "images" / parts[0]
+        image = root / "images" / name
         if not image.is_file():
             raise QuerySetError(image, f"listed in {poses_file.name} line {lineno} but missing")
-        queries.append(Query(parts[0], image, camera, T))
+        queries.append(Query(name, image, camera, T))
     if not queries:
         raise QuerySetError(poses_file, "no poses")
     return QuerySet(queries, str(root), "robot")
