@@ -1,4 +1,22 @@
-"""Initial poses from PnP against a spatially spread set of references, deduplicated.
+"""Where the alignment starts: typed starting poses and the sources that make them.
+
+A ``Start`` is an initial ``T_cam_map`` with what made it (kind, reference image, PnP
+inliers and votes). The sources, tried by ``pipeline.Localizer`` in the order of
+``sources()`` while each is ``wanted`` by the search's one stop rule (``settled``: some
+alignment reached ``early_accept_support``), are:
+
+1. ``PriorStart``: the caller's prior pose;
+2. ``RetrievedPnP``: PnP against each retrieved reference, one at a time (matches cached per
+   database image in ``init.QueryMatches``; a pose agreeing with an earlier one is a
+   confirmation, not a new start);
+3. ``PooledPnP``: one PnP on the pooled matches of up to ``pnp_pool_size`` map images around
+   each of ``pnp_pool_seeds`` distinct retrieved places (a wide baseline has a handful of
+   inliers against each image, enough against all of them);
+4. ``SpreadPnP``: PnP against map images spread around the distinct retrieved places
+   (aliasing, below);
+5. ``DeepPnP``: pooled PnP at places further down the (bag-of-words fused) ranking;
+6. ``ReferencePoses``: the best reference's own pose, also panned about its y axis (every
+   reference's when nothing else made a start).
 
 Repetitive scenes (a corridor whose doors, lights and panels repeat every metre) alias: a
 database image one period away from the query looks like the query, and PnP against it
@@ -6,18 +24,57 @@ returns a pose one period off, with as many inliers as the truth. Retrieval cann
 these images apart, so the retrieved references are widened with map images spread around
 the best of them (at least ``step_m`` apart, up to ``radius_m`` away): some of them see the
 query's place from near its pose and give the right PnP pose. The PnP poses are then
-clustered (poses that agree are one hypothesis, the one with most inliers speaks for it)
+clustered (poses that agree are one start, the one with most inliers speaks for it)
 and ranked by inliers; the dense alignment and its support decide among the few best.
 """
 from __future__ import annotations
 
+from contextlib import AbstractContextManager
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, Callable, Iterator
 
 import numpy as np
 
-from cloudvision_vps.geometry import Pose
+from cloudvision_vps.geometry import Camera, Pose
 
 from . import retrieve
+
+if TYPE_CHECKING:
+    from .init import QueryMatches
+    from .prepared import PreparedMap
+    from .results import Prior
+
+
+@dataclass(frozen=True)
+class Start:
+    """A starting ``T_cam_map`` and what made it. ``kind``: "prior", "pnp" (a PnP pose: the
+    alignment runs on the finest levels, with keypoint anchors) or "reference" (a database
+    image's pose: a rough start, aligned over every level)."""
+
+    kind: str
+    T_cam_map: Pose
+    reference: str = ""    # database image of the PnP (the first of a pool) or of the pose
+    inliers: int = 0       # PnP inliers
+    votes: int = 0         # PnP poses (groups of map images) that agreed with this one
+    images: int = 1        # map images whose keypoint matches were pooled in its PnP
+    pan_deg: float = 0.0   # "reference": turned by this about the camera's y axis
+
+    @property
+    def all_levels(self) -> bool:
+        """Align over every level (a rough start) rather than only the finest ones (a PnP
+        start is already inside their basin)."""
+        return self.kind != "pnp"
+
+    @property
+    def source(self) -> str:
+        """For messages and ``details["hypotheses"]``: "prior", "pnp:<ref>:<inliers>:<votes>",
+        "pool<images>:<ref>:<inliers>:<votes>", "reference:<ref>:<pan>"."""
+        if self.kind == "pnp":
+            kind = "pnp" if self.images == 1 else f"pool{self.images}"
+            return f"{kind}:{self.reference}:{self.inliers}:{self.votes}"
+        if self.kind == "reference":
+            return f"reference:{self.reference}:{self.pan_deg:+.0f}"
+        return self.kind
 
 
 @dataclass(frozen=True)
@@ -116,3 +173,215 @@ def place_group(T_map_cam_db: "retrieve.CameraCentres | list[Pose]", centre: np.
             if len(out) >= size:
                 break
     return out
+
+
+# ---------------------------------------------------------------------- the sources of starts
+def pan_angles(max_deg: float, step_deg: float) -> list[float]:
+    """0, then +-step, +-2 step, ... up to +-max_deg (degrees)."""
+    k = int(max_deg // step_deg) if max_deg > 0 and step_deg > 0 else 0
+    return [0.0] + [sgn * j * step_deg for j in range(1, k + 1) for sgn in (1, -1)]
+
+
+def panned(T_map_cam: Pose, yaw_deg: float) -> Pose:
+    """``T_cam_map`` of a camera at ``T_map_cam`` turned by ``yaw_deg`` about its own y axis
+    (image down: a pan for an upright camera)."""
+    a = np.radians(yaw_deg)
+    R = np.array([[np.cos(a), 0.0, np.sin(a)], [0.0, 1.0, 0.0], [-np.sin(a), 0.0, np.cos(a)]])
+    return (T_map_cam @ Pose(R, np.zeros(3))).inverse()
+
+
+Timer = Callable[[str], AbstractContextManager]
+# ``st`` below: the query's ``factory.Stages`` (not imported: factory -> verify -> here)
+
+
+class PnPStarts:
+    """PnP of one query against groups of map images (a group of one: that image's matches;
+    more: their matches pooled), agreeing poses merged; a pose agreeing with a start made
+    earlier is a *confirmation* (counted), not a new start."""
+
+    def __init__(self, prepared: "PreparedMap", qm: "QueryMatches", camera: Camera,
+                 agree_m: float, agree_deg: float):
+        self.prepared, self.qm, self.camera = prepared, qm, camera
+        self.agree_m, self.agree_deg = agree_m, agree_deg
+        self.made: list[Start] = []
+        self.confirmations = 0
+
+    def __call__(self, groups: list[list[int]]) -> list[Start]:
+        """New starts, most inliers first."""
+        cands, size = [], {}
+        for g in groups:
+            pnp = self.qm.pnp(g, self.camera) if g else None
+            if pnp is not None:
+                cands.append(PnPCandidate(g[0], pnp.T_cam_map, pnp.num_inliers))
+                size[g[0]] = len(g)
+        out = []
+        for c in cluster_poses(cands, self.agree_m, self.agree_deg):
+            T = c.T_cam_map.inverse()
+            if any(poses_agree(s.T_cam_map.inverse(), T, self.agree_m, self.agree_deg)
+                   for s in self.made):
+                self.confirmations += c.votes
+                continue
+            out.append(Start("pnp", c.T_cam_map, self.prepared.names[c.reference],
+                             c.num_inliers, c.votes, size[c.reference]))
+        self.made += out
+        return out
+
+
+class Source:
+    """Starting poses in batches, made lazily: the search asks ``wanted(search)`` before it
+    takes each batch of ``batches()`` (``search``: ``settled``, ``best``, ``tried``)."""
+
+    def wanted(self, search) -> bool:
+        return not search.settled
+
+    def batches(self) -> Iterator[list[Start]]:
+        raise NotImplementedError
+
+
+class PriorStart(Source):
+    def __init__(self, prior: "Prior | None"):
+        self.prior = prior
+
+    def batches(self):
+        if self.prior is not None:
+            yield [Start("prior", self.prior.T_map_cam.inverse())]
+
+
+class RetrievedPnP(Source):
+    """PnP against each retrieved reference in rank order. Runs when the search is not
+    settled; once it is, goes on until a second reference confirmed a pose or
+    ``min_hypotheses`` PnP starts exist."""
+
+    def __init__(self, pnp: PnPStarts, refs: list[int], st: Any, timer: Timer):
+        self.pnp, self.refs, self.st, self.timer = pnp, refs, st, timer
+        self.ran = False
+
+    def wanted(self, search) -> bool:
+        if not self.ran:
+            return not search.settled
+        return not (search.settled and (self.pnp.confirmations > 0
+                                        or len(self.pnp.made) >= self.st.min_hypotheses))
+
+    def batches(self):
+        if not self.refs:
+            return
+        self.ran = True
+        for i in self.refs:
+            with self.timer("init"):
+                new = self.pnp([[i]])
+            yield new
+
+
+class _AfterRetrievedPnP(Source):
+    """A PnP source that runs only after ``RetrievedPnP`` did (a prior that settled the
+    search skips every PnP)."""
+
+    def __init__(self, first: RetrievedPnP):
+        self.first, self.pnp, self.st, self.timer = first, first.pnp, first.st, first.timer
+        self.db = first.pnp.prepared.camera_centres
+
+    def wanted(self, search) -> bool:
+        return self.first.ran and not search.settled
+
+    def groups(self, ids: list[int], limit: int) -> list[list[int]]:
+        """One group of map images per distinct place among ``ids`` (rank order): the
+        images around its best-ranked member, for a pooled PnP."""
+        st, db = self.st, self.db
+        return [place_group(db, db.centres[s], db.axes[s], st.pnp_pool_m, st.pnp_pool_angle_deg,
+                            st.pnp_pool_step_m, st.pnp_pool_size)
+                for s in distinct_places(db, ids, st.pnp_pool_m, limit)]
+
+
+class PooledPnP(_AfterRetrievedPnP):
+    """Wide baseline: the matches of one retrieved place's images pooled in one PnP."""
+
+    def wanted(self, search) -> bool:
+        return super().wanted(search) and self.st.pnp_pool_size > 1
+
+    def batches(self):
+        with self.timer("init"):
+            new = self.pnp(self.groups(self.first.refs, self.st.pnp_pool_seeds))
+        yield new
+
+
+class SpreadPnP(_AfterRetrievedPnP):
+    """Aliasing: PnP against map images spread around the distinct retrieved places, while
+    not settled, or while the best support is below ``spread_below_support`` and the best
+    ``spread_check`` references lie at more than one place."""
+
+    def wanted(self, search) -> bool:
+        return self.first.ran and (not search.settled or (
+            search.best < self.st.spread_below_support and self.split()))
+
+    def split(self) -> bool:
+        st, top = self.st, self.first.refs[: self.st.spread_check]
+        return st.spread_check <= 0 or len(distinct_places(self.db, top, st.pnp_spread_m, 2)) > 1
+
+    def batches(self):
+        st = self.st
+        with self.timer("init"):
+            spread = spread_references(self.db, self.first.refs, st.pnp_spread_seeds, st.pnp_spread_m,
+                                       st.prior_max_angle_deg, st.pnp_spread_step_m, st.pnp_spread_max)
+            new = self.pnp([[i] for i in spread])
+        yield new
+
+
+class DeepPnP(_AfterRetrievedPnP):
+    """Retrieval missed: pooled PnP at up to ``deep_places`` places further down its ranking
+    (``deeper()``: those ranks, fused with the bag of words)."""
+
+    def __init__(self, first: RetrievedPnP, deeper: Callable[[], list[int]]):
+        super().__init__(first)
+        self.deeper = deeper
+
+    def wanted(self, search) -> bool:
+        return super().wanted(search) and self.st.pnp_pool_size > 1
+
+    def batches(self):
+        with self.timer("retrieve"):
+            deep = self.deeper()
+        with self.timer("init"):
+            new = self.pnp(self.groups(deep, self.st.deep_places)) if deep else []
+        yield new
+
+
+class ReferencePoses(Source):
+    """Rough starts: the best reference's pose, panned by ``pan_angles`` (with
+    ``use_reference_hypotheses``); the poses of every reference (up to ``max_hypotheses``)
+    when no other source made a start."""
+
+    def __init__(self, prepared: "PreparedMap", refs: list[int], st: Any):
+        self.prepared, self.refs, self.st = prepared, refs, st
+
+    def wanted(self, search) -> bool:
+        return not search.settled and self.st.use_reference_hypotheses and search.tried > 0
+
+    def batches(self):
+        yield self._poses(self.refs[:1])
+
+    def _poses(self, refs: list[int]) -> list[Start]:
+        names, T, st = self.prepared.names, self.prepared.T_map_cam, self.st
+        return [Start("reference", panned(T[i], yaw), names[i], pan_deg=yaw) for i in refs
+                for yaw in pan_angles(st.reference_pan_deg, st.reference_pan_step_deg)]
+
+
+class RetrievedPoses(ReferencePoses):
+    """The fallback when nothing else made a start (no prior, no keypoints)."""
+
+    def wanted(self, search) -> bool:
+        return not search.settled and not search.tried
+
+    def batches(self):
+        yield self._poses(self.refs[: self.st.max_hypotheses])
+
+
+def sources(prepared: "PreparedMap", qm: "QueryMatches | None", camera: Camera, refs: list[int],
+            deeper: Callable[[], list[int]], prior: "Prior | None", st: Any,
+            timer: Timer) -> list[Source]:
+    """The sources of starts of one query, in the order they are tried."""
+    out: list[Source] = [PriorStart(prior)]
+    if qm is not None:
+        first = RetrievedPnP(PnPStarts(prepared, qm, camera, st.pnp_agree_m, st.pnp_agree_deg),
+                             refs, st, timer)
+        out += [first, PooledPnP(first), SpreadPnP(first), DeepPnP(first, deeper)]
+    return out + [ReferencePoses(prepared, refs, st), RetrievedPoses(prepared, refs, st)]

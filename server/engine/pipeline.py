@@ -1,6 +1,8 @@
-"""``Localizer``: the recipe. retrieve -> extract -> init -> (select points -> align) per
-hypothesis -> verify. Hypotheses are made lazily and tried in turn until one is well
-supported, so the common case pays for one PnP and one alignment.
+"""``Localizer``: the recipe. retrieve -> extract -> hypotheses -> align -> verify.
+
+Starting poses come from the sources of ``hypotheses.sources`` (prior, PnP, reference poses),
+made lazily and aligned in turn until the search is settled (one start well supported), so
+the common case pays for one or two PnP and alignments. Each alignment is one ``Attempt``.
 
 Images are arrays (decode-free): ``(H, W, 3) uint8`` RGB with a ``Camera``. ``options`` is a
 mapping of EngineConfig keys overriding the engine's config for one query (model keys and
@@ -11,6 +13,7 @@ from __future__ import annotations
 import logging
 import time
 from contextlib import contextmanager
+from dataclasses import dataclass, replace
 from typing import Any, Callable, Mapping
 
 import numpy as np
@@ -18,17 +21,15 @@ import numpy as np
 from cloudvision_vps.geometry import Camera, Pose
 from cloudvision_vps.mapstore.format.atomic import file_sha256
 
-from . import bow, lm, retrieve, select
+from . import bow, hypotheses, lm, retrieve, select
 from .config import EngineConfig
 from .factory import Stages, build_stages, keypoint_initializer
-from .hypotheses import (PnPCandidate, cluster_poses, distinct_places, place_group, poses_agree,
-                         spread_references)
 from .ingest import prepare_map
 from .init import QueryMatches
 from .networks import DenseFeatureNet, GlobalDescriptorNet, check_image, resolve_model
 from .prepared import MAP_ONLY, MUST_MATCH, PreparedMap, incompatibilities
 from .results import LOCALIZED, NOT_LOCALIZED, LocalizationResult, Prior
-from .verify import Hypothesis
+from .verify import Verdict
 
 log = logging.getLogger(__name__)
 
@@ -44,6 +45,19 @@ class _Timer(dict):
 
     cpu: dict
 
+    @classmethod
+    def start(cls) -> "_Timer":
+        timer = cls.fromkeys(("retrieve", "extract", "init", "select", "align", "verify"), 0.0)
+        timer.cpu = dict.fromkeys(timer, 0.0)
+        timer._t0, timer._c0 = time.perf_counter(), time.process_time()
+        return timer
+
+    def stop(self) -> dict:
+        """Sets the totals -> ``{"cpu_ms": ...}`` for the details."""
+        self["total"] = 1e3 * (time.perf_counter() - self._t0)
+        self.cpu["total"] = 1e3 * (time.process_time() - self._c0)
+        return {"cpu_ms": dict(self.cpu)}
+
     @contextmanager
     def __call__(self, name: str):
         t0, c0 = time.perf_counter(), time.process_time()
@@ -54,18 +68,68 @@ class _Timer(dict):
             self.cpu[name] = self.cpu.get(name, 0.0) + 1e3 * (time.process_time() - c0)
 
 
-def _pan_angles(max_deg: float, step_deg: float) -> list[float]:
-    """0, then +-step, +-2 step, ... up to +-max_deg (degrees)."""
-    k = int(max_deg // step_deg) if max_deg > 0 and step_deg > 0 else 0
-    return [0.0] + [sgn * j * step_deg for j in range(1, k + 1) for sgn in (1, -1)]
+@dataclass(frozen=True)
+class _Query:
+    """What every step of one query reads."""
+
+    prepared: PreparedMap
+    camera: Camera
+    dense: Any                 # the query's DenseFeatures
+    qm: QueryMatches | None    # its keypoints and matches (None: no keypoints)
+    refs: list[int]            # retrieved database images, best first
+    st: Stages
+    timer: _Timer
 
 
-def _panned(T_map_cam: Pose, yaw_deg: float) -> Pose:
-    """``T_cam_map`` of a camera at ``T_map_cam`` turned by ``yaw_deg`` about its own y axis
-    (image down: a pan for an upright camera)."""
-    a = np.radians(yaw_deg)
-    R = np.array([[np.cos(a), 0.0, np.sin(a)], [0.0, 1.0, 0.0], [-np.sin(a), 0.0, np.cos(a)]])
-    return (T_map_cam @ Pose(R, np.zeros(3))).inverse()
+@dataclass(frozen=True)
+class Attempt:
+    """One alignment: its start, the points selected for it (``points``: their number), the
+    database images they came from (``references``: names), the LM result, its dense
+    ``support``, its ``score`` (the support, raised to ``early_accept_support`` when the
+    keypoints back it: ``early_accept_inliers``) and its keypoint inliers (set for every
+    attempt after the search, on the matches of the whole query). A polished attempt keeps
+    its start and ``points``, with the polish's result, support and references."""
+
+    start: hypotheses.Start
+    points: int
+    references: list[str]
+    result: lm.AlignResult
+    support: float
+    score: float
+    keypoint_inliers: int = 0
+
+
+class _Search:
+    """The attempts so far and the one stop rule: ``settled`` once an attempt's score
+    reaches ``early_accept_support``; ``full`` at ``max_hypotheses`` attempts."""
+
+    def __init__(self, st: Stages):
+        self.st = st
+        self.attempts: list[Attempt] = []
+
+    @property
+    def best(self) -> float:
+        return max((a.score for a in self.attempts), default=0.0)
+
+    @property
+    def settled(self) -> bool:
+        return self.best >= self.st.early_accept_support
+
+    @property
+    def tried(self) -> int:
+        return len(self.attempts)
+
+    @property
+    def full(self) -> bool:
+        return len(self.attempts) >= self.st.max_hypotheses
+
+
+def _details(attempts: list[Attempt], verdict: Verdict) -> dict:
+    return {"hypotheses": [a.start.source for a in attempts],
+            "supports": [a.support for a in attempts], "support": verdict.support,
+            "best": verdict.best, "sparse": [a.keypoint_inliers for a in attempts],
+            "verdict_features": verdict.features,
+            "lm": [(a.result.status, a.result.iterations, a.result.cost) for a in attempts]}
 
 
 class Localizer:
@@ -110,79 +174,47 @@ class Localizer:
     def localize(self, prepared: PreparedMap, image_rgb: np.ndarray, camera: Camera,
                  prior: Prior | None = None, options: Mapping[str, Any] | None = None
                  ) -> LocalizationResult:
-        t_start = time.perf_counter()
         check_image(image_rgb, "image_rgb")
         if (image_rgb.shape[1], image_rgb.shape[0]) != (camera.width, camera.height):
             raise ValueError(f"image_rgb is {image_rgb.shape[1]}x{image_rgb.shape[0]}, "
                              f"camera is {camera.width}x{camera.height}")
         st = self._stages(options)
         self.check_compatible(prepared)
-        timer = _Timer.fromkeys(("retrieve", "extract", "init", "select", "align", "verify"), 0.0)
-        timer.cpu = dict.fromkeys(timer, 0.0)
-        c_start = time.process_time()
+        timer = _Timer.start()
         qm = QueryMatches(st.initializer, image_rgb, prepared.keypoints) if st.initializer else None
         if qm is not None and prior is None and st.bow_references and prepared.vocabulary is not None:
             with timer("init"):  # detected once: the bag of words, then the PnP
                 qm.keypoints
+        # 1. retrieve: the references near the prior, else the retrieval's best
         with timer("retrieve"):
             refs, deeper = self._references(prepared, image_rgb, prior, st, qm)
-        names = [prepared.names[i] for i in refs]
+        # 2. extract: the query's dense features (the references' are cached in the map)
         with timer("extract"):
             dense = self.dense(image_rgb, camera)
-        hyps, results, supports, n_points, used = [], [], [], [], []
-        scores: list[float] = []  # what the early stops read: the support, raised to the
-        # acceptance level for a pose the keypoints back strongly (wide baselines, low support)
-        for tier in self._hypotheses(prepared, qm, camera, refs, deeper, prior, st, timer,
-                                     scores):
-            with timer("select"):
-                inputs = [self._select(prepared, dense, camera, h, refs, st) for h in tier]
-            rough = tier[0].all_levels
-            if len(tier) > 1:
-                with timer("verify"):  # most supported first (before any LM); rough starts
-                    pre = [st.verifier.prescore(sel.xyz, levels, st.lm_options, h.T_cam_map, rough)
-                           for h, (sel, levels, _) in zip(tier, inputs)]  # on the coarsest level
-                order = np.argsort(-np.asarray(pre), kind="stable")
-                tier, inputs = [tier[i] for i in order], [inputs[i] for i in order]
-            for k, (h, (sel, levels, h_refs)) in enumerate(zip(tier, inputs)):
-                if len(hyps) >= st.max_hypotheses or (rough and k >= st.reference_tries):
-                    break
-                hyps.append(h)  # LM from each hypothesis, stopping early at a well-supported one
-                with timer("align"):
-                    lv = levels if h.all_levels else levels[-st.levels_from_pnp:]
-                    res = lm.align(sel.xyz, lv, h.T_cam_map, st.lm_options,
-                                   None if h.all_levels else self._anchors(qm, camera, h.T_cam_map, st))
-                with timer("verify"):
-                    sup = st.verifier.support(sel.xyz, levels[-1], st.lm_options, res)
-                    scores.append(sup)
-                    if st.early_accept_inliers and res.success and sup >= st.verifier.min_support \
-                            and self._sparse_support(prepared, qm, camera, res, st) >= st.early_accept_inliers:
-                        scores[-1] = max(sup, st.early_accept_support)
-                results.append(res), supports.append(sup), n_points.append(len(sel))
-                used.append([prepared.names[i] for i in h_refs])
-                if max(scores) >= st.early_accept_support and k + 1 >= st.min_hypotheses:
-                    break
-            if len(hyps) >= st.max_hypotheses:
-                break
-        if not hyps:
+        q = _Query(prepared, camera, dense, qm, refs, st, timer)
+        # 3. hypotheses -> 4. align, source after source until the search is settled
+        attempts = self._search(q, hypotheses.sources(prepared, qm, camera, refs, deeper, prior,
+                                                      st, timer))
+        if not attempts:
             raise ValueError("map has no database images")
         if st.polish:
-            self._polish(prepared, dense, camera, refs, st, timer, results, supports, used, qm)
+            attempts = self._polish(q, attempts)
+        # 5. verify: the same keypoint evidence for every pose, then the verdict
         with timer("verify"):
-            sparse = [self._sparse_support(prepared, qm, camera, r, st) for r in results]
-        with timer("verify"):
-            verdict = st.verifier(hyps, results, supports, sparse if qm is not None else None)
-        timer["total"] = 1e3 * (time.perf_counter() - t_start)
-        timer.cpu["total"] = 1e3 * (time.process_time() - c_start)
-        details = {"cpu_ms": dict(timer.cpu), "hypotheses": [h.source for h in hyps], "supports": supports,
-                   "support": verdict.support, "best": verdict.best, "sparse": sparse,
-                   "verdict_features": verdict.features,
-                   "lm": [(r.status, r.iterations, r.cost) for r in results]}
+            attempts = [replace(a, keypoint_inliers=self._keypoint_inliers(q, a.result))
+                        for a in attempts]
+            verdict = st.verifier([a.start for a in attempts], [a.result for a in attempts],
+                                  [a.support for a in attempts],
+                                  [a.keypoint_inliers for a in attempts] if qm is not None else None)
+        details = timer.stop() | _details(attempts, verdict)
         if not verdict.localized:
-            return LocalizationResult(NOT_LOCALIZED, None, None, verdict.confidence, names,
-                                      max(n_points, default=0), dict(timer), verdict.message,
+            return LocalizationResult(NOT_LOCALIZED, None, None, verdict.confidence,
+                                      [prepared.names[i] for i in refs],
+                                      max(a.points for a in attempts), dict(timer), verdict.message,
                                       details)
+        best = attempts[verdict.best]
         return LocalizationResult(LOCALIZED, verdict.T_map_cam, verdict.covariance,
-                                  verdict.confidence, used[verdict.best], results[verdict.best].num_points,
+                                  verdict.confidence, best.references, best.result.num_points,
                                   dict(timer), verdict.message, details)
 
     # ------------------------------------------------------------------ steps
@@ -251,165 +283,114 @@ class Localizer:
         sim = prepared.bags.similarity(short, voc.bag(voc.assign(desc)), voc.size)
         return np.concatenate([bow.fuse_rankings(short, sim), ids[st.bow_shortlist:]])
 
-    def _hypotheses(self, prepared: PreparedMap, qm: QueryMatches | None, camera: Camera, refs: list[int],
-                    deeper: Callable[[], list[int]], prior: Prior | None, st: Stages, timer: "_Timer", supports: list[float]):
-        """Initial poses in tiers, lazily: each tier is made only while the best support so
-        far (``supports``: the caller's scores, support or the keypoint-backed level) asks for it. The prior; PnP against the
-        retrieved references (keypoints detected once, agreeing poses merged); PnP against
-        map images spread around them while the best support is below
-        ``spread_below_support`` (aliasing: see ``hypotheses``); the best reference's own
-        pose (or all of them when nothing else exists)."""
-        def best() -> float:
-            return max(supports, default=0.0)
-
-        n = 0
-        if prior is not None:
-            n += 1
-            yield [Hypothesis("prior", prior.T_map_cam.inverse(), all_levels=True)]
-        if qm is not None and refs and best() < st.early_accept_support:
-            tier: list[Hypothesis] = []
-            confirmed = False  # a second reference's PnP agreed with an aligned hypothesis
-            for i in refs:
-                if best() >= st.early_accept_support and (confirmed or len(tier) >= st.min_hypotheses):
+    def _search(self, q: "_Query", sources: list[hypotheses.Source]) -> list["Attempt"]:
+        """Try the starts of each source in turn while it is wanted (``Source.wanted``: the
+        one stop rule, ``_Search.settled``, and the source's own condition), at most
+        ``max_hypotheses`` of them -> one ``Attempt`` per alignment."""
+        search = _Search(q.st)
+        for source in sources:
+            batches = source.batches()
+            while not search.full and source.wanted(search):
+                batch = next(batches, None)
+                if batch is None:
                     break
-                with timer("init"):
-                    new, agreeing = self._pnp(prepared, qm, camera, [[i]], tier, st)
-                    confirmed = confirmed or agreeing > 0
-                if new:
-                    tier += new
-                    n += 1
-                    yield new
-            if best() < st.early_accept_support and st.pnp_pool_size > 1:
-                with timer("init"):  # wide baseline: matches of one place's images pooled
-                    more, _ = self._pnp(prepared, qm, camera, self._groups(prepared, refs, st),
-                                        tier, st)
-                tier += more
-                n += len(more)
-                if more:
-                    yield more
-            if best() < st.early_accept_support or (
-                    best() < st.spread_below_support and self._split(prepared, refs, st)):
-                with timer("init"):
-                    spread = spread_references(prepared.camera_centres, refs, st.pnp_spread_seeds,
-                                               st.pnp_spread_m, st.prior_max_angle_deg,
-                                               st.pnp_spread_step_m, st.pnp_spread_max)
-                    more, _ = self._pnp(prepared, qm, camera, [[i] for i in spread], tier, st)
-                tier += more
-                n += len(more)
-                if more:
-                    yield more
-            if best() < st.early_accept_support and st.pnp_pool_size > 1:
-                with timer("retrieve"):
-                    deep = deeper()
-                with timer("init"):  # retrieval missed: places further down its ranking
-                    more, _ = self._pnp(prepared, qm, camera,
-                                        self._groups(prepared, deep, st, st.deep_places),
-                                        tier, st) if deep else ([], 0)
-                n += len(more)
-                if more:
-                    yield more
-        if (st.use_reference_hypotheses or n == 0) and best() < st.early_accept_support:
-            yield [Hypothesis(f"reference:{prepared.names[i]}:{yaw:+.0f}", _panned(prepared.T_map_cam[i], yaw),
-                              all_levels=True) for i in refs[: 1 if n else st.max_hypotheses]
-                   for yaw in _pan_angles(st.reference_pan_deg, st.reference_pan_step_deg)]
+                if batch:
+                    self._try(q, batch, search)
+        return search.attempts
 
-    def _split(self, prepared: PreparedMap, refs: list[int], st: Stages) -> bool:
-        """Does the retrieval hesitate between places: are the best ``spread_check``
-        references more than ``pnp_spread_m`` apart (always True when spread_check is 0)?"""
-        if st.spread_check <= 0:
-            return True
-        top = refs[: st.spread_check]
-        return len(distinct_places(prepared.camera_centres, top, st.pnp_spread_m, 2)) > 1
+    def _try(self, q: "_Query", batch: list[hypotheses.Start], search: "_Search") -> None:
+        """Align the starts of one batch, most supported first (pre-scored before any LM when
+        there are several; a rough batch: at most ``reference_tries`` of it), stopping when
+        the search is settled and ``min_hypotheses`` of the batch were aligned."""
+        st, timer = q.st, q.timer
+        with timer("select"):
+            inputs = [self._select(q, s.T_cam_map) for s in batch]
+        rough = batch[0].all_levels
+        if len(batch) > 1:
+            with timer("verify"):  # rough starts on the coarsest level
+                pre = [st.verifier.prescore(sel.xyz, levels, st.lm_options, s.T_cam_map, rough)
+                       for s, (sel, levels, _) in zip(batch, inputs)]
+            order = np.argsort(-np.asarray(pre), kind="stable")
+            batch, inputs = [batch[i] for i in order], [inputs[i] for i in order]
+        for k, (start, (sel, levels, refs)) in enumerate(zip(batch, inputs)):
+            if search.full or (rough and k >= st.reference_tries):
+                return
+            search.attempts.append(self._align(q, start, sel, levels, refs))
+            if search.settled and k + 1 >= st.min_hypotheses:
+                return
 
-    def _anchors(self, qm: QueryMatches | None, camera: Camera, T_cam_map: Pose,
-                 st: Stages) -> lm.Anchors | None:
+    def _align(self, q: "_Query", start: hypotheses.Start, sel: select.Selection,
+               levels: list[lm.Level], refs: list[int]) -> "Attempt":
+        """LM from one start (every level from a rough start; the finest ``levels_from_pnp``
+        with keypoint anchors from a PnP one), its support and its score."""
+        st = q.st
+        with q.timer("align"):
+            lv = levels if start.all_levels else levels[-st.levels_from_pnp:]
+            res = lm.align(sel.xyz, lv, start.T_cam_map, st.lm_options,
+                           None if start.all_levels else self._anchors(q, start.T_cam_map))
+        with q.timer("verify"):
+            sup = st.verifier.support(sel.xyz, levels[-1], st.lm_options, res)
+            score = sup
+            if st.early_accept_inliers and res.success and sup >= st.verifier.min_support \
+                    and self._keypoint_inliers(q, res) >= st.early_accept_inliers:
+                score = max(sup, st.early_accept_support)
+        return Attempt(start, len(sel), [q.prepared.names[i] for i in refs], res, sup, score)
+
+    def _anchors(self, q: "_Query", T_cam_map: Pose) -> lm.Anchors | None:
         """The keypoint matches consistent with a (PnP) start, as sparse terms of its
         alignment; None when ``anchor_weight`` is 0 or too few are consistent."""
-        if qm is None or st.anchor_weight <= 0:
+        st = q.st
+        if q.qm is None or st.anchor_weight <= 0:
             return None
-        obj, img, _ = qm.consistent(camera, T_cam_map, st.anchor_threshold_px)
+        obj, img, _ = q.qm.consistent(q.camera, T_cam_map, st.anchor_threshold_px)
         if len(obj) < 6:
             return None
-        return lm.Anchors(obj, img, camera, st.anchor_weight, st.anchor_scale_px)
+        return lm.Anchors(obj, img, q.camera, st.anchor_weight, st.anchor_scale_px)
 
-    def _sparse_support(self, prepared: PreparedMap, qm: QueryMatches | None, camera: Camera,
-                        res: lm.AlignResult, st: Stages) -> int:
+    def _keypoint_inliers(self, q: "_Query", res: lm.AlignResult) -> int:
         """Query keypoints consistent with an aligned pose: matched in any map image the
         query was matched with and reprojecting within the PnP threshold (0 without
         keypoints)."""
-        if qm is None or not res.success:
+        if q.qm is None or not res.success:
             return 0
-        return qm.inliers(camera, res.T_cam_map, st.initializer.threshold_px)
+        return q.qm.inliers(q.camera, res.T_cam_map, q.st.initializer.threshold_px)
 
-    def _groups(self, prepared: PreparedMap, ids: list[int], st: Stages,
-                limit: int | None = None) -> list[list[int]]:
-        """One group of map images per distinct place among ``ids`` (rank order): the
-        images around its best-ranked member, for a pooled PnP."""
-        db = prepared.camera_centres
-        seeds = distinct_places(db, ids, st.pnp_pool_m, limit or st.pnp_pool_seeds)
-        return [place_group(db, db.centres[s], db.axes[s], st.pnp_pool_m, st.pnp_pool_angle_deg,
-                            st.pnp_pool_step_m, st.pnp_pool_size) for s in seeds]
-
-    def _pnp(self, prepared: PreparedMap, qm: QueryMatches, camera: Camera,
-             groups: list[list[int]], known: list[Hypothesis], st: Stages
-             ) -> tuple[list[Hypothesis], int]:
-        """PnP against each group of database images (a group of one: that image's matches;
-        more: their matches pooled), agreeing poses merged; those agreeing with a ``known``
-        hypothesis are counted, not returned -> (new hypotheses, most inliers first; number
-        of poses that agreed with a known one)."""
-        cands, size = [], {}
-        for g in groups:
-            pnp = qm.pnp(g, camera) if g else None
-            if pnp is not None:
-                cands.append(PnPCandidate(g[0], pnp.T_cam_map, pnp.num_inliers))
-                size[g[0]] = len(g)
-        out, agreeing = [], 0
-        for c in cluster_poses(cands, st.pnp_agree_m, st.pnp_agree_deg):
-            T = c.T_cam_map.inverse()
-            if any(poses_agree(h.T_cam_map.inverse(), T, st.pnp_agree_m, st.pnp_agree_deg)
-                   for h in known):
-                agreeing += c.votes
-                continue
-            kind = "pnp" if size[c.reference] == 1 else f"pool{size[c.reference]}"
-            out.append(Hypothesis(f"{kind}:{prepared.names[c.reference]}:{c.num_inliers}:{c.votes}",
-                                  c.T_cam_map))
-        return out, agreeing
-
-    def _polish(self, prepared: PreparedMap, dense, camera: Camera, refs: list[int], st: Stages,
-                timer: "_Timer", results: list, supports: list, used: list,
-                qm: QueryMatches | None = None) -> None:
-        """Align the best-supported result once more on the finest levels, with the points
+    def _polish(self, q: "_Query", attempts: list["Attempt"]) -> list["Attempt"]:
+        """The best-supported attempt aligned once more on the finest levels, with the points
         of the references nearest to the *aligned* pose (those nearest to a rough or aliased
-        start can be a metre away); kept when its support is not lower (in place)."""
-        ok = [i for i, r in enumerate(results) if r.success]
+        start can be a metre away); kept when its support is not lower."""
+        ok = [i for i, a in enumerate(attempts) if a.result.success]
         if not ok:
-            return
-        b = max(ok, key=lambda i: (supports[i], -results[i].cost))
-        h = Hypothesis("polish", results[b].T_cam_map)
-        with timer("select"):
-            sel, levels, h_refs = self._select(prepared, dense, camera, h, refs, st)
-        if [prepared.names[i] for i in h_refs] == used[b]:
-            return
-        with timer("align"):
-            res = lm.align(sel.xyz, levels[-st.levels_from_pnp:], h.T_cam_map, st.lm_options,
-                           self._anchors(qm, camera, h.T_cam_map, st))
-        with timer("verify"):
-            sup = st.verifier.support(sel.xyz, levels[-1], st.lm_options, res)
-        if res.success and sup >= supports[b]:
-            results[b], supports[b], used[b] = res, sup, [prepared.names[i] for i in h_refs]
+            return attempts
+        b = max(ok, key=lambda i: (attempts[i].support, -attempts[i].result.cost))
+        T_cam_map = attempts[b].result.T_cam_map
+        with q.timer("select"):
+            sel, levels, refs = self._select(q, T_cam_map)
+        names = [q.prepared.names[i] for i in refs]
+        if names == attempts[b].references:
+            return attempts
+        with q.timer("align"):
+            res = lm.align(sel.xyz, levels[-q.st.levels_from_pnp:], T_cam_map, q.st.lm_options,
+                           self._anchors(q, T_cam_map))
+        with q.timer("verify"):
+            sup = q.st.verifier.support(sel.xyz, levels[-1], q.st.lm_options, res)
+        if not (res.success and sup >= attempts[b].support):
+            return attempts
+        return attempts[:b] + [replace(attempts[b], result=res, support=sup, references=names)] \
+            + attempts[b + 1:]
 
-    def _select(self, prepared: PreparedMap, dense, camera: Camera, h: Hypothesis,
-                retrieved: list[int], st: Stages):
-        """Points and levels for one hypothesis: the references nearest to its pose (their
+    def _select(self, q: "_Query", T_cam_map: Pose):
+        """Points and levels for one start: the references nearest to its pose (their
         features resemble the query's most), else the retrieved ones."""
-        near = retrieve.references_near_prior(prepared.camera_centres, h.T_cam_map.inverse(),
+        st, prepared = q.st, q.prepared
+        near = retrieve.references_near_prior(prepared.camera_centres, T_cam_map.inverse(),
                                               st.align_references, st.prior_max_distance_m,
                                               st.prior_max_angle_deg)
-        refs = [int(i) for i in near] if len(near) else retrieved[: st.align_references]
+        refs = [int(i) for i in near] if len(near) else q.refs[: st.align_references]
         sel = select.gather(prepared, refs)
-        sel = select.select_for_query(sel, camera, h.T_cam_map, st.max_points,
+        sel = select.select_for_query(sel, q.camera, T_cam_map, st.max_points,
                                       np.random.default_rng(st.seed))
-        return sel, self._levels(sel, dense, prepared, st), refs
+        return sel, self._levels(sel, q.dense, prepared, st), refs
 
     def _levels(self, sel: select.Selection, dense, prepared: PreparedMap, st: Stages) -> list[lm.Level]:
         if tuple(dense.strides) != tuple(prepared.strides):

@@ -46,7 +46,7 @@ def test_cluster_poses_merges_agreeing_and_ranks_by_inliers():
 
 
 def test_pan_angles_and_panned_pose():
-    from cloudvision_vps.server.engine.pipeline import _pan_angles, _panned
+    from cloudvision_vps.server.engine.hypotheses import pan_angles as _pan_angles, panned as _panned
 
     assert _pan_angles(15.0, 7.5) == [0.0, 7.5, -7.5, 15.0, -15.0]
     assert _pan_angles(0.0, 7.5) == [0.0]
