@@ -45,6 +45,21 @@ if TYPE_CHECKING:
     from .results import Prior
 
 
+# What no user would choose (constants with the reason):
+PNP_AGREE_M, PNP_AGREE_DEG = 0.1, 2.0  # PnP poses this close are one start (most inliers speaks)
+MIN_HYPOTHESES = 2           # a settled search still aligns this many PnP starts (of the per-
+#                              reference PnP, or of one batch) unless a second reference confirmed
+SPREAD_SEEDS = 2             # spread PnP: map images around this many distinct retrieved places,
+SPREAD_RADIUS_M = 3.0        # ... within this of them,
+SPREAD_STEP_M = 0.4          # ... at least this far from each other; also when settled, while
+SPREAD_BELOW_SUPPORT = 0.9   # ... the best support is below this and
+SPREAD_CHECK = 5             # ... these best references lie at more than one place
+POOL_ANGLE_DEG = 45.0        # pooled PnP: a place's images within this angle of its axis,
+POOL_STEP_M = 0.2            # ... at least this far from each other
+PAN_STEP_DEG = 7.5           # reference poses: panned in these steps up to reference_pan_deg,
+REFERENCE_TRIES = 3          # ... pre-scored on the coarsest level, this many aligned
+
+
 @dataclass(frozen=True)
 class Start:
     """A starting ``T_cam_map`` and what made it. ``kind``: "prior", "pnp" (a PnP pose: the
@@ -260,7 +275,7 @@ class RetrievedPnP(Source):
         if not self.ran:
             return not search.settled
         return not (search.settled and (self.pnp.confirmations > 0
-                                        or len(self.pnp.made) >= self.st.min_hypotheses))
+                                        or len(self.pnp.made) >= MIN_HYPOTHESES))
 
     def batches(self):
         if not self.refs:
@@ -286,21 +301,22 @@ class _AfterRetrievedPnP(Source):
     def groups(self, ids: list[int], limit: int) -> list[list[int]]:
         """One group of map images per distinct place among ``ids`` (rank order): the
         images around its best-ranked member, for a pooled PnP."""
-        st, db = self.st, self.db
-        return [place_group(db, db.centres[s], db.axes[s], st.pnp_pool_m, st.pnp_pool_angle_deg,
-                            st.pnp_pool_step_m, st.pnp_pool_size)
-                for s in distinct_places(db, ids, st.pnp_pool_m, limit)]
+        db = self.db
+        h = self.st.hypotheses
+        return [place_group(db, db.centres[s], db.axes[s], h.pnp_pool_m, POOL_ANGLE_DEG,
+                            POOL_STEP_M, h.pnp_pool_size)
+                for s in distinct_places(db, ids, h.pnp_pool_m, limit)]
 
 
 class PooledPnP(_AfterRetrievedPnP):
     """Wide baseline: the matches of one retrieved place's images pooled in one PnP."""
 
     def wanted(self, search) -> bool:
-        return super().wanted(search) and self.st.pnp_pool_size > 1
+        return super().wanted(search) and self.st.hypotheses.pnp_pool_size > 1
 
     def batches(self):
         with self.timer("init"):
-            new = self.pnp(self.groups(self.first.refs, self.st.pnp_pool_seeds))
+            new = self.pnp(self.groups(self.first.refs, self.st.hypotheses.pnp_pool_seeds))
         yield new
 
 
@@ -311,17 +327,18 @@ class SpreadPnP(_AfterRetrievedPnP):
 
     def wanted(self, search) -> bool:
         return self.first.ran and (not search.settled or (
-            search.best < self.st.spread_below_support and self.split()))
+            search.best < SPREAD_BELOW_SUPPORT and self.split()))
 
     def split(self) -> bool:
-        st, top = self.st, self.first.refs[: self.st.spread_check]
-        return st.spread_check <= 0 or len(distinct_places(self.db, top, st.pnp_spread_m, 2)) > 1
+        top = self.first.refs[:SPREAD_CHECK]
+        return len(distinct_places(self.db, top, SPREAD_RADIUS_M, 2)) > 1
 
     def batches(self):
         st = self.st
         with self.timer("init"):
-            spread = spread_references(self.db, self.first.refs, st.pnp_spread_seeds, st.pnp_spread_m,
-                                       st.prior_max_angle_deg, st.pnp_spread_step_m, st.pnp_spread_max)
+            spread = spread_references(self.db, self.first.refs, SPREAD_SEEDS, SPREAD_RADIUS_M,
+                                       st.retrieval.prior_max_angle_deg, SPREAD_STEP_M,
+                                       st.hypotheses.pnp_spread_max)
             new = self.pnp([[i] for i in spread])
         yield new
 
@@ -335,13 +352,13 @@ class DeepPnP(_AfterRetrievedPnP):
         self.deeper = deeper
 
     def wanted(self, search) -> bool:
-        return super().wanted(search) and self.st.pnp_pool_size > 1
+        return super().wanted(search) and self.st.hypotheses.pnp_pool_size > 1
 
     def batches(self):
         with self.timer("retrieve"):
             deep = self.deeper()
         with self.timer("init"):
-            new = self.pnp(self.groups(deep, self.st.deep_places)) if deep else []
+            new = self.pnp(self.groups(deep, self.st.hypotheses.deep_places)) if deep else []
         yield new
 
 
@@ -354,7 +371,8 @@ class ReferencePoses(Source):
         self.prepared, self.refs, self.st = prepared, refs, st
 
     def wanted(self, search) -> bool:
-        return not search.settled and self.st.use_reference_hypotheses and search.tried > 0
+        return (not search.settled and self.st.hypotheses.use_reference_hypotheses
+                and search.tried > 0)
 
     def batches(self):
         yield self._poses(self.refs[:1])
@@ -362,7 +380,7 @@ class ReferencePoses(Source):
     def _poses(self, refs: list[int]) -> list[Start]:
         names, T, st = self.prepared.names, self.prepared.T_map_cam, self.st
         return [Start("reference", panned(T[i], yaw), names[i], pan_deg=yaw) for i in refs
-                for yaw in pan_angles(st.reference_pan_deg, st.reference_pan_step_deg)]
+                for yaw in pan_angles(st.hypotheses.reference_pan_deg, PAN_STEP_DEG)]
 
 
 class RetrievedPoses(ReferencePoses):
@@ -372,7 +390,7 @@ class RetrievedPoses(ReferencePoses):
         return not search.settled and not search.tried
 
     def batches(self):
-        yield self._poses(self.refs[: self.st.max_hypotheses])
+        yield self._poses(self.refs[: self.st.hypotheses.max_hypotheses])
 
 
 def sources(prepared: "PreparedMap", qm: "QueryMatches | None", camera: Camera, refs: list[int],
@@ -381,7 +399,7 @@ def sources(prepared: "PreparedMap", qm: "QueryMatches | None", camera: Camera, 
     """The sources of starts of one query, in the order they are tried."""
     out: list[Source] = [PriorStart(prior)]
     if qm is not None:
-        first = RetrievedPnP(PnPStarts(prepared, qm, camera, st.pnp_agree_m, st.pnp_agree_deg),
+        first = RetrievedPnP(PnPStarts(prepared, qm, camera, PNP_AGREE_M, PNP_AGREE_DEG),
                              refs, st, timer)
         out += [first, PooledPnP(first), SpreadPnP(first), DeepPnP(first, deeper)]
     return out + [ReferencePoses(prepared, refs, st), RetrievedPoses(prepared, refs, st)]

@@ -5,8 +5,8 @@ made lazily and aligned in turn until the search is settled (one start well supp
 the common case pays for one or two PnP and alignments. Each alignment is one ``Attempt``.
 
 Images are arrays (decode-free): ``(H, W, 3) uint8`` RGB with a ``Camera``. ``options`` is a
-mapping of EngineConfig keys overriding the engine's config for one query (model keys and
-``keypoints`` excepted: they are fixed when the map is prepared).
+mapping of EngineConfig keys (flat or sections, and ``preset``) overriding the engine's config
+for one query (``FIXED_KEYS`` excepted: they are fixed when the engine or map is built).
 """
 from __future__ import annotations
 
@@ -22,7 +22,7 @@ from cloudvision_vps.geometry import Camera, Pose
 from cloudvision_vps.mapstore.format.atomic import file_sha256
 
 from . import bow, hypotheses, lm, retrieve, select
-from .config import EngineConfig
+from .config import EngineConfig, flat_keys
 from .factory import Stages, build_stages, keypoint_initializer
 from .ingest import prepare_map
 from .init import QueryMatches
@@ -32,6 +32,11 @@ from .results import LOCALIZED, NOT_LOCALIZED, LocalizationResult, Prior
 from .verify import Verdict
 
 log = logging.getLogger(__name__)
+
+# the alignment from a PnP start (constants: no user would choose them)
+LEVELS_FROM_PNP = 2          # finest levels aligned (the coarse ones are for rough starts)
+ANCHOR_THRESHOLD_PX = 8.0    # keypoint matches within this of the start join as anchors ...
+ANCHOR_SCALE_PX = 2.0        # ... each with a Cauchy loss of this scale
 
 FIXED_KEYS = ("dense_features", "global_descriptor", "num_threads", "dense_max_side",
               "retrieval_max_side", "keypoints", "num_keypoints", "keypoint_max_side", "bow_size",
@@ -113,7 +118,7 @@ class _Search:
 
     @property
     def settled(self) -> bool:
-        return self.best >= self.st.early_accept_support
+        return self.best >= self.st.hypotheses.early_accept_support
 
     @property
     def tried(self) -> int:
@@ -121,7 +126,7 @@ class _Search:
 
     @property
     def full(self) -> bool:
-        return len(self.attempts) >= self.st.max_hypotheses
+        return len(self.attempts) >= self.st.hypotheses.max_hypotheses
 
 
 def _details(attempts: list[Attempt], verdict: Verdict) -> dict:
@@ -148,18 +153,20 @@ class Localizer:
         """Load the ONNX sessions named by the config (registry names or .onnx paths)."""
         if not isinstance(config, EngineConfig):
             config = EngineConfig.from_dict(config)
-        dense = DenseFeatureNet(resolve_model(config.dense_features, "dense_features"),
-                                config.num_threads, config.dense_max_side)
-        glob = GlobalDescriptorNet(resolve_model(config.global_descriptor, "global_descriptor"),
-                                   config.num_threads, config.retrieval_max_side)
+        m = config.models
+        dense = DenseFeatureNet(resolve_model(m.dense_features, "dense_features"),
+                                m.num_threads, m.dense_max_side)
+        glob = GlobalDescriptorNet(resolve_model(m.global_descriptor, "global_descriptor"),
+                                   m.num_threads, m.retrieval_max_side)
         return cls(config, dense, glob)
 
     # ------------------------------------------------------------------ ingest
     def prepare_map(self, map_data, progress: Callable[[int, int], None] | None = None) -> PreparedMap:
         c = self.config
         return prepare_map(map_data, self.dense, self.global_net, keypoint_initializer(c),
-                           c.index_type, c.ivf_nlist, c.pq_m, c.max_points_per_image, c.seed,
-                           progress, self.ingest_info(), c.bow_size)
+                           c.retrieval.index_type, c.retrieval.ivf_nlist, c.retrieval.pq_m,
+                           c.alignment.max_points_per_image, c.alignment.seed, progress,
+                           self.ingest_info(), c.retrieval.bow_size)
 
     def ingest_info(self) -> dict:
         """What ``prepare_map`` records in ``PreparedMap.info``: the models (file name and
@@ -167,7 +174,8 @@ class Localizer:
         ``prepared.MUST_MATCH``."""
         c = self.config
         info = dict(self._models)
-        info.update({k: getattr(c, k) for k in MUST_MATCH + MAP_ONLY if k not in info})
+        flat = c.to_dict()
+        info.update({k: flat[k] for k in MUST_MATCH + MAP_ONLY if k not in info})
         return info
 
     # ------------------------------------------------------------------ query
@@ -182,7 +190,8 @@ class Localizer:
         self.check_compatible(prepared)
         timer = _Timer.start()
         qm = QueryMatches(st.initializer, image_rgb, prepared.keypoints) if st.initializer else None
-        if qm is not None and prior is None and st.bow_references and prepared.vocabulary is not None:
+        if qm is not None and prior is None and st.retrieval.bow_references \
+                and prepared.vocabulary is not None:
             with timer("init"):  # detected once: the bag of words, then the PnP
                 qm.keypoints
         # 1. retrieve: the references near the prior, else the retrieval's best
@@ -197,7 +206,7 @@ class Localizer:
                                                       st, timer))
         if not attempts:
             raise ValueError("map has no database images")
-        if st.polish:
+        if st.hypotheses.polish:
             attempts = self._polish(q, attempts)
         # 5. verify: the same keypoint evidence for every pose, then the verdict
         with timer("verify"):
@@ -221,7 +230,7 @@ class Localizer:
     def _stages(self, options: Mapping[str, Any] | None) -> Stages:
         if not options:
             return self.stages
-        fixed = sorted(set(options) & set(FIXED_KEYS))
+        fixed = sorted(set(flat_keys(options)) & set(FIXED_KEYS))
         if fixed:
             raise ValueError(f"options {fixed} are fixed when the engine/map is built")
         return build_stages(self.config.replace(**dict(options)))
@@ -248,24 +257,26 @@ class Localizer:
         if prior is not None:
             # a loose prior widens the search: 3 sigma, at least the configured radius
             ids = retrieve.references_near_prior(
-                prepared.camera_centres, prior.T_map_cam, st.num_references,
-                max(st.prior_max_distance_m, 3.0 * prior.sigma_t_m),
-                min(max(st.prior_max_angle_deg, 3.0 * prior.sigma_r_deg), 180.0))
+                prepared.camera_centres, prior.T_map_cam, st.retrieval.num_references,
+                max(st.retrieval.prior_max_distance_m, 3.0 * prior.sigma_t_m),
+                min(max(st.retrieval.prior_max_angle_deg, 3.0 * prior.sigma_r_deg), 180.0))
             if len(ids):
                 return [int(i) for i in ids], list
             log.info("no database image near the prior: falling back to retrieval")
         ids, _ = retrieve.search(prepared.index, self.global_net(image),
-                                 max(st.num_references, st.deep_references, st.bow_shortlist))
-        if st.bow_references:
+                                 max(st.retrieval.num_references, st.hypotheses.deep_references,
+                                     st.retrieval.bow_shortlist))
+        if st.retrieval.bow_references:
             ids = self._fused(prepared, qm, ids, st)
-        refs = [int(i) for i in ids[: st.num_references]]
+        refs = [int(i) for i in ids[: st.retrieval.num_references]]
 
         def deeper() -> list[int]:
-            ranked = ids if st.bow_references else self._fused(prepared, qm, ids, st)
+            ranked = ids if st.retrieval.bow_references else self._fused(prepared, qm, ids, st)
             taken = set(refs)
-            out = [int(i) for i in ranked[: max(st.num_references, st.deep_references)]
+            out = [int(i) for i in ranked[: max(st.retrieval.num_references,
+                                                 st.hypotheses.deep_references)]
                    if int(i) not in taken]
-            return out[: max(st.deep_references - st.num_references, 0)]
+            return out[: max(st.hypotheses.deep_references - st.retrieval.num_references, 0)]
 
         return refs, deeper
 
@@ -273,15 +284,15 @@ class Localizer:
                st: Stages) -> np.ndarray:
         """``ids`` (the global descriptor's order) with its best ``bow_shortlist`` re-ranked
         by reciprocal-rank fusion with the keypoints' bag of words (unchanged without one)."""
-        if prepared.vocabulary is None or qm is None or st.bow_shortlist < 2:
+        if prepared.vocabulary is None or qm is None or st.retrieval.bow_shortlist < 2:
             return ids
         desc = qm.keypoints[1]
         if not len(desc):
             return ids
         voc = prepared.vocabulary
-        short = ids[: st.bow_shortlist]
+        short = ids[: st.retrieval.bow_shortlist]
         sim = prepared.bags.similarity(short, voc.bag(voc.assign(desc)), voc.size)
-        return np.concatenate([bow.fuse_rankings(short, sim), ids[st.bow_shortlist:]])
+        return np.concatenate([bow.fuse_rankings(short, sim), ids[st.retrieval.bow_shortlist:]])
 
     def _search(self, q: "_Query", sources: list[hypotheses.Source]) -> list["Attempt"]:
         """Try the starts of each source in turn while it is wanted (``Source.wanted``: the
@@ -313,10 +324,10 @@ class Localizer:
             order = np.argsort(-np.asarray(pre), kind="stable")
             batch, inputs = [batch[i] for i in order], [inputs[i] for i in order]
         for k, (start, (sel, levels, refs)) in enumerate(zip(batch, inputs)):
-            if search.full or (rough and k >= st.reference_tries):
+            if search.full or (rough and k >= hypotheses.REFERENCE_TRIES):
                 return
             search.attempts.append(self._align(q, start, sel, levels, refs))
-            if search.settled and k + 1 >= st.min_hypotheses:
+            if search.settled and k + 1 >= hypotheses.MIN_HYPOTHESES:
                 return
 
     def _align(self, q: "_Query", start: hypotheses.Start, sel: select.Selection,
@@ -325,27 +336,27 @@ class Localizer:
         with keypoint anchors from a PnP one), its support and its score."""
         st = q.st
         with q.timer("align"):
-            lv = levels if start.all_levels else levels[-st.levels_from_pnp:]
+            lv = levels if start.all_levels else levels[-LEVELS_FROM_PNP:]
             res = lm.align(sel.xyz, lv, start.T_cam_map, st.lm_options,
                            None if start.all_levels else self._anchors(q, start.T_cam_map))
         with q.timer("verify"):
             sup = st.verifier.support(sel.xyz, levels[-1], st.lm_options, res)
             score = sup
-            if st.early_accept_inliers and res.success and sup >= st.verifier.min_support \
-                    and self._keypoint_inliers(q, res) >= st.early_accept_inliers:
-                score = max(sup, st.early_accept_support)
+            if st.hypotheses.early_accept_inliers and res.success and sup >= st.verifier.min_support \
+                    and self._keypoint_inliers(q, res) >= st.hypotheses.early_accept_inliers:
+                score = max(sup, st.hypotheses.early_accept_support)
         return Attempt(start, len(sel), [q.prepared.names[i] for i in refs], res, sup, score)
 
     def _anchors(self, q: "_Query", T_cam_map: Pose) -> lm.Anchors | None:
         """The keypoint matches consistent with a (PnP) start, as sparse terms of its
         alignment; None when ``anchor_weight`` is 0 or too few are consistent."""
         st = q.st
-        if q.qm is None or st.anchor_weight <= 0:
+        if q.qm is None or st.alignment.anchor_weight <= 0:
             return None
-        obj, img, _ = q.qm.consistent(q.camera, T_cam_map, st.anchor_threshold_px)
+        obj, img, _ = q.qm.consistent(q.camera, T_cam_map, ANCHOR_THRESHOLD_PX)
         if len(obj) < 6:
             return None
-        return lm.Anchors(obj, img, q.camera, st.anchor_weight, st.anchor_scale_px)
+        return lm.Anchors(obj, img, q.camera, st.alignment.anchor_weight, ANCHOR_SCALE_PX)
 
     def _keypoint_inliers(self, q: "_Query", res: lm.AlignResult) -> int:
         """Query keypoints consistent with an aligned pose: matched in any map image the
@@ -370,7 +381,7 @@ class Localizer:
         if names == attempts[b].references:
             return attempts
         with q.timer("align"):
-            res = lm.align(sel.xyz, levels[-q.st.levels_from_pnp:], T_cam_map, q.st.lm_options,
+            res = lm.align(sel.xyz, levels[-LEVELS_FROM_PNP:], T_cam_map, q.st.lm_options,
                            self._anchors(q, T_cam_map))
         with q.timer("verify"):
             sup = q.st.verifier.support(sel.xyz, levels[-1], q.st.lm_options, res)
@@ -384,19 +395,20 @@ class Localizer:
         features resemble the query's most), else the retrieved ones."""
         st, prepared = q.st, q.prepared
         near = retrieve.references_near_prior(prepared.camera_centres, T_cam_map.inverse(),
-                                              st.align_references, st.prior_max_distance_m,
-                                              st.prior_max_angle_deg)
-        refs = [int(i) for i in near] if len(near) else q.refs[: st.align_references]
+                                              st.retrieval.align_references,
+                                              st.retrieval.prior_max_distance_m,
+                                              st.retrieval.prior_max_angle_deg)
+        refs = [int(i) for i in near] if len(near) else q.refs[: st.retrieval.align_references]
         sel = select.gather(prepared, refs)
-        sel = select.select_for_query(sel, q.camera, T_cam_map, st.max_points,
-                                      np.random.default_rng(st.seed))
+        sel = select.select_for_query(sel, q.camera, T_cam_map, st.alignment.max_points,
+                                      np.random.default_rng(st.alignment.seed))
         return sel, self._levels(sel, q.dense, prepared, st), refs
 
     def _levels(self, sel: select.Selection, dense, prepared: PreparedMap, st: Stages) -> list[lm.Level]:
         if tuple(dense.strides) != tuple(prepared.strides):
             raise ValueError(f"map was prepared with strides {list(prepared.strides)}, "
                              f"the dense model has {list(dense.strides)}")
-        order = st.levels if st.levels is not None else range(len(dense.strides))
+        order = st.alignment.levels if st.alignment.levels is not None else range(len(dense.strides))
         order = sorted(set(order), key=lambda lvl: -dense.strides[lvl])  # coarse to fine
         return [lm.Level(sel.features[lvl], sel.confidence[:, lvl], dense.features[lvl],
                          dense.confidences[lvl], dense.cameras[lvl]) for lvl in order]
