@@ -1894,6 +1894,18 @@ components:
           description: 'accept a pose only if its confidence (the probability that it is within 25 cm
             and 5 deg) is at least this; default: the server''s (trade recall for safety per request)'
           title: Min Confidence
+        preset:
+          anyOf:
+          - enum:
+            - default
+            - fast
+            - wide_baseline
+            type: string
+          - type: 'null'
+          default: null
+          description: 'the engine preset for this query (server/engine/config.py PRESETS: fast tries
+            fewer references and starting poses, wide_baseline more); default: the server''s'
+          title: Preset
       title: LocalizeOptions
       type: object
     PriorIn:

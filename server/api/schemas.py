@@ -132,6 +132,10 @@ class LocalizeOptions(BaseModel):
         None, description="accept a pose only if its confidence (the probability that it is "
                           "within 25 cm and 5 deg) is at least this; default: the server's "
                           "(trade recall for safety per request)")
+    preset: Literal["default", "fast", "wide_baseline"] | None = Field(
+        None, description="the engine preset for this query (server/engine/config.py PRESETS: "
+                          "fast tries fewer references and starting poses, wide_baseline more); "
+                          "default: the server's")
 
 
 class LocalizeRequest(BaseModel):

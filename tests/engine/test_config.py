@@ -106,3 +106,13 @@ def test_per_request_options_take_a_preset_and_refuse_fixed_keys_in_any_form():
         stages({"nope": 1})
     assert flat_keys({"preset": "fast", "alignment": {"max_points": 3}, "seed": 1}) == \
         {"max_points": 3, "seed": 1}
+
+
+def test_the_api_offers_the_engine_presets():
+    import typing
+
+    from cloudvision_vps.server.api.schemas import LocalizeOptions
+
+    literal = next(a for a in typing.get_args(LocalizeOptions.model_fields["preset"].annotation)
+                   if typing.get_origin(a) is typing.Literal)
+    assert list(typing.get_args(literal)) == list(PRESETS)

@@ -118,6 +118,24 @@ def test_min_confidence_per_request_trades_recall_for_safety(world):
         loc.localize(pm, img, CAM, options={"min_confidence": 1.5})
 
 
+def test_a_request_names_a_preset(world):
+    """options={"preset": ...} per query: the same pose as the default on an easy query,
+    the fast preset's caps honoured; a preset the engine does not know is refused."""
+    scene, db, loc, pm = world
+    (T_true, img), = _queries(scene, db, 1, 0.04, 2.0, seed=1)
+    opts = {"use_sparse_init": False}
+    base = loc.localize(pm, img, CAM, options=opts)
+    for preset in ("default", "fast", "wide_baseline"):
+        res = loc.localize(pm, img, CAM, options={**opts, "preset": preset})
+        assert res.localized, (preset, res.message)
+        assert pose_errors(res.T_map_cam, T_true)[0] < 0.02
+    fast = loc.localize(pm, img, CAM, options={**opts, "preset": "fast"})
+    assert len(fast.details["hypotheses"]) <= 4
+    with pytest.raises(ValueError, match="unknown engine preset"):
+        loc.localize(pm, img, CAM, options={"preset": "fastest"})
+    assert base.localized
+
+
 def test_prior_skips_retrieval(world):
     scene, db, loc, pm = world
     (T_true, img), = _queries(scene, db, 1, 0.05, 3.0, seed=2)

@@ -32,7 +32,7 @@ def test_localize_answer(client, ready_map, engine):
              "sigma_translation_m": 0.5, "sigma_rotation_deg": 10}
     r = localize(client, ready_map, query_image(),
                  {"camera": CAMERA.to_dict(), "timestamp": 17.25, "prior": prior,
-                  "options": {"top_k": 4, "min_confidence": 0.9}})
+                  "options": {"top_k": 4, "min_confidence": 0.9, "preset": "fast"}})
     assert r.status_code == 200, r.text
     body = r.json()
     assert body["status"] == "localized" and body["map_id"] == ready_map
@@ -41,7 +41,7 @@ def test_localize_answer(client, ready_map, engine):
     assert len(body["covariance"]) == 36 and body["num_points"] == 321
     assert {"decode", "total", "align"} <= set(body["timings_ms"])
     call = engine.calls[-1]
-    assert call["options"] == {"top_k": 4, "min_confidence": 0.9}
+    assert call["options"] == {"top_k": 4, "min_confidence": 0.9, "preset": "fast"}
     np.testing.assert_allclose(call["prior"].T_map_cam.t, [1, 2, 3])
     assert call["prior"].sigma_r_deg == 10
 
@@ -73,6 +73,7 @@ def test_bad_camera(client, ready_map, camera, code):
     json.dumps({"camera": CAMERA.to_dict(), "options": {"top_k": 0}}),
     json.dumps({"camera": CAMERA.to_dict(), "options": {"min_confidence": 1.5}}),
     json.dumps({"camera": CAMERA.to_dict(), "options": {"min_confidence": True}}),
+    json.dumps({"camera": CAMERA.to_dict(), "options": {"preset": "fastest"}}),
     json.dumps({"camera": CAMERA.to_dict(), "prior": {"translation": [1, 2]}}),
 ])
 def test_bad_request_part(client, ready_map, request_text):
