@@ -254,6 +254,8 @@ class Source:
 
 
 class PriorStart(Source):
+    """The caller's prior pose (a rough start)."""
+
     def __init__(self, prior: "Prior | None"):
         self.prior = prior
 
@@ -265,7 +267,7 @@ class PriorStart(Source):
 class RetrievedPnP(Source):
     """PnP against each retrieved reference in rank order. Runs when the search is not
     settled; once it is, goes on until a second reference confirmed a pose or
-    ``min_hypotheses`` PnP starts exist."""
+    ``MIN_HYPOTHESES`` PnP starts exist."""
 
     def __init__(self, pnp: PnPStarts, refs: list[int], st: Any, timer: Timer):
         self.pnp, self.refs, self.st, self.timer = pnp, refs, st, timer
@@ -322,8 +324,8 @@ class PooledPnP(_AfterRetrievedPnP):
 
 class SpreadPnP(_AfterRetrievedPnP):
     """Aliasing: PnP against map images spread around the distinct retrieved places, while
-    not settled, or while the best support is below ``spread_below_support`` and the best
-    ``spread_check`` references lie at more than one place."""
+    not settled, or while the best support is below ``SPREAD_BELOW_SUPPORT`` and the best
+    ``SPREAD_CHECK`` references lie at more than one place."""
 
     def wanted(self, search) -> bool:
         return self.first.ran and (not search.settled or (

@@ -129,6 +129,13 @@ class _Search:
         return len(self.attempts) >= self.st.hypotheses.max_hypotheses
 
 
+def _not_localized(why: str, confidence: float, references: list[str], num_points: int,
+                   timer: _Timer, details: dict) -> LocalizationResult:
+    """No pose, with the reason, the confidence it would have had and what was tried."""
+    return LocalizationResult(NOT_LOCALIZED, None, None, confidence, references, num_points,
+                              dict(timer), why, details)
+
+
 def _details(attempts: list[Attempt], verdict: Verdict) -> dict:
     return {"hypotheses": [a.start.source for a in attempts],
             "supports": [a.support for a in attempts], "support": verdict.support,
@@ -182,6 +189,9 @@ class Localizer:
     def localize(self, prepared: PreparedMap, image_rgb: np.ndarray, camera: Camera,
                  prior: Prior | None = None, options: Mapping[str, Any] | None = None
                  ) -> LocalizationResult:
+        """One query: retrieve -> extract -> hypotheses -> align -> verify. Bad input
+        (image, camera, options, a map prepared for another engine) raises ValueError; a
+        pose the evidence does not support is ``not_localized`` with the reason."""
         check_image(image_rgb, "image_rgb")
         if (image_rgb.shape[1], image_rgb.shape[0]) != (camera.width, camera.height):
             raise ValueError(f"image_rgb is {image_rgb.shape[1]}x{image_rgb.shape[0]}, "
@@ -204,9 +214,9 @@ class Localizer:
         # 3. hypotheses -> 4. align, source after source until the search is settled
         attempts = self._search(q, hypotheses.sources(prepared, qm, camera, refs, deeper, prior,
                                                       st, timer))
-        if not attempts:
+        if not attempts:  # no prior and no reference to start from
             raise ValueError("map has no database images")
-        if st.hypotheses.polish:
+        if st.hypotheses.polish:  # 4b. the best once more, on the references nearest to it
             attempts = self._polish(q, attempts)
         # 5. verify: the same keypoint evidence for every pose, then the verdict
         with timer("verify"):
@@ -217,10 +227,9 @@ class Localizer:
                                   [a.keypoint_inliers for a in attempts] if qm is not None else None)
         details = timer.stop() | _details(attempts, verdict)
         if not verdict.localized:
-            return LocalizationResult(NOT_LOCALIZED, None, None, verdict.confidence,
-                                      [prepared.names[i] for i in refs],
-                                      max(a.points for a in attempts), dict(timer), verdict.message,
-                                      details)
+            return _not_localized(verdict.message, verdict.confidence,
+                                  [prepared.names[i] for i in refs],
+                                  max(a.points for a in attempts), timer, details)
         best = attempts[verdict.best]
         return LocalizationResult(LOCALIZED, verdict.T_map_cam, verdict.covariance,
                                   verdict.confidence, best.references, best.result.num_points,
