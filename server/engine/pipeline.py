@@ -216,12 +216,13 @@ class Localizer:
                                                       st, timer))
         if not attempts:  # no prior and no reference to start from
             raise ValueError("map has no database images")
-        if st.hypotheses.polish:  # 4b. the best once more, on the references nearest to it
-            attempts = self._polish(q, attempts)
-        # 5. verify: the same keypoint evidence for every pose, then the verdict
-        with timer("verify"):
+        with timer("verify"):  # the same keypoint evidence for every pose
             attempts = [replace(a, keypoint_inliers=self._keypoint_inliers(q, a.result))
                         for a in attempts]
+        if st.hypotheses.polish:  # 4b. the chosen one once more, on the references nearest to it
+            attempts = self._polish(q, attempts)
+        # 5. verify
+        with timer("verify"):
             verdict = st.verifier([a.start for a in attempts], [a.result for a in attempts],
                                   [a.support for a in attempts],
                                   [a.keypoint_inliers for a in attempts] if qm is not None else None)
@@ -376,13 +377,14 @@ class Localizer:
         return q.qm.inliers(q.camera, res.T_cam_map, q.st.initializer.threshold_px)
 
     def _polish(self, q: "_Query", attempts: list["Attempt"]) -> list["Attempt"]:
-        """The best-supported attempt aligned once more on the finest levels, with the points
-        of the references nearest to the *aligned* pose (those nearest to a rough or aliased
-        start can be a metre away); kept when its support is not lower."""
-        ok = [i for i, a in enumerate(attempts) if a.result.success]
-        if not ok:
+        """The attempt the verdict would choose (``Verifier.choose``) aligned once more on the
+        finest levels, with the points of the references nearest to the *aligned* pose (those
+        nearest to a rough or aliased start can be a metre away); kept when its support is not
+        lower (its keypoint inliers recounted)."""
+        b = q.st.verifier.choose([a.result for a in attempts], [a.support for a in attempts],
+                                 [a.keypoint_inliers for a in attempts] if q.qm is not None else None)
+        if b is None:
             return attempts
-        b = max(ok, key=lambda i: (attempts[i].support, -attempts[i].result.cost))
         T_cam_map = attempts[b].result.T_cam_map
         with q.timer("select"):
             sel, levels, refs = self._select(q, T_cam_map)
@@ -396,7 +398,8 @@ class Localizer:
             sup = q.st.verifier.support(sel.xyz, levels[-1], q.st.lm_options, res)
         if not (res.success and sup >= attempts[b].support):
             return attempts
-        return attempts[:b] + [replace(attempts[b], result=res, support=sup, references=names)] \
+        return attempts[:b] + [replace(attempts[b], result=res, support=sup, references=names,
+                                       keypoint_inliers=self._keypoint_inliers(q, res))] \
             + attempts[b + 1:]
 
     def _select(self, q: "_Query", T_cam_map: Pose):

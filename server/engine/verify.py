@@ -1,11 +1,16 @@
 """Hypotheses and verdict: pick the best alignment, its covariance and a confidence, or say
 ``not_localized`` rather than return a wrong pose.
 
-Each hypothesis is aligned on the points of the references nearest to it. The one with the highest *support* wins (the
-fraction of the selected points that project into the query with a squared feature residual
-below ``inlier_threshold`` at the finest level; ties: lowest cost). Support, not the robust
-cost, decides because the cost is weighted by the query's confidence, which a wrong pose can
-lower by looking at textureless parts of the image. The
+Each hypothesis is aligned on the points of the references nearest to it. ``choose`` picks
+the result to report: while some result has dense *support* >= ``min_support`` (the fraction
+of the selected points that project into the query with a squared feature residual below
+``inlier_threshold`` at the finest level), the highest support wins (ties: lowest cost); the
+dense features decide there, and they tell an aliased place (a corridor one period off, whose
+keypoints match as well) from the right one. Below it, the dense evidence is too weak to rank
+poses (motion-blurred real images: the right poses of tum-fr1-rpy have support 0.05-0.2, their
+rivals as much), and the result with the most *keypoint inliers* wins (ties: support). Support,
+not the robust cost, ranks because the cost is weighted by the query's confidence, which a wrong
+pose can lower by looking at textureless parts of the image. The
 covariance is ``sigma2 * inv(H)`` of the Gauss-Newton Hessian (residual variance scaled),
 moved from the solver's left perturbation of ``T_cam_map`` to the left perturbation of
 ``T_map_cam``: with ``T_cam_map <- exp(d) T_cam_map``, ``T_map_cam <- exp(-Ad(T_map_cam) d)
@@ -84,6 +89,15 @@ def candidates(results: list[lm.AlignResult], sparse: list[int], sparse_fraction
     return ok
 
 
+def choose(results: list[lm.AlignResult], supports: list[float], sparse: list[int],
+           ok: list[int], min_support: float) -> int:
+    """The result to report among the candidates ``ok`` (module doc): the highest support
+    while one reaches ``min_support``, else the most keypoint inliers (``sparse``)."""
+    if max(supports[i] for i in ok) >= min_support:
+        return max(ok, key=lambda i: (supports[i], -results[i].cost))
+    return max(ok, key=lambda i: (sparse[i], supports[i], -results[i].cost))
+
+
 def verdict_features(T_map_cam: list[Pose], supports: list[float], sparse: list[int],
                      ok: list[int], best: int, agree_m: float, agree_deg: float,
                      cov_cam: np.ndarray | None = None) -> dict:
@@ -119,7 +133,7 @@ class Verifier:
     def __init__(self, inlier_threshold: float = 0.5, min_support: float = 0.3,
                  min_confidence: float = calibration.MIN_CONFIDENCE, agree_m: float = 0.05, agree_deg: float = 2.0,
                  sparse_fraction: float = 0.3, sparse_min_inliers: int = 8,
-                 sparse_accept: int = 20, sparse_min_support: float = 0.2):
+                 sparse_accept: int = 20, sparse_min_support: float = 0.05):
         self.inlier_threshold = float(inlier_threshold)
         self.min_support = float(min_support)
         self.min_confidence = float(min_confidence)
@@ -142,6 +156,14 @@ class Verifier:
         level = levels[0] if rough else (levels[-2] if len(levels) > 1 else levels[-1])
         return support_fraction(points, level, T_cam_map, opts, self.inlier_threshold)
 
+    def choose(self, results: list[lm.AlignResult], supports: list[float],
+               sparse: list[int] | None) -> int | None:
+        """Index of the result the verdict reports (``choose`` over ``candidates``; None:
+        no alignment succeeded). ``sparse`` None: no keypoints (support alone)."""
+        sparse = list(sparse) if sparse is not None else [0] * len(results)
+        ok = candidates(results, sparse, self.sparse_fraction, self.sparse_min_inliers)
+        return choose(results, supports, sparse, ok, self.min_support) if ok else None
+
     def __call__(self, hypotheses: list[Hypothesis], results: list[lm.AlignResult],
                  supports: list[float], sparse: list[int] | None = None) -> Verdict:
         """``sparse``: per result, the query keypoints whose matched map points reproject
@@ -153,7 +175,7 @@ class Verifier:
         keypoints = sparse is not None
         sparse = list(sparse) if keypoints else [0] * len(results)
         ok = candidates(results, sparse, self.sparse_fraction, self.sparse_min_inliers)
-        best = max(ok, key=lambda i: (supports[i], -results[i].cost))
+        best = self.choose(results, supports, sparse)
         res, sup, sp = results[best], supports[best], sparse[best]
         T_map_cam = res.T_cam_map.inverse()
         cov_cam = pose_covariance_cam(res)
