@@ -37,6 +37,11 @@ log = logging.getLogger(__name__)
 LEVELS_FROM_PNP = 2          # finest levels aligned (the coarse ones are for rough starts)
 ANCHOR_THRESHOLD_PX = 8.0    # keypoint matches within this of the start join as anchors ...
 ANCHOR_SCALE_PX = 2.0        # ... each with a Cauchy loss of this scale
+#: keypoint inliers that settle the search for a pose below min_support (with support >=
+#: sparse_min_support; 0 early_accept_inliers: off too): on tum-fr1-rpy the alignments per
+#: query fall from 4.3 to 2.3 for the same poses within noise; the aliased corridor poses of
+#: the synthetic office that the keypoints back have <= 86 (bench/README.md, "Verdict")
+KEYPOINT_SETTLE_INLIERS = 100
 
 FIXED_KEYS = ("dense_features", "global_descriptor", "num_threads", "dense_max_side",
               "retrieval_max_side", "keypoints", "num_keypoints", "keypoint_max_side", "bow_size",
@@ -352,9 +357,12 @@ class Localizer:
         with q.timer("verify"):
             sup = st.verifier.support(sel.xyz, levels[-1], st.lm_options, res)
             score = sup
-            if st.hypotheses.early_accept_inliers and res.success and sup >= st.verifier.min_support \
-                    and self._keypoint_inliers(q, res) >= st.hypotheses.early_accept_inliers:
-                score = max(sup, st.hypotheses.early_accept_support)
+            if st.hypotheses.early_accept_inliers and res.success \
+                    and sup >= st.verifier.sparse_min_support:
+                kp = self._keypoint_inliers(q, res)
+                if kp >= KEYPOINT_SETTLE_INLIERS or (
+                        sup >= st.verifier.min_support and kp >= st.hypotheses.early_accept_inliers):
+                    score = max(sup, st.hypotheses.early_accept_support)
         return Attempt(start, len(sel), [q.prepared.names[i] for i in refs], res, sup, score)
 
     def _anchors(self, q: "_Query", T_cam_map: Pose) -> lm.Anchors | None:
