@@ -152,7 +152,7 @@ class Verification:
     sparse_fraction: float = 0.3          # results with fewer keypoint inliers than this x the most are out ...
     sparse_min_inliers: int = 8           # ... when the most is at least this
     sparse_accept: int = 20               # keypoint inliers that accept a pose below min_support ...
-    sparse_min_support: float = 0.05      # ... if its support is at least this (wide baselines, blurred real images: right poses of tum-fr1-rpy have 0.05-0.2; an aliased start below min_support loses to the keypoints in verify.choose)
+    sparse_min_support: float = 0.2       # ... if its support is at least this (wide baselines); verify.STRONG_KEYPOINTS x sparse_accept inliers need only verify.WEAK_SUPPORT (blurred real images)
 
     def __post_init__(self) -> None:
         _check(self, non_negative=("sparse_min_inliers", "sparse_accept"))

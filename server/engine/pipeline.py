@@ -29,7 +29,7 @@ from .init import QueryMatches
 from .networks import DenseFeatureNet, GlobalDescriptorNet, check_image, resolve_model
 from .prepared import MAP_ONLY, MUST_MATCH, PreparedMap, incompatibilities
 from .results import LOCALIZED, NOT_LOCALIZED, LocalizationResult, Prior
-from .verify import Verdict
+from .verify import WEAK_SUPPORT, Verdict
 
 log = logging.getLogger(__name__)
 
@@ -38,7 +38,7 @@ LEVELS_FROM_PNP = 2          # finest levels aligned (the coarse ones are for ro
 ANCHOR_THRESHOLD_PX = 8.0    # keypoint matches within this of the start join as anchors ...
 ANCHOR_SCALE_PX = 2.0        # ... each with a Cauchy loss of this scale
 #: keypoint inliers that settle the search for a pose below min_support (with support >=
-#: sparse_min_support; 0 early_accept_inliers: off too): on tum-fr1-rpy the alignments per
+#: verify.WEAK_SUPPORT; 0 early_accept_inliers: off too): on tum-fr1-rpy the alignments per
 #: query fall from 4.3 to 2.3 for the same poses within noise; the aliased corridor poses of
 #: the synthetic office that the keypoints back have <= 86 (bench/README.md, "Verdict")
 KEYPOINT_SETTLE_INLIERS = 100
@@ -357,8 +357,7 @@ class Localizer:
         with q.timer("verify"):
             sup = st.verifier.support(sel.xyz, levels[-1], st.lm_options, res)
             score = sup
-            if st.hypotheses.early_accept_inliers and res.success \
-                    and sup >= st.verifier.sparse_min_support:
+            if st.hypotheses.early_accept_inliers and res.success and sup >= WEAK_SUPPORT:
                 kp = self._keypoint_inliers(q, res)
                 if kp >= KEYPOINT_SETTLE_INLIERS or (
                         sup >= st.verifier.min_support and kp >= st.hypotheses.early_accept_inliers):

@@ -127,13 +127,22 @@ def confidence(features: dict, keypoints: bool = True) -> float:
     return float(1.0 / (1.0 + np.exp(-np.clip(z, -50.0, 50.0))))
 
 
+#: Strong keypoint evidence, weak dense evidence: a pose with support below sparse_min_support
+#: is still accepted with at least STRONG_KEYPOINTS x sparse_accept keypoint inliers and support
+#: >= WEAK_SUPPORT. The right poses of motion-blurred real images (tum-fr1-rpy) have support
+#: 0.05-0.2 and 60-300 inliers; the aliased poses of the synthetic moving office that reach
+#: support 0.1-0.16 have 40-51 (bench/README.md, "Verdict on real images")
+STRONG_KEYPOINTS = 3
+WEAK_SUPPORT = 0.05
+
+
 class Verifier:
     """Chooses among aligned hypotheses and decides whether to trust the result."""
 
     def __init__(self, inlier_threshold: float = 0.5, min_support: float = 0.3,
                  min_confidence: float = calibration.MIN_CONFIDENCE, agree_m: float = 0.05, agree_deg: float = 2.0,
                  sparse_fraction: float = 0.3, sparse_min_inliers: int = 8,
-                 sparse_accept: int = 20, sparse_min_support: float = 0.05):
+                 sparse_accept: int = 20, sparse_min_support: float = 0.2):
         self.inlier_threshold = float(inlier_threshold)
         self.min_support = float(min_support)
         self.min_confidence = float(min_confidence)
@@ -183,7 +192,8 @@ class Verifier:
                                  best, self.agree_m, self.agree_deg, cov_cam)
         conf = confidence(feats, keypoints)
         # wide baselines: dense features that differ between the views, keypoints agree
-        sparse_ok = sp >= self.sparse_accept and sup >= self.sparse_min_support
+        sparse_ok = (sp >= self.sparse_accept and sup >= self.sparse_min_support) or (
+            sp >= STRONG_KEYPOINTS * self.sparse_accept and sup >= WEAK_SUPPORT)
         cov = covariance_map_cam(cov_cam, res.T_cam_map)
         src = hypotheses[best].source
         if sup < self.min_support and not sparse_ok:
