@@ -19,6 +19,9 @@ MODELS: dict[str, dict[str, str]] = {
         # 7-Scenes (docs/MODELS.md, "Engine accuracy, second round")
         "default": "dense_unet_lite_v1.onnx",
         "cnn": "dense_unet_lite_v1.onnx",
+        # the CNN fine-tuned on real posed RGB-D pairs (tum-fr1-rpy map frames) + synthetic
+        # ones (`cloudvision models build --only-real --real-tum DIR`, tools/models/README.md)
+        "cnn_real": "dense_unet_lite_real_v1.onnx",
         "filterbank": "dense_filterbank_v1.onnx",
     },
     "global_descriptor": {

@@ -4,6 +4,8 @@
 * dense_features/default = dense_features/cnn (``--train``): the UNet-lite CNN of
   :mod:`.unet_lite` trained from scratch by :mod:`.train` on rendered view pairs of synthetic
   worlds (seeded, one thread);
+* dense_features/cnn_real (``--real-tum DIR``): that CNN fine-tuned on real view pairs of a TUM
+  RGB-D recording's map frames (:mod:`.realpairs`) mixed with rendered pairs;
 * global_descriptor/default: NetVLAD over filter-bank features at stride 8; centroids by k-means
   and PCA-whitening fitted on augmented crops of scikit-image's bundled pictures (offline,
   determined by the seed).
@@ -88,6 +90,51 @@ def build_cnn(out_dir: Path, seed: int, conf=None, work_dir: Path | None = None)
                        dense_output_names(len(model.conf.strides)), metadata)
 
 
+def build_cnn_real(out_dir: Path, seed: int, tum_dir: Path, init: Path | None = None,
+                   conf=None, work_dir: Path | None = None) -> Path:
+    """Fine-tune the dense CNN ``init`` (default: the ``cnn`` in ``out_dir`` when there, else
+    the shipped one) on real pairs of a TUM RGB-D folder's map frames mixed with synthetic
+    pairs (:func:`.train.train_cnn_real`); export it as the registry's ``cnn_real``."""
+    from .export import dense_output_names, export_onnx
+    from .train import RealTuneConfig, train_cnn_real
+
+    conf = conf or RealTuneConfig()
+    if init is None:
+        local = Path(out_dir) / MODELS["dense_features"]["cnn"]
+        init = local if local.is_file() else WEIGHTS_DIR / MODELS["dense_features"]["cnn"]
+    model, info = train_cnn_real(Path(tum_dir), Path(init), seed, conf, work_dir)
+    last = info["history"][-1] if info["history"] else {}
+    metadata = {
+        "kind": "dense_features",
+        "name": "cnn_real",
+        "architecture": "unet_lite_v1",
+        "strides": list(model.conf.strides),
+        "channels": list(model.conf.out_channels),
+        "pixel_convention": PIXEL_CONVENTION,
+        "recommended_input": "640x480 (any size >= 64x64)",
+        "seed": seed,
+        "source": f"cloudvision models build --only-real --real-tum {Path(tum_dir).name} "
+                  f"--seed {seed} (the cnn fine-tuned with InfoNCE on real view pairs of the "
+                  "recording's map frames, from depth + poses, mixed with rendered pairs; CPU, "
+                  "one thread)",
+        "init_sha256": _sha256(Path(init)),
+        "training": json.dumps({"steps": conf.train.steps, "final_loss": last.get("loss"),
+                                "final_acc": last.get("acc"), "real_pairs": info["real_pairs"],
+                                "synthetic_pairs": info["synthetic_pairs"],
+                                "real_frames": info["real_frames"]}),
+        "config": repr(asdict(conf)),
+        "model_config": repr(asdict(model.conf)),
+    }
+    return export_onnx(model, out_dir / MODELS["dense_features"]["cnn_real"],
+                       dense_output_names(len(model.conf.strides)), metadata)
+
+
+def _sha256(path: Path) -> str:
+    from cloudvision_vps.mapstore.format.atomic import file_sha256
+
+    return file_sha256(path)
+
+
 def _local_features(backbone, images: np.ndarray, batch: int = 64) -> np.ndarray:
     """(N, C, h, w) float64 local features of float32 ``images``, computed in float64."""
     import copy
@@ -157,10 +204,13 @@ def build_global(out_dir: Path, seed: int, conf: GlobalBuildConfig = GlobalBuild
 
 
 def build_all(out_dir: str | Path | None = None, seed: int = 0, train: bool = False,
-              only_trained: bool = False) -> list[Path]:
+              only_trained: bool = False, real_tum: str | Path | None = None,
+              only_real: bool = False) -> list[Path]:
     """Build every shipped model into ``out_dir`` (default: the package's weights folder).
 
     ``train``: also train the dense CNN (about 10-15 min on one core); ``only_trained``: only it.
+    ``real_tum`` (a TUM RGB-D protocol folder): also fine-tune it on that recording's map
+    frames into ``cnn_real`` (:func:`build_cnn_real`); ``only_real``: only that one.
     """
     import torch
 
@@ -169,9 +219,13 @@ def build_all(out_dir: str | Path | None = None, seed: int = 0, train: bool = Fa
     torch.set_num_threads(1)  # bit-stable results regardless of the machine's core count
     try:
         start = time.perf_counter()
-        paths = [] if only_trained else [build_dense(out), build_global(out, seed)]
-        if train or only_trained:
+        if only_real and real_tum is None:
+            raise ValueError("build_all: only_real needs real_tum")
+        paths = [] if only_trained or only_real else [build_dense(out), build_global(out, seed)]
+        if (train or only_trained) and not only_real:
             paths.append(build_cnn(out, seed))
+        if real_tum is not None:
+            paths.append(build_cnn_real(out, seed, Path(real_tum)))
         logger.info("built %d models in %.1f s", len(paths), time.perf_counter() - start)
     finally:
         torch.set_num_threads(threads)

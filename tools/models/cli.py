@@ -21,6 +21,14 @@ def register(cli) -> None:
                    "(registry name 'cnn'; about 10-15 min on one CPU core)")
     p.add_argument("--only-trained", action="store_true",
                    help="build only the trained dense CNN (implies --train)")
+    p.add_argument("--real-tum", type=Path, default=None, metavar="DIR",
+                   help="also fine-tune the dense CNN on real view pairs of this TUM RGB-D "
+                        "folder's map frames (map_frames.txt; never a frame of "
+                        "queries_gt.txt), mixed with rendered pairs: registry name 'cnn_real' "
+                        "(about 10 min on one CPU core); starts from the CNN in --out when "
+                        "there, else the shipped one")
+    p.add_argument("--only-real", action="store_true",
+                   help="build only the real-data CNN (needs --real-tum)")
 
     p = cli.command("feature-metrics", cmd_feature_metrics, group="models", group_help=GROUP_HELP,
                     help="feature-level metrics of dense models on held-out rendered pairs of a "
@@ -30,6 +38,9 @@ def register(cli) -> None:
     src.add_argument("--world", type=Path, help="a generated world folder (rendered pairs)")
     src.add_argument("--7scenes", dest="sevenscenes", type=Path, metavar="DIR",
                      help="a 7-Scenes folder (frame k, k + 10 pairs; depth not registered)")
+    src.add_argument("--tum", type=Path, metavar="DIR",
+                     help="a TUM RGB-D protocol folder: pairs 3-20 frames apart among the last "
+                          "40 map frames (held out of the cnn_real training; never a query)")
     p.add_argument("--model", action="append", default=None,
                    help="registry name or .onnx path (repeatable; default: every dense model)")
     p.add_argument("--pairs", type=int, default=12, help="number of held-out view pairs")
@@ -70,9 +81,19 @@ def cmd_build(args: argparse.Namespace) -> int:
     from .build import build_all
     from cloudvision_vps.server.engine.registry import read_model_info
 
+    if args.only_real and args.real_tum is None:
+        raise _user_error(ValueError("--only-real needs --real-tum DIR"))
+    if args.real_tum is not None and not args.real_tum.is_dir():
+        raise _user_error(ValueError(f"--real-tum {args.real_tum}: not a folder"))
     start = time.perf_counter()
-    paths = build_all(args.out, seed=args.seed, train=args.train,
-                      only_trained=args.only_trained)
+    try:
+        paths = build_all(args.out, seed=args.seed, train=args.train,
+                          only_trained=args.only_trained, real_tum=args.real_tum,
+                          only_real=args.only_real)
+    except (OSError, ValueError) as exc:
+        if args.real_tum is None:
+            raise
+        raise _user_error(exc) from exc
     if args.json:
         print(json.dumps([{"path": str(p), "bytes": p.stat().st_size,
                            "kind": read_model_info(p).get("kind")} for p in paths], indent=2))
@@ -95,6 +116,10 @@ def cmd_feature_metrics(args: argparse.Namespace) -> int:
         conf = MetricsConfig(num_pairs=args.pairs, seed=args.seed)
         if args.world is not None:
             pairs = held_out_pairs(args.world, conf)
+        elif args.tum is not None:
+            from .realpairs import held_out_real_pairs
+
+            pairs = held_out_real_pairs(args.tum, num_pairs=args.pairs, seed=args.seed)
         else:
             pairs = rgbd_pairs(args.sevenscenes, num_pairs=args.pairs)
     except (OSError, ValueError, LookupError) as exc:
@@ -102,8 +127,9 @@ def cmd_feature_metrics(args: argparse.Namespace) -> int:
     results = []
     table = not args.json
     if table:
-        print("| model | stride | NN acc 9x9 | basin px | NN acc photometric | basin px photometric |")
-        print("|---|---:|---:|---:|---:|---:|")
+        print("| model | stride | NN acc 9x9 | basin px | support r²<0.5 | NN acc photometric | "
+              "basin px photometric |")
+        print("|---|---:|---:|---:|---:|---:|---:|")
     for spec, path in zip(specs, paths):
         res = feature_metrics(path, pairs, conf)
         res["name"] = spec
@@ -111,7 +137,7 @@ def cmd_feature_metrics(args: argparse.Namespace) -> int:
         for lv in res["levels"] if table else ():
             c, p = lv["clean"], lv["photometric"]
             print(f"| {spec} | {lv['stride']} | {c['nn_acc']:.3f} | {c['basin_px']:.1f} | "
-                  f"{p['nn_acc']:.3f} | {p['basin_px']:.1f} |")
+                  f"{c['support']:.3f} | {p['nn_acc']:.3f} | {p['basin_px']:.1f} |")
     for res in results if table else ():
         rt = res["runtime_ms"]
         print(f"{res['name']}: {rt[1]:.0f} ms (1 thread), {rt[2]:.0f} ms (2 threads) at 640x480")

@@ -8,6 +8,8 @@ Per level, over correspondences of rendered view pairs (:mod:`.pairs`, full 640 
   ``1 - <f_A(p), f_B(p_B + d * dir)>`` keeps rising when moving away from the true point
   ``p_B`` along +-x and +-y (steps of 0.5 level pixels up to 8); a wide basin lets the
   Levenberg-Marquardt alignment converge from farther away;
+* ``support``: fraction whose squared feature residual at the true point is below
+  ``support_threshold`` (0.5, the engine's ``inlier_threshold``: what its verification counts);
 * the same with view B photometrically changed (``photometric``: gain 0.6, gamma 1.3), to see
   exposure robustness;
 * ``runtime_ms``: median onnxruntime time at 640 x 480 (one and two threads).
@@ -36,6 +38,7 @@ class MetricsConfig:
     basin_max: float = 8.0        # level pixels
     basin_step: float = 0.5
     photometric: tuple[float, float] = (0.6, 1.3)  # (gain, gamma) applied to view B
+    support_threshold: float = 0.5   # squared residual counted as support (EngineConfig's)
     seed: int = 7
 
 
@@ -118,8 +121,10 @@ def _level_metrics(fa, fb, la, lb, conf: MetricsConfig) -> dict:
         falls = np.diff(costs, axis=1) <= 0
         first = np.where(falls.any(1), falls.argmax(1), len(steps) - 1)
         radii.append(steps[first])
+    residual = np.sum((qa - bilinear(fb, lb)) ** 2, 1)                 # at the true point
     return {"n": int(len(qa)), "nn_acc": float(correct.mean()) if len(qa) else float("nan"),
-            "basin_level_px": float(np.median(np.concatenate(radii))) if len(qa) else float("nan")}
+            "basin_level_px": float(np.median(np.concatenate(radii))) if len(qa) else float("nan"),
+            "support": float(np.mean(residual < conf.support_threshold)) if len(qa) else float("nan")}
 
 
 def _photometric(rgb: np.ndarray, gain: float, gamma: float) -> np.ndarray:
@@ -165,6 +170,7 @@ def feature_metrics(model_path: str | Path, pairs: list[Pair],
             row[variant] = {
                 "nn_acc": float(np.average([m["nn_acc"] for m in ms], weights=n)),
                 "basin_px": float(np.median([m["basin_level_px"] for m in ms]) * s),
+                "support": float(np.average([m["support"] for m in ms], weights=n)),
                 "points": int(n.sum()),
             }
         levels.append(row)

@@ -112,15 +112,22 @@ def correspondences(camera_a: Camera, depth_a: np.ndarray, camera_b: Camera, dep
     u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
     uv = np.stack([u.ravel(), v.ravel()], -1)
     z = depth_a.reshape(-1).astype(np.float64)
-    points_a = camera_a.unproject(uv) * z[:, None]
+    uv_b, ok = transfer(camera_a.unproject(uv) * z[:, None], camera_b, depth_b, T_b_a, tolerance)
+    return uv_b.reshape(h, w, 2), (ok & (z > 0)).reshape(h, w)
+
+
+def transfer(points_a: np.ndarray, camera_b: Camera, depth_b: np.ndarray, T_b_a: Pose,
+             tolerance: tuple[float, float] = (0.02, 0.02)) -> tuple[np.ndarray, np.ndarray]:
+    """Points (N, 3) of A's camera frame -> (uv_b (N, 2) float32, valid (N,) bool): in front
+    of and inside B, and B's depth there agrees (occlusion test)."""
     points_b = T_b_a.transform(points_a)
     uv_b, ok = camera_b.project(points_b)
-    ok &= z > 0
+    uv_b = np.clip(np.nan_to_num(uv_b, nan=-1e6), -1e6, 1e6)  # behind B / no depth: invalid
     ib = np.clip(np.round(uv_b[:, 1]).astype(int), 0, camera_b.height - 1)
     jb = np.clip(np.round(uv_b[:, 0]).astype(int), 0, camera_b.width - 1)
     zb = depth_b[ib, jb].astype(np.float64)
     ok &= (zb > 0) & (np.abs(points_b[:, 2] - zb) < tolerance[0] + tolerance[1] * zb)
-    return uv_b.reshape(h, w, 2).astype(np.float32), ok.reshape(h, w)
+    return uv_b.astype(np.float32), ok
 
 
 def sample_pair(scene, base_poses: list[Pose], rng: np.random.Generator,

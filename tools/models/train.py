@@ -67,9 +67,28 @@ def _gaussian_blur(x, sigma: float):
     return F.conv2d(x, g.view(1, 1, -1, 1).repeat(c, 1, 1, 1), groups=c)
 
 
-def augment(rgb: np.ndarray, conf: TrainConfig, gen):
+def _motion_blur(x, length: float, angle: float):
+    """Blur (1, C, H, W) along a line of ``length`` pixels at ``angle`` (radians): the camera
+    turning during the exposure."""
+    import torch
+    from torch.nn import functional as F
+
+    radius = int(math.ceil(length / 2))
+    t = torch.arange(-radius, radius + 1, dtype=torch.float32)
+    yy, xx = torch.meshgrid(t, t, indexing="ij")
+    along = xx * math.cos(angle) + yy * math.sin(angle)
+    across = -xx * math.sin(angle) + yy * math.cos(angle)
+    k = torch.clamp(1 - across.abs(), min=0) * (along.abs() <= length / 2).float()
+    k = k / k.sum()
+    c = x.shape[1]
+    x = F.pad(x, (radius, radius, radius, radius), mode="replicate")
+    return F.conv2d(x, k.view(1, 1, *k.shape).repeat(c, 1, 1, 1), groups=c)
+
+
+def augment(rgb: np.ndarray, conf: TrainConfig, gen, motion_blur: tuple[float, float] | None = None):
     """rgb (H, W, 3) uint8 -> (1, 3, H, W) float32 tensor in [0, 1], photometrically augmented
-    with draws from the torch Generator ``gen``."""
+    with draws from the torch Generator ``gen``; ``motion_blur`` (probability, longest length
+    in pixels): also a linear motion blur (no draws at all when None)."""
     import torch
 
     if rgb.dtype != np.uint8 or rgb.ndim != 3 or rgb.shape[2] != 3:
@@ -84,6 +103,8 @@ def augment(rgb: np.ndarray, conf: TrainConfig, gen):
     x = x * u(*conf.gain) * wb
     if float(torch.rand(1, generator=gen)) < 0.5:
         x = _gaussian_blur(x, max(u(*conf.blur_sigma), 0.3))
+    if motion_blur is not None and float(torch.rand(1, generator=gen)) < motion_blur[0]:
+        x = _motion_blur(x, u(2.0, motion_blur[1]), u(0.0, math.pi))
     x = x + u(*conf.noise_sigma) * torch.randn(x.shape, generator=gen)
     return x.clamp(0, 1)
 
@@ -173,8 +194,22 @@ def make_training_worlds(out: Path, conf: TrainConfig) -> list[Path]:
     return dirs
 
 
-def train_unet(pairs: list[Pair], conf: TrainConfig, seed: int, model_conf=None):
-    """Train a UNetLite on ``pairs``; returns (model in eval mode, history list of dicts)."""
+def onnx_state_dict(path: str | Path) -> dict:
+    """The weights of an exported UNetLite ONNX file as a torch state dict (the exporter keeps
+    the parameter names as initializer names)."""
+    import onnx
+    import torch
+    from onnx import numpy_helper
+
+    return {t.name: torch.from_numpy(numpy_helper.to_array(t).copy())
+            for t in onnx.load(str(path)).graph.initializer}
+
+
+def train_unet(pairs: list[Pair], conf: TrainConfig, seed: int, model_conf=None,
+               init: dict | None = None, motion_blur: tuple[float, float] | None = None):
+    """Train a UNetLite on ``pairs`` (from ``init``, a state dict, when given; with the motion
+    blur augmentation of :func:`augment` when given); returns (model in eval mode, history
+    list of dicts)."""
     import torch
 
     from .unet_lite import UNetLite, UNetLiteConfig
@@ -182,6 +217,8 @@ def train_unet(pairs: list[Pair], conf: TrainConfig, seed: int, model_conf=None)
     torch.manual_seed(seed)
     gen = torch.Generator().manual_seed(seed)
     model = UNetLite(model_conf or UNetLiteConfig())
+    if init is not None:
+        model.load_state_dict(init, strict=True)
     opt = torch.optim.Adam(model.parameters(), lr=conf.lr, weight_decay=conf.weight_decay)
     sched = torch.optim.lr_scheduler.LambdaLR(
         opt, lambda k: 0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * k / max(conf.steps, 1))))
@@ -191,8 +228,8 @@ def train_unet(pairs: list[Pair], conf: TrainConfig, seed: int, model_conf=None)
     for step in range(conf.steps):
         idx = torch.randint(len(pairs), (conf.batch,), generator=gen).tolist()
         batch = [pairs[i] for i in idx]
-        xa = torch.cat([augment(p.rgb_a, conf, gen) for p in batch])
-        xb = torch.cat([augment(p.rgb_b, conf, gen) for p in batch])
+        xa = torch.cat([augment(p.rgb_a, conf, gen, motion_blur) for p in batch])
+        xb = torch.cat([augment(p.rgb_b, conf, gen, motion_blur) for p in batch])
         pa, pb = _batch_points(batch, conf.samples, gen)
         outs = model(torch.cat([xa, xb]))
         nl = len(strides)
@@ -240,4 +277,61 @@ def train_cnn(seed: int = 0, conf: TrainConfig = TrainConfig(), work_dir: Path |
     info = {"worlds_s": round(t1 - t0, 1), "pairs_s": round(t2 - t1, 1),
             "train_s": round(t3 - t2, 1), "history": history}
     logger.info("trained in %.0f s (worlds %.0f s, pairs %.0f s)", t3 - t0, t1 - t0, t2 - t1)
+    return model, info
+
+
+# --- fine-tuning on real posed RGB-D ----------------------------------------------------------
+
+@dataclass(frozen=True)
+class RealTuneConfig:
+    """Fine-tune the synthetic CNN on real pairs (:mod:`.realpairs`) mixed with synthetic ones
+    (so that it does not forget the rendered worlds)."""
+
+    real_pairs: int = 240                     # cropped pairs of the real map frames
+    holdout_frames: int = 40                  # last map frames kept out (feature-metrics --tum)
+    synthetic_pairs: int = 120                # rendered pairs of TrainConfig.worlds (0: none)
+    camera: str = ""                          # colour camera spec ("" = TUM freiburg1 published)
+    # (probability per view, longest blur in pixels): real queries are blurred by the camera
+    # turning at ~78 deg/s, the pairs the SIFT refinement keeps are the sharper ones
+    motion_blur: tuple[float, float] | None = (0.5, 15.0)
+    train: TrainConfig = field(default_factory=lambda: TrainConfig(steps=300, lr=2e-4, log_every=25))
+
+
+def train_cnn_real(tum_dir: Path, init: Path, seed: int = 0,
+                   conf: RealTuneConfig = RealTuneConfig(), work_dir: Path | None = None):
+    """Real (+ synthetic) pairs -> ``init`` (a UNetLite ONNX file) fine-tuned. Returns (model,
+    info dict: timings, pair counts, history). Deterministic for a seed on one thread."""
+    import torch
+
+    from .realpairs import TUM_FR1_CAMERA, RealPairConfig, real_pairs, tum_map_frames
+
+    threads = torch.get_num_threads()
+    was_deterministic = torch.are_deterministic_algorithms_enabled()
+    torch.set_num_threads(1)
+    torch.use_deterministic_algorithms(True)
+    try:
+        with tempfile.TemporaryDirectory(prefix="cv-train-") as tmp:
+            root = Path(work_dir) if work_dir is not None else Path(tmp)
+            t0 = time.perf_counter()
+            data = tum_map_frames(tum_dir, conf.camera or TUM_FR1_CAMERA)
+            pc = RealPairConfig(crop_hw=conf.train.pairs.crop_hw)
+            pairs = real_pairs(data, conf.real_pairs, seed, pc, (0, len(data) - conf.holdout_frames))
+            n_real = len(pairs)
+            t1 = time.perf_counter()
+            if conf.synthetic_pairs:
+                worlds = make_training_worlds(root, conf.train)
+                pairs += make_pairs(worlds, conf.synthetic_pairs, seed + 1, conf.train.pairs)
+            t2 = time.perf_counter()
+            model, history = train_unet(pairs, conf.train, seed, init=onnx_state_dict(init),
+                                        motion_blur=conf.motion_blur)
+            t3 = time.perf_counter()
+    finally:
+        torch.set_num_threads(threads)
+        torch.use_deterministic_algorithms(was_deterministic)
+    info = {"real_pairs": n_real, "synthetic_pairs": len(pairs) - n_real,
+            "real_frames": len(data), "real_pairs_s": round(t1 - t0, 1),
+            "synthetic_pairs_s": round(t2 - t1, 1), "train_s": round(t3 - t2, 1),
+            "history": history}
+    logger.info("fine-tuned in %.0f s (%d real + %d synthetic pairs)", t3 - t0, n_real,
+                len(pairs) - n_real)
     return model, info
