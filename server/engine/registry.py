@@ -20,7 +20,8 @@ MODELS: dict[str, dict[str, str]] = {
         "default": "dense_unet_lite_v1.onnx",
         "cnn": "dense_unet_lite_v1.onnx",
         # the CNN fine-tuned on real posed RGB-D pairs (tum-fr1-rpy map frames) + synthetic
-        # ones (`cloudvision models build --only-real --real-tum DIR`, tools/models/README.md)
+        # ones (`cloudvision models build --only-real --real-tum DIR`); not the default: on
+        # tum-fr1-rpy it localizes fewer queries than cnn (tools/models/README.md)
         "cnn_real": "dense_unet_lite_real_v1.onnx",
         "filterbank": "dense_filterbank_v1.onnx",
     },
