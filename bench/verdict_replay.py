@@ -23,16 +23,7 @@ import logging
 import statistics
 from pathlib import Path
 
-import numpy as np
-
 log = logging.getLogger("bench.verdict_replay")
-
-
-def pose_error(T_est, T_true) -> tuple[float, float]:
-    """(metres, degrees) between two T_map_cam."""
-    dt = float(np.linalg.norm(T_est.t - T_true.t))
-    c = (np.trace(T_est.R.T @ T_true.R) - 1.0) / 2.0
-    return dt, float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
 
 
 class _Recorder:
@@ -61,6 +52,7 @@ def load(args):
 
 
 def record(args) -> None:
+    from cloudvision_vps.geometry import pose_errors
     from cloudvision_vps.server.engine import EngineConfig, Localizer
 
     maps, queries = load(args)
@@ -74,10 +66,10 @@ def record(args) -> None:
         starts, results, supports, sparse = rec.last
         attempts = []
         for s, r, sup, kp in zip(starts, results, supports, sparse or [0] * len(starts)):
-            aligned = pose_error(r.T_cam_map.inverse(), q.T_map_cam) if r.success else None
-            attempts.append({"source": s.source, "start": pose_error(s.T_cam_map.inverse(), q.T_map_cam),
+            aligned = pose_errors(r.T_cam_map.inverse(), q.T_map_cam) if r.success else None
+            attempts.append({"source": s.source, "start": pose_errors(s.T_cam_map.inverse(), q.T_map_cam),
                              "aligned": aligned, "support": float(sup), "keypoint_inliers": int(kp)})
-        err = pose_error(res.T_map_cam, q.T_map_cam) if res.T_map_cam is not None else None
+        err = pose_errors(res.T_map_cam, q.T_map_cam) if res.T_map_cam is not None else None
         rows.append({"name": q.name, "status": res.status, "error": err, "confidence": res.confidence,
                      "message": res.message, "attempts": attempts})
         log.info("%s %s %s", q.name, res.status, err)

@@ -184,7 +184,7 @@ class Verifier:
         keypoints = sparse is not None
         sparse = list(sparse) if keypoints else [0] * len(results)
         ok = candidates(results, sparse, self.sparse_fraction, self.sparse_min_inliers)
-        best = self.choose(results, supports, sparse)
+        best = choose(results, supports, sparse, ok, self.min_support)
         res, sup, sp = results[best], supports[best], sparse[best]
         T_map_cam = res.T_cam_map.inverse()
         cov_cam = pose_covariance_cam(res)
