@@ -61,6 +61,14 @@ def build_dense(out_dir: Path) -> Path:
                        dense_output_names(len(conf.strides)), metadata)
 
 
+def _cnn_metadata(name: str, model, seed: int) -> dict:
+    """The ONNX metadata every UNet-lite export carries (in this key order)."""
+    return {"kind": "dense_features", "name": name, "architecture": "unet_lite_v1",
+            "strides": list(model.conf.strides), "channels": list(model.conf.out_channels),
+            "pixel_convention": PIXEL_CONVENTION,
+            "recommended_input": "640x480 (any size >= 64x64)", "seed": seed}
+
+
 def build_cnn(out_dir: Path, seed: int, conf=None, work_dir: Path | None = None) -> Path:
     """Train the UNet-lite dense CNN (:mod:`.train`) and export it as the registry's ``cnn``."""
     from .export import dense_output_names, export_onnx
@@ -70,14 +78,7 @@ def build_cnn(out_dir: Path, seed: int, conf=None, work_dir: Path | None = None)
     model, info = train_cnn(seed, conf, work_dir)
     last = info["history"][-1] if info["history"] else {}
     metadata = {
-        "kind": "dense_features",
-        "name": "cnn",
-        "architecture": "unet_lite_v1",
-        "strides": list(model.conf.strides),
-        "channels": list(model.conf.out_channels),
-        "pixel_convention": PIXEL_CONVENTION,
-        "recommended_input": "640x480 (any size >= 64x64)",
-        "seed": seed,
+        **_cnn_metadata("cnn", model, seed),
         "source": f"cloudvision models build --train --seed {seed} (InfoNCE on rendered view "
                   "pairs of synthetic worlds, CPU, one thread)",
         # deterministic values only (no timings), so that a rebuild gives the same file
@@ -105,14 +106,7 @@ def build_cnn_real(out_dir: Path, seed: int, tum_dir: Path, init: Path | None = 
     model, info = train_cnn_real(Path(tum_dir), Path(init), seed, conf, work_dir)
     last = info["history"][-1] if info["history"] else {}
     metadata = {
-        "kind": "dense_features",
-        "name": "cnn_real",
-        "architecture": "unet_lite_v1",
-        "strides": list(model.conf.strides),
-        "channels": list(model.conf.out_channels),
-        "pixel_convention": PIXEL_CONVENTION,
-        "recommended_input": "640x480 (any size >= 64x64)",
-        "seed": seed,
+        **_cnn_metadata("cnn_real", model, seed),
         "source": f"cloudvision models build --only-real --real-tum {Path(tum_dir).name} "
                   f"--seed {seed} (the cnn fine-tuned with InfoNCE on real view pairs of the "
                   "recording's map frames, from depth + poses, mixed with rendered pairs; CPU, "

@@ -18,6 +18,7 @@ import logging
 import math
 import tempfile
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -253,8 +254,10 @@ def train_unet(pairs: list[Pair], conf: TrainConfig, seed: int, model_conf=None,
     return model.eval(), history
 
 
-def train_cnn(seed: int = 0, conf: TrainConfig = TrainConfig(), work_dir: Path | None = None):
-    """Worlds -> pairs -> trained model. Returns (model, info dict: timings, history)."""
+@contextmanager
+def _deterministic_one_thread():
+    """torch on one thread with deterministic algorithms (a seed gives the same weights),
+    restored afterwards."""
     import torch
 
     threads = torch.get_num_threads()
@@ -262,18 +265,23 @@ def train_cnn(seed: int = 0, conf: TrainConfig = TrainConfig(), work_dir: Path |
     torch.set_num_threads(1)
     torch.use_deterministic_algorithms(True)
     try:
-        with tempfile.TemporaryDirectory(prefix="cv-train-") as tmp:
-            root = Path(work_dir) if work_dir is not None else Path(tmp)
-            t0 = time.perf_counter()
-            worlds = make_training_worlds(root, conf)
-            t1 = time.perf_counter()
-            pairs = make_pairs(worlds, conf.num_pairs, seed, conf.pairs)
-            t2 = time.perf_counter()
-            model, history = train_unet(pairs, conf, seed)
-            t3 = time.perf_counter()
+        yield
     finally:
         torch.set_num_threads(threads)
         torch.use_deterministic_algorithms(was_deterministic)
+
+
+def train_cnn(seed: int = 0, conf: TrainConfig = TrainConfig(), work_dir: Path | None = None):
+    """Worlds -> pairs -> trained model. Returns (model, info dict: timings, history)."""
+    with _deterministic_one_thread(), tempfile.TemporaryDirectory(prefix="cv-train-") as tmp:
+        root = Path(work_dir) if work_dir is not None else Path(tmp)
+        t0 = time.perf_counter()
+        worlds = make_training_worlds(root, conf)
+        t1 = time.perf_counter()
+        pairs = make_pairs(worlds, conf.num_pairs, seed, conf.pairs)
+        t2 = time.perf_counter()
+        model, history = train_unet(pairs, conf, seed)
+        t3 = time.perf_counter()
     info = {"worlds_s": round(t1 - t0, 1), "pairs_s": round(t2 - t1, 1),
             "train_s": round(t3 - t2, 1), "history": history}
     logger.info("trained in %.0f s (worlds %.0f s, pairs %.0f s)", t3 - t0, t1 - t0, t2 - t1)
@@ -301,33 +309,23 @@ def train_cnn_real(tum_dir: Path, init: Path, seed: int = 0,
                    conf: RealTuneConfig = RealTuneConfig(), work_dir: Path | None = None):
     """Real (+ synthetic) pairs -> ``init`` (a UNetLite ONNX file) fine-tuned. Returns (model,
     info dict: timings, pair counts, history). Deterministic for a seed on one thread."""
-    import torch
-
     from .realpairs import TUM_FR1_CAMERA, RealPairConfig, real_pairs, tum_map_frames
 
-    threads = torch.get_num_threads()
-    was_deterministic = torch.are_deterministic_algorithms_enabled()
-    torch.set_num_threads(1)
-    torch.use_deterministic_algorithms(True)
-    try:
-        with tempfile.TemporaryDirectory(prefix="cv-train-") as tmp:
-            root = Path(work_dir) if work_dir is not None else Path(tmp)
-            t0 = time.perf_counter()
-            data = tum_map_frames(tum_dir, conf.camera or TUM_FR1_CAMERA)
-            pc = RealPairConfig(crop_hw=conf.train.pairs.crop_hw)
-            pairs = real_pairs(data, conf.real_pairs, seed, pc, (0, len(data) - conf.holdout_frames))
-            n_real = len(pairs)
-            t1 = time.perf_counter()
-            if conf.synthetic_pairs:
-                worlds = make_training_worlds(root, conf.train)
-                pairs += make_pairs(worlds, conf.synthetic_pairs, seed + 1, conf.train.pairs)
-            t2 = time.perf_counter()
-            model, history = train_unet(pairs, conf.train, seed, init=onnx_state_dict(init),
-                                        motion_blur=conf.motion_blur)
-            t3 = time.perf_counter()
-    finally:
-        torch.set_num_threads(threads)
-        torch.use_deterministic_algorithms(was_deterministic)
+    with _deterministic_one_thread(), tempfile.TemporaryDirectory(prefix="cv-train-") as tmp:
+        root = Path(work_dir) if work_dir is not None else Path(tmp)
+        t0 = time.perf_counter()
+        data = tum_map_frames(tum_dir, conf.camera or TUM_FR1_CAMERA)
+        pc = RealPairConfig(crop_hw=conf.train.pairs.crop_hw)
+        pairs = real_pairs(data, conf.real_pairs, seed, pc, (0, len(data) - conf.holdout_frames))
+        n_real = len(pairs)
+        t1 = time.perf_counter()
+        if conf.synthetic_pairs:
+            worlds = make_training_worlds(root, conf.train)
+            pairs += make_pairs(worlds, conf.synthetic_pairs, seed + 1, conf.train.pairs)
+        t2 = time.perf_counter()
+        model, history = train_unet(pairs, conf.train, seed, init=onnx_state_dict(init),
+                                    motion_blur=conf.motion_blur)
+        t3 = time.perf_counter()
     info = {"real_pairs": n_real, "synthetic_pairs": len(pairs) - n_real,
             "real_frames": len(data), "real_pairs_s": round(t1 - t0, 1),
             "synthetic_pairs_s": round(t2 - t1, 1), "train_s": round(t3 - t2, 1),
