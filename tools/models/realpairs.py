@@ -42,7 +42,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cloudvision_vps.geometry import Camera
+from cloudvision_vps.geometry import Camera, rotation_angle_deg
 
 from .pairs import Pair, transfer
 
@@ -143,13 +143,10 @@ def tum_map_frames(folder: str | Path, camera_spec: str = TUM_FR1_CAMERA,
 
 
 def load_rgb(frame) -> np.ndarray:
-    """(H, W, 3) uint8 RGB of a mapstore Frame."""
-    import cv2
+    """(H, W, 3) uint8 RGB of a mapstore Frame (the project's one decoder)."""
+    from cloudvision_vps.geometry.imagefile import decode_image
 
-    bgr = cv2.imdecode(np.frombuffer(frame.load_image(), np.uint8), cv2.IMREAD_COLOR)
-    if bgr is None:
-        raise ValueError(f"{frame.image_path}: not a decodable image")
-    return np.ascontiguousarray(bgr[..., ::-1])
+    return decode_image(frame.load_image(), str(frame.image_path))
 
 
 def colour_depth(frame, camera: Camera, flying_threshold: float = 0.02) -> np.ndarray:
@@ -315,7 +312,7 @@ def refine_relative_pose(camera: Camera, cache: _Cache, a: int, b: int, T_b_a,
             T = Pose.from_Rt(cv2.Rodrigues(rvec)[0], tvec.ravel())
         if n_in >= conf.refine_min_inliers:
             d = T @ T_b_a.inverse()
-            angle = np.degrees(np.arccos(np.clip((np.trace(d.R) - 1) / 2, -1, 1)))
+            angle = float(rotation_angle_deg(np.eye(3), d.R))
             if np.linalg.norm(d.t) <= conf.refine_max_change[0] and angle <= conf.refine_max_change[1]:
                 result = T
     cache.poses[key] = result
