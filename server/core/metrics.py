@@ -28,6 +28,9 @@ class Metrics:
         self.loaded_bytes = Gauge(
             "cloudvision_loaded_map_bytes", "Estimated memory of the loaded maps",
             registry=self.registry)
+        self.tarpitted_total = Counter(
+            "cloudvision_localize_tarpitted", "Invalid localize answers delayed (repeat "
+            "offenders, core.offenders)", registry=self.registry)
         self.jobs_total = Counter(
             "cloudvision_ingest_jobs", "Finished ingest jobs by final state", ["state"],
             registry=self.registry)

@@ -71,14 +71,16 @@ class _Ticket:
     still arriving after ``young_s`` stops counting (a stalled client cannot lock others out;
     the body timeout ends it)."""
 
-    __slots__ = ("owner", "young", "timer")
+    __slots__ = ("owner", "young", "timer", "inside")
 
     def __init__(self, owner: "AdmissionMiddleware", young_s: float):
         import asyncio
 
         self.owner = owner
         self.young = True
+        self.inside = True
         owner.young += 1
+        owner.pending += 1
         self.timer = asyncio.get_running_loop().call_later(young_s, self.done)
 
     def done(self) -> None:
@@ -87,6 +89,15 @@ class _Ticket:
             self.young = False
             self.owner.young -= 1
             self.timer.cancel()
+
+    def leave(self) -> None:
+        """The request no longer counts as pending (it ended, or it only waits to send a
+        delayed refusal: ``core.offenders``); idempotent."""
+        self.done()
+        if self.inside:
+            self.inside = False
+            self.owner.pending -= 1
+            self.owner.services.metrics.pending.set(self.owner.pending)
 
 
 class AdmissionMiddleware:
@@ -132,16 +143,13 @@ class AdmissionMiddleware:
             await send_error(scope, send, 503, "overloaded", reason,
                              {"Retry-After": s.retry_after_s, "Connection": "close"})
             return
-        self.pending += 1
         ticket = _Ticket(self, self.YOUNG_S)
         scope.setdefault("state", {})["admission"] = ticket
         self.services.metrics.pending.set(self.pending)
         try:
             await self.app(scope, receive, send)
         finally:
-            ticket.done()
-            self.pending -= 1
-            self.services.metrics.pending.set(self.pending)
+            ticket.leave()
 
     def _count_refusal(self, raw_id: str) -> None:
         cache = self.services.cache

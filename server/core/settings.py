@@ -52,6 +52,13 @@ class Settings(BaseSettings):
                                         description="bytes/s a localize body must keep up")
     localize_queue_timeout_s: float = Field(
         10.0, gt=0, description="a localize request waiting longer for a worker gets 503")
+    tarpit_after: int = Field(
+        20, ge=1, description="invalid localize answers (400/408/413/415/422) one API key "
+                              "and client address may get within ~10 s before each next one "
+                              "is delayed by tarpit_delay_s (valid requests never are)")
+    tarpit_delay_s: float = Field(1.0, ge=0, le=30,
+                                  description="delay of a repeat offender's invalid answer; "
+                                              "0 = off")
     localize_workers: int = Field(2, ge=1, description="threads running decode + localize")
     ingest_workers: int = Field(1, ge=1, description="threads running ingest jobs")
     workers: int = Field(1, ge=1, description="server processes on one socket (serve --workers)")

@@ -10,6 +10,7 @@ from cloudvision_vps.mapstore.store import MapStore
 
 from ..core.auth import KeyRing
 from ..core.metrics import Metrics
+from ..core.offenders import RepeatOffenders
 from ..core.settings import Settings
 from .engine import Engine, EngineFactory
 from .ingest import IngestService
@@ -77,6 +78,7 @@ class Services:
     limiter: InflightLimiter | None = None
     decode_budget: DecodeBudget | None = None
     localize_pool: ThreadPoolExecutor | None = None
+    offenders: RepeatOffenders | None = None  # tarpit of repeated invalid localize requests
     coordinator: JobCoordinator | None = None  # embedded store: which process runs jobs
     ready: bool = False
     not_ready_reason: str = "starting"
@@ -97,6 +99,7 @@ class Services:
             metrics=self.metrics, runs_jobs=None if lock_path is None else self.is_job_leader)
         self.limiter = InflightLimiter(s.max_inflight, self.metrics)
         self.decode_budget = DecodeBudget(s.decode_memory_bytes)
+        self.offenders = RepeatOffenders(s.tarpit_after, s.tarpit_delay_s)
         self.localize_pool = ThreadPoolExecutor(max_workers=s.localize_workers,
                                                 thread_name_prefix="localize")
         if lock_path is None:  # jobs coordinate by leases: every process runs its own

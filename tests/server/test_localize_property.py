@@ -40,7 +40,8 @@ def driver(tmp_path_factory):
 
     root = tmp_path_factory.mktemp("property")
     s = Settings(store_dir=root / "store", api_keys=API_KEYS, max_image_bytes=100_000,
-                 max_inflight=4, localize_workers=1, max_image_pixels=200_000)
+                 max_inflight=4, localize_workers=1, max_image_pixels=200_000,
+                 tarpit_delay_s=0)  # thousands of invalid cases from one client: no tarpit
     d = AsgiDriver(create_app(s, engine_factory=lambda _: FakeEngine())).start()
     archive = make_archive(root / "archives")
     r = d.request("POST", "/v1/maps?name=p", {**{"Authorization": f"Bearer {KEYS['scout']}"},

@@ -161,3 +161,50 @@ def test_decode_memory_and_worker_wait_are_bounded(tmp_path, limit, what):
         assert services.limiter.current == 0 and services.decode_budget.current == 0
     finally:
         d.stop()
+
+
+def test_repeat_offenders_decay_and_threshold():
+    from cloudvision_vps.server.core.offenders import WINDOW_S, RepeatOffenders
+
+    now = [0.0]
+    t = RepeatOffenders(after=3, delay_s=0.5, clock=lambda: now[0])
+    assert [t.invalid("a") for _ in range(4)] == [0.0, 0.0, 0.0, 0.5]  # the 4th is over 3
+    assert t.invalid("b") == 0.0  # another client is counted apart
+    now[0] += 5 * WINDOW_S  # an offender that stops is forgiven
+    assert t.count("a") < 0.1 and t.invalid("a") == 0.0
+    assert RepeatOffenders(after=1, delay_s=0).invalid("a") == 0.0  # delay 0: off
+
+
+def test_a_repeat_offender_waits_but_its_valid_requests_do_not(tmp_path):
+    """Invalid localize answers beyond ``tarpit_after`` are delayed; the same key's valid
+    requests are not, and a delayed refusal does not count as pending (it cannot fill
+    ``max_pending`` and lock the others out)."""
+    d = _driver(tmp_path, FakeEngine(), tarpit_after=2, tarpit_delay_s=2.0, max_pending=1)
+    body, headers = _query()
+    bad, bad_ctype = multipart([("image", "q.png", "image/png", b"\x89PNG not an image"),
+                                ("request", None, None, b'{"camera": {}}')])
+    bad_headers = {**ROBOT, "Content-Type": bad_ctype}
+    url = f"/v1/maps/{d.map_id}/localize"
+    services = d.app.state.services
+
+    async def scenario():
+        for _ in range(2):  # within the allowance: answered at once
+            assert (await d.arequest("POST", url, bad_headers, bad)).status == 422
+        assert services.metrics.tarpitted_total._value.get() == 0
+        delayed = asyncio.ensure_future(d.arequest("POST", url, bad_headers, bad))
+        for _ in range(500):
+            if services.metrics.tarpitted_total._value.get():
+                break
+            await asyncio.sleep(0.01)
+        ok = await d.arequest("POST", url, headers, body)  # max_pending 1: the waiting one
+        return ok, delayed.done(), await delayed       # holds no pending place
+
+    try:
+        ok, delayed_done_first, delayed = d.run(scenario())
+        assert ok.status == 200, ok.body
+        assert not delayed_done_first  # the valid one was answered while the bad one waited
+        assert delayed.status == 422 and _code(delayed) in {"invalid_input", "invalid_camera",
+                                                            "invalid_image"}
+        assert services.metrics.tarpitted_total._value.get() == 1
+    finally:
+        d.stop()

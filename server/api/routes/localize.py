@@ -179,6 +179,27 @@ class QueueTimeout(Exception):
 )
 async def localize(request: Request, principal: RobotKey, map_id: MapId,
                    services: ServicesDep) -> LocalizeResponse:
+    try:
+        return await _localize(request, map_id, services)
+    except ApiError as exc:
+        if exc.status in TARPIT_STATUSES and services.offenders is not None:
+            client = request.client.host if request.client else ""
+            delay = services.offenders.invalid((principal.key_id, client))
+            if delay > 0:  # a repeat offender: its next bad request comes later
+                services.metrics.tarpitted_total.inc()
+                ticket = request.scope.get("state", {}).get("admission")
+                if ticket is not None:  # waiting to refuse is not pending work
+                    ticket.leave()
+                await asyncio.sleep(delay)
+        raise
+
+
+#: the answers that say the client sent something wrong (not 401/403: auth; not 404/409: the
+#: map's state; not 503: ours)
+TARPIT_STATUSES = frozenset({400, 408, 413, 415, 422})
+
+
+async def _localize(request: Request, map_id: str, services) -> LocalizeResponse:
     metrics = services.metrics
     s = services.settings
     ctype = request.headers.get("content-type", "")
