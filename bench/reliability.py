@@ -26,14 +26,14 @@ HERE = Path(__file__).resolve().parent
 REPO = HERE.parent
 sys.path.insert(0, str(HERE))
 
-from reliability import corrupt, crash, data, fuzz, load, procs  # noqa: E402
+from reliability import corrupt, crash, data, fuzz, issue17, load, procs  # noqa: E402
 from reliability.inproc import app_on, ingest  # noqa: E402
 
 logger = logging.getLogger("bench.reliability")
 
 
-def run_load(tmp: Path, archive: Path, seconds: float) -> dict:
-    image, camera = data.query()
+def run_load(tmp: Path, archive: Path, query: tuple[bytes, dict], seconds: float) -> dict:
+    image, camera = query
     with procs.ServerProcess(tmp / "load-store") as srv:
         map_id = load.upload_ready(srv.base_url, procs.KEYS["scout"], archive)
         stats = load.run_clients(srv.base_url, procs.KEYS["robot"], map_id, image, camera,
@@ -41,8 +41,8 @@ def run_load(tmp: Path, archive: Path, seconds: float) -> dict:
     return stats.summary()
 
 
-def run_overload(tmp: Path, archive: Path, seconds: float) -> dict:
-    image, camera = data.query()
+def run_overload(tmp: Path, archive: Path, query: tuple[bytes, dict], seconds: float) -> dict:
+    image, camera = query
     env = {"CLOUDVISION_MAX_INFLIGHT": "2", "CLOUDVISION_LOCALIZE_WORKERS": "2"}
     with procs.ServerProcess(tmp / "overload-store", env=env, localize_delay_ms=100) as srv:
         map_id = load.upload_ready(srv.base_url, procs.KEYS["scout"], archive)
@@ -111,10 +111,17 @@ def render(fig: dict, command: str, elapsed_s: float) -> str:
         f"({platform.node() or 'host'}, {os.cpu_count()} CPUs, Python "
         f"{platform.python_version()}), {elapsed_s / 60:.1f} min. Every server is a real "
         "uvicorn process on 127.0.0.1 with the real engine and a temp store "
-        "(bench/reliability/); the toy map is `make_toy_map` (2000 points, 8 images of "
-        "160x120). The short versions of these runs are tests/reliability/.",
+        "(bench/reliability/). Sections 0-2 run the real-size workload: 640x480 PNG queries "
+        "on a map of 16 images of 640x480 and 20000 points (`make_toy_map`); sections 3-5 "
+        "(the store's integrity and the API's contract, which do not depend on the size) the "
+        "toy map (2000 points, 8 images of 160x120). The short versions of these runs are "
+        "tests/reliability/. Timings on this shared machine are comparable within one run "
+        "only: read the ratios, with the load average beside them.",
         "",
-        "## 1. Load: 8 concurrent SDK clients",
+        "## 0. Hostile and slow clients (issue 17)",
+        "",
+        issue17.render_md(fig["issue17"]),
+        "## 1. Load: 8 concurrent SDK clients (real-size workload)",
         "",
         "| duration | requests | errors | 503 | localized | throughput | p50 | p99 | max | "
         "server RSS start → max |",
@@ -124,7 +131,7 @@ def render(fig: dict, command: str, elapsed_s: float) -> str:
         f"{L['throughput_rps']} req/s | {L['p50_ms']} ms | {L['p99_ms']} ms | {L['max_ms']} ms | "
         f"{L['rss_start_mb']} → {L['rss_max_mb']} MB |",
         "",
-        "## 2. Overload: 4x capacity",
+        "## 2. Overload: 4x capacity (real-size workload)",
         "",
         "`CLOUDVISION_MAX_INFLIGHT=2`, 2 localize workers, engine slowed by 100 ms per query; "
         "8 SDK clients with `retries=0` (20 ms pause after each answer).",
@@ -189,8 +196,6 @@ def main(argv=None) -> int:
     quick = args.quick
     t0 = time.monotonic()
     if args.issue17 is not None:
-        from reliability import issue17
-
         with tempfile.TemporaryDirectory(prefix="cloudvision-issue17-") as tmp_name:
             fig = issue17.run_all(Path(tmp_name), quick)
         fig["command"] = "python bench/reliability.py" + (" --quick" if quick else "") + \
@@ -201,12 +206,25 @@ def main(argv=None) -> int:
         logger.info("wrote %s and its .md", args.issue17)
         return 0
     fig = {}
+    command = "python bench/reliability.py" + (" --quick" if quick else "") + (
+        f" --out {args.out}" if args.out else "")
     with tempfile.TemporaryDirectory(prefix="cloudvision-reliability-") as tmp_name:
         tmp = Path(tmp_name)
         archive = data.make_archive(tmp / "archives")
+        real_archive, real_image, real_camera = issue17.real_size(tmp)
+        real = (real_image, real_camera)
+
+        def run_issue17():
+            t = time.monotonic()
+            out = issue17.run_all(tmp, quick)
+            out["command"] = command
+            out["elapsed_min"] = round((time.monotonic() - t) / 60, 1)
+            return out
+
         steps = [
-            ("load", lambda: run_load(tmp, archive, 5 if quick else 60)),
-            ("overload", lambda: run_overload(tmp, archive, 5 if quick else 30)),
+            ("issue17", run_issue17),
+            ("load", lambda: run_load(tmp, real_archive, real, 5 if quick else 60)),
+            ("overload", lambda: run_overload(tmp, real_archive, real, 5 if quick else 30)),
             ("crash", lambda: run_crash(tmp, archive, 4 if quick else 20)),
             ("corruption", lambda: run_corruption(tmp, archive)),
             ("fuzz", lambda: run_fuzz(tmp, archive, 200 if quick else 1600)),
@@ -217,8 +235,6 @@ def main(argv=None) -> int:
             t = time.monotonic()
             fig[name] = step()
             logger.info("%s done in %.0f s", name, time.monotonic() - t)
-    command = "python bench/reliability.py" + (" --quick" if quick else "") + (
-        f" --out {args.out}" if args.out else "")
     text = render(fig, command, time.monotonic() - t0)
     if args.out:
         args.out.write_text(text)

@@ -149,5 +149,25 @@ def render_md(fig: dict) -> str:
                   f"{o['client_200_p99_ms']} ms | {o['refusal_over_admitted_p99']} | "
                   f"{o['loadavg']} |")
     md += ["", "Server times are the access log's (first middleware to the last byte of the "
-           "answer); every 503 carried `Retry-After`."]
+           "answer); every 503 carried `Retry-After`.", "", EXPLAINED]
     return "\n".join(md) + "\n"
+
+
+EXPLAINED = """How the robot keeps its latency beside the hostile clients: a stalled body is cut (408)
+after `LOCALIZE_BODY_TIMEOUT_S` plus its size over `LOCALIZE_MIN_BODY_RATE` and holds no slot
+meanwhile (slots are taken once the body is in); a 6000x6000 PNG is refused from its header
+(`MAX_IMAGE_PIXELS` 4096 x 4096) and images within it are decoded within
+`DECODE_MEMORY_BYTES`; a client past `TARPIT_AFTER` (20) invalid answers in ~10 s gets each
+further one `TARPIT_DELAY_S` (1 s) late (`server/core/offenders.py`). Without the tarpit the
+8 looping clients got ~180 refusals per second, and parsing their bodies on the event loop
+took the interpreter from the engine's thread: on 2 idle cores the robot's p50 went 125 ->
+447 ms and its p95 ratio was 4.2 (the stages in pure Python 8-9x slower, the network pass 2x),
+although the two cores were not saturated (server 1.2 CPU-s/s).
+
+How the admitted requests' latency is bounded: a request holds one of `MAX_INFLIGHT` (8)
+slots only once its body is in, and 2 workers serve the slots, so an admitted request waits
+behind at most 7 others and for at most `LOCALIZE_QUEUE_TIMEOUT_S` (10 s) before it gets 503
+instead. The refusal itself happens in an ASGI middleware before authentication, body parsing
+or any thread hop (`server/core/middleware.py`); its p99 is the event loop's wait for the CPU,
+so it grows with the machine's load (118-159 ms at a load average of 22-24 on 2 cores in an
+earlier run of this harness)."""
