@@ -9,6 +9,10 @@ the finest level's Hessian, residual variance, per-point score terms and project
 error of that hypothesis against the ground truth, whether it was accepted or not:
 ``dt = t_est - t_true`` (map frame, m), ``dr = log(R_est R_true^T)`` (map frame, rad).
 ``--negatives``: the queries come from another place (no pose in this map is right).
+``--format tum`` also records the ground truth's motion at the query and at its reference
+images (``gt_twist``, ``ref_twists``: camera-centre velocity and angular velocity, map frame,
+from ``groundtruth.txt``), for the motion model of the ground truth's error in
+``bench/calibrate_fit.py``.
 Output: a pickle (list of dicts) for ``bench/calibrate_fit.py``. Generated data: /tmp only.
 """
 from __future__ import annotations
@@ -38,6 +42,34 @@ def read_queries(path: str, fmt: str, exclude: set[str], limit: int | None):
     else:
         qs = read_robot_run(path)
     return qs.head(limit)
+
+
+def tum_twists(folder: str):
+    """-> twist(timestamp): (6,) (camera-centre velocity m/s, angular velocity rad/s, both in
+    the map frame, left: ``R(t + h) ~ exp(h w) R(t)``) of the TUM ground truth at the pose
+    nearest to that time stamp, central difference over its two neighbours (the file is
+    interpolated at the colour time stamps, ~33 ms apart)."""
+    from cloudvision_vps.geometry import so3_log
+    from scipy.spatial.transform import Rotation
+
+    gt = np.loadtxt(Path(folder) / "groundtruth.txt", comments="#")
+    ts, c, R = gt[:, 0], gt[:, 1:4], Rotation.from_quat(gt[:, 4:8]).as_matrix()
+
+    def twist(t: float) -> np.ndarray:
+        j = int(np.argmin(np.abs(ts - t)))
+        a, b = max(j - 1, 0), min(j + 1, len(ts) - 1)
+        h = ts[b] - ts[a]
+        return np.concatenate([(c[b] - c[a]) / h, so3_log(R[b] @ R[a].T) / h])
+
+    return twist
+
+
+def stamp(name: str) -> float:
+    """TUM image name (``1305031241.061990.jpg``, ``rgb/...png`` or a bare time stamp) -> s."""
+    base = Path(name).name
+    for ext in (".jpg", ".png", ".jpeg"):
+        base = base[: -len(ext)] if base.lower().endswith(ext) else base
+    return float(base)
 
 
 def main() -> int:
@@ -82,6 +114,7 @@ def main() -> int:
 
     verify.Verifier.__call__ = spy
     queries = read_queries(args.queries, args.format, set(prepared.names), args.max)
+    twist = tum_twists(args.queries) if args.format == "tum" and not args.negatives else None
     rows = []
     t0 = time.perf_counter()
     for q in queries.queries:
@@ -91,7 +124,11 @@ def main() -> int:
         row = {"set": args.set, "name": q.name, "negative": bool(args.negatives),
                "localized": bool(res.localized), "confidence": float(res.confidence),
                "message": res.message, "covariance": res.covariance,
-               "T_map_cam": None if res.T_map_cam is None else res.T_map_cam.matrix()}
+               "T_map_cam": None if res.T_map_cam is None else res.T_map_cam.matrix(),
+               "references": list(res.references)}
+        if twist is not None:
+            row.update(gt_twist=twist(stamp(q.name)),
+                       ref_twists=[twist(stamp(n)) for n in res.references])
         if v.best is not None:
             r = seen["results"][v.best]
             T_est = r.T_cam_map.inverse()

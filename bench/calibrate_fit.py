@@ -7,10 +7,24 @@ DUMPs come from ``bench/calibrate_dump.py``; a set whose name starts with ``7sce
 ``tum`` (or ``neg-`` followed by one of them) is real: it is only checked, never fitted.
 ``--check``: fit nothing, evaluate the constants in ``calibration.py`` as they are.
 
-Covariance: the floor ``COV_FLOOR_PX`` is the one number fitted (mean NEES of the 6-DoF pose
-= 6 over the synthetic queries whose pose is right); NEES of the real sets adds the ground
-truth's own noise (``GT_NOISE``, isotropic, per axis) to the predicted covariance, and is
-also reported without it. Confidence: logistic regression (L2, scipy) of "pose within
+Covariance (``lm.pose_covariance``): the one number fitted is ``COV_COMMON_RATIO`` (mean
+NEES of the 6-DoF pose = 6 over the right poses the engine localized on the synthetic
+worlds); the real sets only check it. Their NEES adds the ground truth's own error to the
+predicted covariance (and is also reported without it):
+
+- 7-Scenes (KinectFusion poses): isotropic, RMS 1 cm / 0.5 deg (``GT_NOISE``);
+- TUM fr1-rpy (mocap): motion-dependent. A time-stamp error tau between the mocap and the
+  colour image moves the ground truth by ``tau xi`` (``xi`` its twist at the query from
+  ``groundtruth.txt``, recorded by ``calibrate_dump.py``): covariance ``TUM_STAMP_S^2 xi
+  xi^T``, ``TUM_STAMP_S`` = 8 ms, the RMS of the 5-10 ms offset the dataset README measured
+  (its rotation errors agree best with the ground truth read 5-10 ms earlier), plus
+  ``TUM_MOCAP`` (1 mm, 0.1 deg RMS, assumed) for the mocap itself. A second row adds the same
+  for the map's reference images (their poses come from the same mocap), as if independent.
+
+Also: the former model (a constant floor, ``CONFIDENCE_COV_FLOOR_PX``, which the
+confidence's ``log_sigma_t`` still uses) and, per real set, the isotropic error beyond the
+model and the ground truth's noise that a block NEES of 3 would need.
+Confidence: logistic regression (L2, scipy) of "pose within
 (25 cm, 5 deg)" on ``verify.verdict_features``, synthetic queries and cross-map negatives.
 Writes ``summary.json``, ``calibration.md`` (tables) and ``reliability.png``.
 """
@@ -25,8 +39,11 @@ from types import SimpleNamespace
 import numpy as np
 
 #: ground-truth noise, RMS of the 3-D error (m, deg): 7-Scenes KinectFusion ~1 cm / 0.5 deg;
-#: TUM mocap ~mm, but 5-10 ms of time-stamp offset at 78 deg/s: ~0.4 deg, and ~5 mm
+#: TUM when a row has no recorded twist (old dumps): 5-10 ms of offset at 78 deg/s ~0.4 deg
 GT_NOISE = {"7scenes": (0.01, 0.5), "tum": (0.005, 0.4)}
+#: TUM: RMS time-stamp error between mocap and colour image (s) and the mocap's own error
+TUM_STAMP_S = 0.008
+TUM_MOCAP = (0.001, 0.1)
 CHI2_95 = {3: 7.815, 6: 12.592}
 FEATURES = ("support", "log_inliers", "margin", "log_sigma_t")
 
@@ -66,7 +83,7 @@ def features(r: dict, cfg, best: int | None = None) -> dict | None:
     if r.get("score_J") is not None:
         cov = lm.pose_covariance(SimpleNamespace(success=True, H=r["H"], scores=r["scores"],
                                                  score_uv=r["score_uv"], score_J=r["score_J"]),
-                                 cal.COV_CELL_PX, cal.COV_FLOOR_PX)
+                                 cal.COV_CELL_PX, cal.CONFIDENCE_COV_FLOOR_PX)
     f = verify.verdict_features(poses, r["supports"], sparse, ok, r["best"] if best is None else best,
                                 0.05, 2.0, cov)
     f["candidates"] = len(ok)
@@ -92,40 +109,64 @@ def localized_before(r: dict, cfg) -> bool:
 
 
 def passes_gate(r: dict, cfg) -> bool:
-    return bool(r["support"] >= cfg.min_support or
-                (r["sparse"] >= cfg.sparse_accept and r["support"] >= cfg.sparse_min_support))
+    """The verdict's support / keypoint gate (``verify.Verifier.__call__``)."""
+    from cloudvision_vps.server.engine import verify
 
-
-def passes_gate(r: dict, cfg) -> bool:
     return bool(r["support"] >= cfg.min_support or
-                (r["sparse"] >= cfg.sparse_accept and r["support"] >= cfg.sparse_min_support))
+                (r["sparse"] >= cfg.sparse_accept and r["support"] >= cfg.sparse_min_support) or
+                (r["sparse"] >= verify.STRONG_KEYPOINTS * cfg.sparse_accept
+                 and r["support"] >= verify.WEAK_SUPPORT))
 
 
 # ----------------------------------------------------------------------------- covariance
-def cov_terms(r: dict, cell_px: float):
-    """(sandwich, floor per px^2), both (6, 6) over (camera centre in the map, rotation about
-    the map's axes), the frame of the errors ``dt``, ``dr``."""
+def cov_terms(r: dict, cell_px: float) -> dict | None:
+    """The model's parts (``lm.pose_covariance``) over (camera centre in the map, rotation
+    about the map's axes), the frame of the errors ``dt``, ``dr``: the sandwich ``S``, the
+    whole-view term per px^2 ``F`` (Ibar^-1) and the per-cell pixel variance ``s2`` of S."""
     from cloudvision_vps.server.engine import lm
 
     res = SimpleNamespace(success=True, H=r["H"], scores=r["scores"], score_uv=r["score_uv"],
                           score_J=r["score_J"])
     sand = lm.pose_covariance(res, cell_px, 0.0)
-    with_floor = lm.pose_covariance(res, cell_px, 1.0)
-    if sand is None or with_floor is None:
+    unit = lm.pose_covariance(res, cell_px, 1.0)
+    common = lm.pose_covariance(res, cell_px, 0.0, 1.0)
+    if sand is None or unit is None or common is None:
         return None
     R = np.asarray(r["T_best"])[:3, :3]
-    B = np.zeros((6, 6))
-    B[:3, :3] = B[3:, 3:] = R  # solver's (v, w) -> camera centre / rotation in the map frame
-    old = r["sigma2"] * np.linalg.inv(r["H"])  # the covariance before this model
-    return B @ sand @ B.T, B @ (with_floor - sand) @ B.T, B @ old @ B.T
+    A = np.zeros((6, 6))
+    A[:3, :3] = A[3:, 3:] = R  # solver's (v, w) -> camera centre / rotation in the map frame
+    F = A @ (unit - sand) @ A.T
+    s2 = float(np.trace(np.linalg.solve(unit - sand, common - sand)) / 6.0)  # = s2 Ibar^-1
+    return {"S": A @ sand @ A.T, "F": F, "s2": s2}
 
 
-def nees(rows: list[dict], terms: list, floor_px: float, gt: tuple[float, float] | None) -> dict:
+def model_cov(t: dict, floor_px: float, common: float) -> np.ndarray:
+    return t["S"] + (floor_px ** 2 + common * t["s2"]) * t["F"]
+
+
+def gt_cov(r: dict, kind: str | None, with_map: bool = False) -> np.ndarray | None:
+    """Covariance of the ground truth's own error (module doc): 7-Scenes isotropic; TUM
+    ``TUM_STAMP_S^2 xi xi^T`` (xi the ground truth's twist at the query: a time-stamp error
+    tau moves its pose by tau xi) plus the mocap floor; ``with_map``: plus the same for the
+    map's reference images (their poses come from the same mocap), as if independent."""
+    if kind is None:
+        return None
+    if kind == "tum" and r.get("gt_twist") is not None:
+        xi = np.asarray(r["gt_twist"])
+        C = TUM_STAMP_S ** 2 * np.outer(xi, xi) + _isotropic(TUM_MOCAP)
+        if with_map and r.get("ref_twists"):
+            C = C + TUM_STAMP_S ** 2 * np.mean([np.outer(x, x) for x in r["ref_twists"]], 0)
+        return C
+    return _isotropic(GT_NOISE[kind])
+
+
+def _isotropic(rms: tuple[float, float]) -> np.ndarray:
+    return np.diag([rms[0] ** 2 / 3] * 3 + [np.radians(rms[1]) ** 2 / 3] * 3)
+
+
+def nees(rows: list[dict], covs: list[np.ndarray]) -> dict:
     e6, et, er = [], [], []
-    for r, (S, F, old) in zip(rows, terms):
-        C = old if floor_px is None else S + floor_px ** 2 * F
-        if gt is not None:
-            C = C + np.diag([(gt[0] ** 2) / 3] * 3 + [np.radians(gt[1]) ** 2 / 3] * 3)
+    for r, C in zip(rows, covs):
         e = np.concatenate([r["dt"], r["dr"]])
         e6.append(e @ np.linalg.solve(C, e))
         et.append(r["dt"] @ np.linalg.solve(C[:3, :3], r["dt"]))
@@ -137,12 +178,74 @@ def nees(rows: list[dict], terms: list, floor_px: float, gt: tuple[float, float]
             "nees_r_mean": float(er.mean()), "in95_r": float(np.mean(er < CHI2_95[3]))}
 
 
-def fit_floor(rows: list[dict], terms: list) -> float:
-    lo, hi = 1e-3, 10.0  # mean NEES falls with the floor: bisection in log space
-    for _ in range(60):
+def bisect(mean_nees, lo: float = 1e-6, hi: float = 1e3, target: float = 6.0) -> float:
+    """The x (log-space bisection) at which the decreasing ``mean_nees(x)`` is ``target``."""
+    for _ in range(80):
         mid = np.sqrt(lo * hi)
-        lo, hi = (mid, hi) if nees(rows, terms, mid, None)["nees6_mean"] > 6.0 else (lo, mid)
+        lo, hi = (mid, hi) if mean_nees(mid) > target else (lo, mid)
     return float(np.sqrt(lo * hi))
+
+
+def covariance_rows(pos: list[dict], common: float) -> list[dict]:
+    """Per set (and all synthetic): NEES of the model, of the former model (constant floor
+    ``CONFIDENCE_COV_FLOOR_PX``), each with the ground truth's noise added on a real set, and
+    how much more isotropic error a real set would need for a mean NEES of 6."""
+    from cloudvision_vps.server.engine import calibration as cal
+
+    out = []
+    for name in sorted({r["set"] for r in pos}) + ["synthetic (all)"]:
+        rs = [r for r in pos if r["set"] == name or (name == "synthetic (all)" and r["real"] is None)]
+        if not rs:
+            continue
+        kind = rs[0]["real"] if name != "synthetic (all)" else None
+        new = [model_cov(r["terms"], 0.0, common) for r in rs]
+        old = [model_cov(r["terms"], cal.CONFIDENCE_COV_FLOOR_PX, 0.0) for r in rs]
+        row = {"set": name, "model": nees(rs, new), "before": nees(rs, old),
+               "median_dt_mm": float(1e3 * np.median([np.linalg.norm(r["dt"]) for r in rs])),
+               "median_dr_deg": float(np.degrees(np.median([np.linalg.norm(r["dr"]) for r in rs])))}
+        if kind is not None:
+            gts = [gt_cov(r, kind) for r in rs]
+            row["model_plus_gt_noise"] = nees(rs, [c + g for c, g in zip(new, gts)])
+            row["before_plus_gt_noise"] = nees(rs, [c + g for c, g in zip(old, gts)])
+            if kind == "tum":
+                gtm = [gt_cov(r, kind, with_map=True) for r in rs]
+                row["model_plus_gt_and_map_noise"] = nees(rs, [c + g for c, g in zip(new, gtm)])
+            # the isotropic error (RMS 3-D, m and deg) beyond the model and the ground truth's
+            # noise that a mean NEES of 3 of the translation / rotation block would need
+            cg = [c + g for c, g in zip(new, gts)]
+            m = bisect(lambda x: nees(rs, [c + _isotropic((x, 0.0)) for c in cg])["nees_t_mean"],
+                       1e-5, 1.0, 3.0)
+            d = bisect(lambda x: nees(rs, [c + _isotropic((0.0, x)) for c in cg])["nees_r_mean"],
+                       1e-4, 30.0, 3.0)
+            row["unexplained_rms_m_deg"] = [m, d]
+        out.append(row)
+    return out
+
+
+def alternatives(pos: list[dict], syn_pos: list[dict], floor_px: float) -> dict:
+    """Other whole-view terms fitted the same way (mean NEES 6 on the synthetic right poses),
+    checked on the real sets with the ground truth's noise: a constant floor ``floor_px``
+    (the former model, refitted), and Kish's design effect on the sandwich, ``(1 + d G) S``."""
+    def design(r, d):
+        return (1.0 + d * r["G"]) * r["terms"]["S"]
+
+    for r in pos:
+        r["G"] = int(np.max(_cell_index(r)) + 1)
+    d = bisect(lambda x: nees(syn_pos, [design(r, x) for r in syn_pos])["nees6_mean"])
+    out = {"constant_floor_px": floor_px, "design_effect_rho": d}
+    for name in sorted({r["set"] for r in pos}):
+        rs = [r for r in pos if r["set"] == name]
+        gts = [gt_cov(r, r["real"]) if r["real"] else np.zeros((6, 6)) for r in rs]
+        out[name] = {"constant_floor": nees(rs, [model_cov(r["terms"], floor_px, 0.0) + g
+                                                 for r, g in zip(rs, gts)]),
+                     "design_effect": nees(rs, [design(r, d) + g for r, g in zip(rs, gts)])}
+    return out
+
+
+def _cell_index(r: dict) -> np.ndarray:
+    from cloudvision_vps.server.engine import calibration as cal, lm
+
+    return lm._cells(r["score_uv"], cal.COV_CELL_PX)[0]
 
 
 # ----------------------------------------------------------------------------- confidence
@@ -192,39 +295,25 @@ def main() -> int:
     syn = [r for r in rows if r["real"] is None]
     summary: dict = {"dumps": args.dumps, "sets": sorted({r["set"] for r in rows})}
 
-    # covariance: the right poses the support / keypoint gate lets through (what a robot
-    # gets; a wrong pose is the confidence's business)
-    pos = [r for r in rows if r["correct"] and r.get("score_J") is not None and passes_gate(r, cfg)]
-    terms = [cov_terms(r, cal.COV_CELL_PX) for r in pos]
-    pos, terms = [r for r, t in zip(pos, terms) if t], [t for t in terms if t]
-    syn_pos = [(r, t) for r, t in zip(pos, terms) if r["real"] is None]
-    floor = cal.COV_FLOOR_PX if args.check else fit_floor([r for r, _ in syn_pos],
-                                                           [t for _, t in syn_pos])
-    summary["cov_floor_px"] = floor
-    cov_rows = []
-    for name in sorted({r["set"] for r in pos}) + ["synthetic (all)"]:
-        sel = [(r, t) for r, t in zip(pos, terms)
-               if r["set"] == name or (name == "synthetic (all)" and r["real"] is None)]
-        if not sel:
-            continue
-        kind = sel[0][0]["real"] if name != "synthetic (all)" else None
-        rs, ts = [r for r, _ in sel], [t for _, t in sel]
-        row = {"set": name, "model": nees(rs, ts, floor, None),
-               "sandwich_only": nees(rs, ts, 0.0, None),
-               "sigma2_inv_H": nees(rs, ts, None, None)}
-        if kind is not None:
-            row["model_plus_gt_noise"] = nees(rs, ts, floor, GT_NOISE[kind])
-            # how much more isotropic error (the GT's scaled up) would make the mean NEES 6
-            lo, hi = 1.0, 100.0
-            for _ in range(50):
-                mid = np.sqrt(lo * hi)
-                g = (GT_NOISE[kind][0] * mid, GT_NOISE[kind][1] * mid)
-                lo, hi = (mid, hi) if nees(rs, ts, floor, g)["nees6_mean"] > 6.0 else (lo, mid)
-            row["gt_noise_for_nees_6"] = [GT_NOISE[kind][0] * lo, GT_NOISE[kind][1] * lo]
-        row["median_dt_mm"] = float(1e3 * np.median([np.linalg.norm(r["dt"]) for r in rs]))
-        row["median_dr_deg"] = float(np.degrees(np.median([np.linalg.norm(r["dr"]) for r in rs])))
-        cov_rows.append(row)
+    # covariance: the right poses the engine localized (what a robot gets; a wrong pose is
+    # the confidence's business)
+    pos = [r for r in rows if r["correct"] and r.get("score_J") is not None
+           and r.get("localized", passes_gate(r, cfg))]
+    for r in pos:
+        r["terms"] = cov_terms(r, cal.COV_CELL_PX)
+    pos = [r for r in pos if r["terms"] is not None]
+    syn_pos = [r for r in pos if r["real"] is None]
+    fitted = bisect(lambda x: nees(syn_pos, [model_cov(r["terms"], 0.0, x) for r in syn_pos])
+                    ["nees6_mean"])
+    common = cal.COV_COMMON_RATIO if args.check else fitted
+    summary["cov_common_ratio_fitted"] = fitted
+    former = bisect(lambda x: nees(syn_pos, [model_cov(r["terms"], x, 0.0) for r in syn_pos])
+                    ["nees6_mean"])
+    summary["cov_common_ratio"] = common
+    summary["former_floor_px_refit"] = former  # the constant floor, refitted on these dumps
+    cov_rows = covariance_rows(pos, common)
     summary["covariance"] = cov_rows
+    summary["alternatives"] = alternatives(pos, syn_pos, former)
 
     # confidence
     X = np.array([[r["features"][k] for k in FEATURES] for r in rows])
@@ -302,20 +391,18 @@ def main() -> int:
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
     (out / "calibration.md").write_text(markdown(summary))
     _plot(out / "reliability.png", p, y, is_syn)
-    print(json.dumps({k: summary[k] for k in ("cov_floor_px", "confidence", "dense_confidence",
-                                              "fit_samples", "expected_wrong_at_threshold",
+    print(json.dumps({k: summary[k] for k in ("cov_common_ratio", "cov_common_ratio_fitted",
+                                              "former_floor_px_refit",
+                                              "confidence", "dense_confidence", "fit_samples",
+                                              "expected_wrong_at_threshold",
                                               "wrong_candidates_passing_gate_and_threshold")}, indent=1))
-    for row in cov_rows:
-        m = row["model"]
-        g = row.get("model_plus_gt_noise")
-        print(f"{row['set']:22s} n {m['n']:3d}  NEES6 mean {m['nees6_mean']:6.2f} in95 {m['in95_6']:.2f}"
-              f"  t {m['nees_t_mean']:5.2f}/{m['in95_t']:.2f}  r {m['nees_r_mean']:5.2f}/{m['in95_r']:.2f}"
-              + (f"  +gt: {g['nees6_mean']:6.2f} in95 {g['in95_6']:.2f} t {g['nees_t_mean']:5.2f}/"
-                 f"{g['in95_t']:.2f} r {g['nees_r_mean']:5.2f}/{g['in95_r']:.2f}" if g else "")
-              + (f" (NEES 6 at GT noise {row['gt_noise_for_nees_6'][0] * 100:.1f} cm, "
-                 f"{row['gt_noise_for_nees_6'][1]:.2f} deg)" if g else "")
-              + f"  (sandwich only: {row['sandwich_only']['nees6_mean']:.0f}, "
-              f"sigma2 H^-1: {row['sigma2_inv_H']['nees6_mean']:.0f} in95 {row['sigma2_inv_H']['in95_6']:.2f})")
+    print(markdown_covariance(summary))
+    alt = summary["alternatives"]
+    for name, v in alt.items():
+        if isinstance(v, dict):
+            print(f"{name:22s} constant floor {v['constant_floor']['nees6_mean']:8.2f} / "
+                  f"{v['constant_floor']['in95_6']:.0%}   design effect "
+                  f"{v['design_effect']['nees6_mean']:8.2f} / {v['design_effect']['in95_6']:.0%}")
     for s in per_set:
         print(s)
     for k, v in summary["reliability"].items():
@@ -323,21 +410,37 @@ def main() -> int:
     return 0
 
 
-def markdown(summary: dict) -> str:
-    """The README tables: NEES per set, acceptance before / after, reliability."""
-    lines = ["| set | right poses | median error | NEES 6-DoF mean (expected 6) | in 95 % ellipsoid "
-             "| translation NEES (3) / in 95 % | rotation NEES (3) / in 95 % | before: sigma2 H^-1 NEES / in 95 % |",
-             "|---|---|---|---|---|---|---|---|"]
+def markdown_covariance(summary: dict) -> str:
+    """The README's NEES table: per set the model and, on a real set, with the ground truth's
+    noise added; the former model (constant floor) in the last column."""
+    lines = ["| set | right poses | median error | NEES 6-DoF mean (6) / in 95 % | translation "
+             "NEES (3) / in 95 % | rotation NEES (3) / in 95 % | before (constant floor): "
+             "6-DoF / in 95 % |", "|---|---|---|---|---|---|---|"]
     for row in summary["covariance"]:
-        for key, label in (("model", ""), ("model_plus_gt_noise", " + GT noise")):
+        for key, label, old in (("model", "", "before"),
+                                ("model_plus_gt_noise", " + GT noise", "before_plus_gt_noise"),
+                                ("model_plus_gt_and_map_noise", " + GT and map-pose noise", None)):
             m = row.get(key)
             if m is None:
                 continue
-            old = row["sigma2_inv_H"]
+            o = row[old] if old else None
             lines.append(f"| {row['set']}{label} | {m['n']} | {row['median_dt_mm']:.1f} mm, "
-                         f"{row['median_dr_deg']:.3f}° | {m['nees6_mean']:.2f} | {m['in95_6']:.0%} | "
+                         f"{row['median_dr_deg']:.2f}° | {m['nees6_mean']:.2f} / {m['in95_6']:.0%} | "
                          f"{m['nees_t_mean']:.2f} / {m['in95_t']:.0%} | {m['nees_r_mean']:.2f} / "
-                         f"{m['in95_r']:.0%} | {old['nees6_mean']:.0f} / {old['in95_6']:.0%} |")
+                         f"{m['in95_r']:.0%} | "
+                         + (f"{o['nees6_mean']:.2f} / {o['in95_6']:.0%} |" if o else "- |"))
+    extra = [f"{r['set']}: {r['unexplained_rms_m_deg'][0] * 100:.2f} cm, "
+             f"{r['unexplained_rms_m_deg'][1]:.2f}°" for r in summary["covariance"]
+             if "unexplained_rms_m_deg" in r]
+    if extra:
+        lines += ["", "Isotropic error (RMS 3-D) beyond the model and the ground truth's noise "
+                  "that a block NEES of 3 would need: " + "; ".join(extra) + "."]
+    return "\n".join(lines) + "\n"
+
+
+def markdown(summary: dict) -> str:
+    """The README tables: NEES per set, acceptance before / after, reliability."""
+    lines = markdown_covariance(summary).splitlines()
     lines += ["", "| set | queries | localized before / after | wrong-but-localized before / after "
               "| (5 cm, 2°) before / after | decisions changed |", "|---|---|---|---|---|---|"]
     for a in summary["acceptance"]:

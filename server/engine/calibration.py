@@ -20,9 +20,16 @@ CORRECT_DEG = 5.0
 #: 0.19 at 0-2 px, 0.035 at 8-16 px, 0.013 at 16-32 px on the small world; 0.08 at 16-32 px,
 #: 0.05 at 32-64 px on 7-Scenes)
 COV_CELL_PX = 32.0
-#: ... and the model-error floor: pixels (finest level) of reprojection error common to the
-#: whole view, fitted for a mean NEES of 6 over the right poses of the synthetic sets
-COV_FLOOR_PX = 0.1086
+#: ... and the error common to the whole view (which the spread of the residuals cannot show):
+#: rho / (1 - rho) of the per-cell pixel variance the residuals imply, rho the correlation of
+#: the cells' errors (here 0.17; effective number of independent cells G / (1 + (G-1) rho)),
+#: fitted for a mean NEES of 6 over the right poses the engine localized on the synthetic
+#: worlds (small seeds 0-3, office seed 0); the real sets only check it
+COV_COMMON_RATIO = 0.2081
+#: the former whole-view term, a constant floor of 0.1086 px (finest level): the confidence's
+#: ``log_sigma_t`` (``verify.verdict_features``) was fitted with the covariance of that
+#: model, and keeps it, so that the confidence and the verdict do not change
+CONFIDENCE_COV_FLOOR_PX = 0.1086
 
 #: logistic model of the confidence on ``verify.verdict_features``, fitted on the chosen
 #: poses of the synthetic queries (``agree`` carries no weight: agreeing PnP poses are merged

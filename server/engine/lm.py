@@ -288,25 +288,31 @@ def _cells(uv: np.ndarray, cell_px: float) -> tuple[np.ndarray, int]:
     return inv.reshape(-1), int(inv.max()) + 1 if len(inv) else 0
 
 
-def pose_covariance(result: "AlignResult", cell_px: float, floor_px: float) -> np.ndarray | None:
+def pose_covariance(result: "AlignResult", cell_px: float, floor_px: float,
+                    common: float = 0.0) -> np.ndarray | None:
     """(6, 6) covariance of the left perturbation ``delta`` of ``result.T_cam_map`` (solver
     frame), or None (failed alignment, singular Hessian, non-finite numbers).
 
-    Two terms (engine README, "Covariance"):
+    ``S + (floor_px^2 + common * s2) Ibar^-1`` (engine README, "Covariance"):
 
-    - the spread of the dense residuals, cluster-robust: ``H^-1 B H^-1`` with
+    - ``S = H^-1 B H^-1``, the spread of the dense residuals, cluster-robust:
       ``B = G/(G-1) sum_c s_c s_c^T``, ``s_c`` the sum of the score terms ``w rho' J^T r`` of
       the points projecting into image cell ``c`` (``cell_px`` pixels of the finest level,
       ``G`` cells). Neighbouring residuals are correlated (the features are smooth over a
       few pixels, a misplaced map point shifts its neighbours' residuals alike), so points
       of one cell are not independent observations: ``sigma2 H^-1``, which treats them so,
       was 5-10x too small in standard deviation;
-    - a floor for the model error the residuals cannot show, which does not average out
-      over the points (map points quantised to voxels, reference features from other
-      viewpoints, calibration, rolling shutter): the covariance of a pose whose every cell
-      is off by ``floor_px`` pixels of the finest level, ``floor_px^2 (mean_c Jbar_c^T
-      Jbar_c)^-1`` with ``Jbar_c`` the mean d uv / d delta (2, 6) of the cell's points. It
-      keeps the geometry of the view (depth, spread of the points) but not their number."""
+    - ``Ibar^-1``, ``Ibar = mean_c Jbar_c^T Jbar_c`` with ``Jbar_c`` the mean d uv / d delta
+      (2, 6) of the cell's points: the covariance of a pose whose every cell is off by the
+      same 1 pixel (of the finest level), an error common to the whole view that no spread
+      of the residuals can show (the optimum absorbs it). It keeps the geometry of the view
+      (depth, spread of the points) but not their number. Its variance (px^2):
+    - ``floor_px^2``, a constant, and/or ``common * s2``: ``s2 = G tr(Ibar S) / 6`` is the
+      pixel variance per cell that ``S`` implies (``S = s2 Ibar^-1 / G`` for independent
+      cells of s2 px^2 each), and cells whose errors share a part of correlation ``rho``
+      have a common part of ``rho / (1 - rho) * s2`` that ``S`` does not see: ``common`` is
+      that ratio (the effective number of independent cells is then ``G / (1 + (G-1) rho)``).
+    """
     if not result.success or result.scores is None or len(result.scores) < 6:
         return None
     H = np.asarray(result.H, np.float64)
@@ -326,7 +332,11 @@ def pose_covariance(result: "AlignResult", cell_px: float, floor_px: float) -> n
         info = np.einsum("gki,gkj->ij", J, J) / G
         if np.linalg.cond(info) > 1e14:
             return None
-        cov = H_inv @ B @ H_inv + floor_px ** 2 * np.linalg.inv(info)
+        sandwich = H_inv @ B @ H_inv
+        var_px = floor_px ** 2
+        if common:
+            var_px = var_px + common * G * float(np.trace(info @ sandwich)) / 6.0
+        cov = sandwich + var_px * np.linalg.inv(info)
     except np.linalg.LinAlgError:
         return None
     if not np.all(np.isfinite(cov)):

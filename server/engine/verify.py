@@ -74,7 +74,14 @@ def pose_covariance_cam(result: lm.AlignResult) -> np.ndarray | None:
     """The calibrated covariance of an aligned pose in the solver's frame (left perturbation
     of T_cam_map: the camera centre's motion in camera axes first), or None when the
     geometry is degenerate."""
-    return lm.pose_covariance(result, calibration.COV_CELL_PX, calibration.COV_FLOOR_PX)
+    return lm.pose_covariance(result, calibration.COV_CELL_PX, 0.0, calibration.COV_COMMON_RATIO)
+
+
+def confidence_covariance_cam(result: lm.AlignResult) -> np.ndarray | None:
+    """The covariance the confidence's ``log_sigma_t`` was fitted with (the former constant
+    floor, ``calibration.CONFIDENCE_COV_FLOOR_PX``); None exactly when
+    ``pose_covariance_cam`` is."""
+    return lm.pose_covariance(result, calibration.COV_CELL_PX, calibration.CONFIDENCE_COV_FLOOR_PX)
 
 
 def candidates(results: list[lm.AlignResult], sparse: list[int], sparse_fraction: float,
@@ -187,14 +194,13 @@ class Verifier:
         best = choose(results, supports, sparse, ok, self.min_support)
         res, sup, sp = results[best], supports[best], sparse[best]
         T_map_cam = res.T_cam_map.inverse()
-        cov_cam = pose_covariance_cam(res)
         feats = verdict_features([r.T_cam_map.inverse() for r in results], supports, sparse, ok,
-                                 best, self.agree_m, self.agree_deg, cov_cam)
+                                 best, self.agree_m, self.agree_deg, confidence_covariance_cam(res))
         conf = confidence(feats, keypoints)
         # wide baselines: dense features that differ between the views, keypoints agree
         sparse_ok = (sp >= self.sparse_accept and sup >= self.sparse_min_support) or (
             sp >= STRONG_KEYPOINTS * self.sparse_accept and sup >= WEAK_SUPPORT)
-        cov = covariance_map_cam(cov_cam, res.T_cam_map)
+        cov = covariance_map_cam(pose_covariance_cam(res), res.T_cam_map)
         src = hypotheses[best].source
         if sup < self.min_support and not sparse_ok:
             return Verdict(False, best, None, None, conf, sup,

@@ -64,12 +64,58 @@ def test_floor_is_the_covariance_of_a_common_pixel_error():
     assert np.all(np.diag(f2) <= 1e-2)
 
 
+def _common_parts(res: lm.AlignResult, cell_px: float = 32.0):
+    """(sandwich, Ibar^-1, s2) of lm.pose_covariance: s2 = G tr(Ibar S) / 6."""
+    sand = lm.pose_covariance(res, cell_px, 0.0)
+    ibar_inv = lm.pose_covariance(res, cell_px, 1.0) - sand
+    _, G = lm._cells(res.score_uv, cell_px)
+    return sand, ibar_inv, G * np.trace(np.linalg.solve(ibar_inv, sand)) / 6
+
+
+def test_common_term_is_a_share_of_the_cell_variance_the_residuals_show():
+    """S + common * s2 Ibar^-1: linear in ``common``; s2 is the pixel variance per cell that
+    the sandwich implies (independent cells of 0.4 px: s2 ~ 0.16); it grows with the
+    misfit (residuals x3: x9) and not with repeated observations."""
+    res = scored_result(Pose.identity(), n=3000, noise=0.4, seed=4)
+    sand, ibar_inv, s2 = _common_parts(res, cell_px=1e-3)   # one point per cell
+    assert 0.8 * 0.4 ** 2 < s2 < 1.25 * 0.4 ** 2, s2
+    c1 = lm.pose_covariance(res, 1e-3, 0.0, 0.2) - sand
+    c2 = lm.pose_covariance(res, 1e-3, 0.0, 0.4) - sand
+    np.testing.assert_allclose(c2, 2 * c1, rtol=1e-6)
+    np.testing.assert_allclose(c1, 0.2 * s2 * ibar_inv, rtol=1e-6, atol=1e-15)
+    both = lm.pose_covariance(res, 1e-3, 0.3, 0.2) - sand  # floor and share add up
+    np.testing.assert_allclose(both, (0.3 ** 2 + 0.2 * s2) * ibar_inv, rtol=1e-6, atol=1e-15)
+    worse = _with(res, scores=3 * res.scores)
+    assert _common_parts(worse, 1e-3)[2] == pytest.approx(9 * s2, rel=1e-6)
+    res = scored_result(Pose.identity(), n=800, seed=2)
+    rep = _with(res, H=4 * res.H, scores=np.repeat(res.scores, 4, 0),
+                score_uv=np.repeat(res.score_uv, 4, 0), score_J=np.repeat(res.score_J, 4, 0))
+    np.testing.assert_allclose(lm.pose_covariance(rep, 32.0, 0.0, 0.2),
+                               lm.pose_covariance(res, 32.0, 0.0, 0.2), rtol=1e-6)
+
+
+def test_the_confidence_keeps_the_covariance_it_was_fitted_with():
+    """The reported covariance is the calibrated model; the confidence's log_sigma_t is that
+    of the former constant floor (calibration.CONFIDENCE_COV_FLOOR_PX), so the verdict did
+    not move when the model changed."""
+    res = [scored_result(Pose.identity(), n=1500, noise=0.3, seed=5)]
+    out = verify.Verifier(min_confidence=0.0)([verify.Hypothesis("h", Pose.identity())], res,
+                                             [0.6], [60])
+    old = lm.pose_covariance(res[0], calibration.COV_CELL_PX, calibration.CONFIDENCE_COV_FLOOR_PX)
+    feats = verify.verdict_features([Pose.identity()], [0.6], [60], [0], 0, 0.05, 2.0, old)
+    assert out.confidence == verify.confidence(feats)
+    new = lm.pose_covariance(res[0], calibration.COV_CELL_PX, 0.0, calibration.COV_COMMON_RATIO)
+    np.testing.assert_allclose(out.covariance, verify.covariance_map_cam(new, res[0].T_cam_map))
+    assert not np.allclose(new, old)
+
+
 def test_covariance_refuses_degenerate_results():
     res = scored_result(Pose.identity(), n=50)
     assert lm.pose_covariance(_with(res, status="diverged"), 32.0, 0.1) is None
     assert lm.pose_covariance(_with(res, scores=None), 32.0, 0.1) is None
     assert lm.pose_covariance(_with(res, H=np.zeros((6, 6))), 32.0, 0.1) is None
     assert lm.pose_covariance(_with(res, H=np.full((6, 6), np.nan)), 32.0, 0.1) is None
+    assert lm.pose_covariance(_with(res, status="diverged"), 32.0, 0.0, 0.2) is None
 
 
 # ----------------------------------------------------------------------------- confidence

@@ -98,7 +98,7 @@ def test_align_returns_the_score_terms_of_its_solution():
     assert res.scores.shape == (n, 6) and res.score_uv.shape == (n, 2)
     assert res.score_J.shape == (n, 2, 6)
     assert np.linalg.norm(res.scores.sum(0)) < 0.05 * np.abs(res.scores).sum()
-    cov = lm.pose_covariance(res, calibration.COV_CELL_PX, calibration.COV_FLOOR_PX)
+    cov = lm.pose_covariance(res, calibration.COV_CELL_PX, 0.0, calibration.COV_COMMON_RATIO)
     assert cov is not None and np.all(np.linalg.eigvalsh(cov) > 0)
 
 
