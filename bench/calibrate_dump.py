@@ -29,14 +29,15 @@ TUM_CAMERA = ("FULL_OPENCV", 640, 480, [517.306408, 516.469215, 318.643040, 255.
                                         -0.953104, -0.005358, 0.002628, 1.163314, 0, 0, 0])
 
 
-def read_queries(path: str, fmt: str, exclude: set[str], limit: int | None):
+def read_queries(path: str, fmt: str, exclude: set[str], limit: int | None,
+                 poses: str | None = None):
     from cloudvision_vps.evaluation.queries import (read_7scenes_queries, read_pose_file_queries,
                                                     read_robot_run)
     from cloudvision_vps.geometry import Camera
 
     if fmt == "tum":
         cam = Camera.from_colmap(TUM_CAMERA[0], TUM_CAMERA[1], TUM_CAMERA[2], TUM_CAMERA[3])
-        qs = read_pose_file_queries(path, Path(path) / "queries_gt.txt", cam)
+        qs = read_pose_file_queries(path, poses or Path(path) / "queries_gt.txt", cam)
     elif fmt == "7scenes":
         qs = read_7scenes_queries(path, exclude_names=exclude)
     else:
@@ -80,6 +81,8 @@ def main() -> int:
     ap.add_argument("--format", choices=("robot", "7scenes", "tum"), default="robot")
     ap.add_argument("--prepared", help="PreparedMap cache folder (reused if present)")
     ap.add_argument("--max", type=int, default=None)
+    ap.add_argument("--poses", help="tum: the query list (default QUERIES/queries_gt.txt), e.g. "
+                                    "held-out frames of the map's own recording")
     ap.add_argument("--negatives", action="store_true", help="queries from another place")
     ap.add_argument("--out", required=True)
     args = ap.parse_args()
@@ -113,7 +116,7 @@ def main() -> int:
         return verdict
 
     verify.Verifier.__call__ = spy
-    queries = read_queries(args.queries, args.format, set(prepared.names), args.max)
+    queries = read_queries(args.queries, args.format, set(prepared.names), args.max, args.poses)
     twist = tum_twists(args.queries) if args.format == "tum" and not args.negatives else None
     rows = []
     t0 = time.perf_counter()
