@@ -242,6 +242,33 @@ def alternatives(pos: list[dict], syn_pos: list[dict], floor_px: float) -> dict:
     return out
 
 
+def deployment(path: str, pos: list[dict], cfg) -> dict:
+    """gamma fitted (mean NEES 6, with the ground truth's noise) on the right poses of the
+    dump ``path`` (held-out frames of a real map's recording), and the NEES with it of the
+    right poses of the real set of the same kind (its queries)."""
+    from cloudvision_vps.server.engine import calibration as cal
+
+    held = [r for r in load([path]) if r.get("best") is not None and "dt" in r]
+    for r in held:
+        r["real"] = real_kind(r["set"])
+    held = [r for r in held if is_correct(r, cal) and r.get("localized", passes_gate(r, cfg))]
+    for r in held:
+        r["terms"] = cov_terms(r, cal.COV_CELL_PX)
+    held = [r for r in held if r["terms"] is not None]
+    kind = held[0]["real"]
+
+    def covs(rs, g):
+        return [model_cov(r["terms"], 0.0, g) + gt_cov(r, kind) for r in rs]
+
+    g = bisect(lambda x: nees(held, covs(held, x))["nees6_mean"], 1e-4, 1e5)
+    queries = [r for r in pos if r["set"] == kind]
+    return {"set": held[0]["set"], "n": len(held), "common_ratio": g,
+            "median_dt_mm": float(1e3 * np.median([np.linalg.norm(r["dt"]) for r in held])),
+            "median_dr_deg": float(np.degrees(np.median([np.linalg.norm(r["dr"]) for r in held]))),
+            "held_out_with_engine_ratio": nees(held, covs(held, cal.COV_COMMON_RATIO)),
+            "queries": nees(queries, covs(queries, g))}
+
+
 def _cell_index(r: dict) -> np.ndarray:
     from cloudvision_vps.server.engine import calibration as cal, lm
 
@@ -283,6 +310,8 @@ def main() -> int:
     ap.add_argument("dumps", nargs="+")
     ap.add_argument("--out", required=True)
     ap.add_argument("--check", action="store_true", help="evaluate calibration.py as it is")
+    ap.add_argument("--deployment", help="dump of held-out frames of a real map's own recording: "
+                                         "gamma fitted on them, checked on that map's queries")
     args = ap.parse_args()
     from cloudvision_vps.server.engine import EngineConfig, calibration as cal
 
@@ -314,6 +343,8 @@ def main() -> int:
     cov_rows = covariance_rows(pos, common)
     summary["covariance"] = cov_rows
     summary["alternatives"] = alternatives(pos, syn_pos, former)
+    if args.deployment:
+        summary["deployment"] = deployment(args.deployment, pos, cfg)
 
     # confidence
     X = np.array([[r["features"][k] for k in FEATURES] for r in rows])
@@ -403,6 +434,8 @@ def main() -> int:
             print(f"{name:22s} constant floor {v['constant_floor']['nees6_mean']:8.2f} / "
                   f"{v['constant_floor']['in95_6']:.0%}   design effect "
                   f"{v['design_effect']['nees6_mean']:8.2f} / {v['design_effect']['in95_6']:.0%}")
+    if "deployment" in summary:
+        print("deployment", json.dumps(summary["deployment"]))
     for s in per_set:
         print(s)
     for k, v in summary["reliability"].items():
