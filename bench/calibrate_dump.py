@@ -73,6 +73,21 @@ def stamp(name: str) -> float:
     return float(base)
 
 
+def keypoint_terms(q, T_cam_map) -> dict:
+    """Reprojection residuals (n, 2) px and d uv / d delta (n, 2, 6) (left perturbation of
+    ``T_cam_map``) of the keypoint inliers at the chosen pose (empty without keypoints)."""
+    from cloudvision_vps.geometry import skew
+
+    if q is None or q.qm is None:
+        return {}
+    xyz, uv, _ = q.qm.consistent(q.camera, T_cam_map, q.st.initializer.threshold_px)
+    if len(xyz) == 0:
+        return {"kp_res": np.zeros((0, 2)), "kp_J": np.zeros((0, 2, 6))}
+    p = T_cam_map.transform(xyz)
+    proj, _, J_uv = q.camera.project_with_jacobian(p)
+    return {"kp_res": proj - uv, "kp_J": np.concatenate([J_uv, -J_uv @ skew(p)], axis=2)}
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--set", required=True, help="name of the query set (recorded)")
@@ -116,6 +131,15 @@ def main() -> int:
         return verdict
 
     verify.Verifier.__call__ = spy
+    from cloudvision_vps.server.engine import pipeline
+
+    original_kp = pipeline.Localizer._keypoint_inliers
+
+    def spy_kp(self, q, res):  # the query's keypoint matches, for the chosen pose's residuals
+        seen["query"] = q
+        return original_kp(self, q, res)
+
+    pipeline.Localizer._keypoint_inliers = spy_kp
     queries = read_queries(args.queries, args.format, set(prepared.names), args.max, args.poses)
     twist = tum_twists(args.queries) if args.format == "tum" and not args.negatives else None
     rows = []
@@ -145,6 +169,7 @@ def main() -> int:
                        T_best=T_est.matrix(), H=r.H, sigma2=float(r.sigma2), cost=float(r.cost),
                        num_points=int(r.num_points), scores=r.scores, score_uv=r.score_uv,
                        score_J=None if r.score_J is None else r.score_J.astype(np.float32))
+            row.update(keypoint_terms(seen.get("query"), r.T_cam_map))
             if q.T_map_cam is not None and not args.negatives:
                 T_true = q.T_map_cam
                 row.update(T_true=T_true.matrix(), dt=T_est.t - T_true.t,

@@ -225,20 +225,37 @@ def covariance_rows(pos: list[dict], common: float) -> list[dict]:
 def alternatives(pos: list[dict], syn_pos: list[dict], floor_px: float) -> dict:
     """Other whole-view terms fitted the same way (mean NEES 6 on the synthetic right poses),
     checked on the real sets with the ground truth's noise: a constant floor ``floor_px``
-    (the former model, refitted), and Kish's design effect on the sandwich, ``(1 + d G) S``."""
+    (the former model, refitted), Kish's design effect on the sandwich, ``(1 + d G) S``, and
+    the keypoint inliers' reprojection variance at the chosen pose (an a-posteriori variance
+    factor), ``S + k rms_kp^2 Ibar^-1`` (dumps with ``kp_res``)."""
     def design(r, d):
         return (1.0 + d * r["G"]) * r["terms"]["S"]
 
     for r in pos:
         r["G"] = int(np.max(_cell_index(r)) + 1)
+    def keypoints(r, k):  # the keypoint inliers' reprojection variance (px^2 per coordinate)
+        return r["terms"]["S"] + k * r["kp_var"] * r["terms"]["F"]
+
+    for r in pos:
+        r["G"] = int(np.max(_cell_index(r)) + 1)
+        res = r.get("kp_res")
+        r["kp_var"] = float(np.mean(np.square(res))) if res is not None and len(res) >= 6 else None
     d = bisect(lambda x: nees(syn_pos, [design(r, x) for r in syn_pos])["nees6_mean"])
     out = {"constant_floor_px": floor_px, "design_effect_rho": d}
+    kp_syn = [r for r in syn_pos if r["kp_var"] is not None]
+    k = bisect(lambda x: nees(kp_syn, [keypoints(r, x) for r in kp_syn])["nees6_mean"]) if kp_syn else None
+    out["keypoint_ratio"] = k
     for name in sorted({r["set"] for r in pos}):
         rs = [r for r in pos if r["set"] == name]
         gts = [gt_cov(r, r["real"]) if r["real"] else np.zeros((6, 6)) for r in rs]
         out[name] = {"constant_floor": nees(rs, [model_cov(r["terms"], floor_px, 0.0) + g
                                                  for r, g in zip(rs, gts)]),
                      "design_effect": nees(rs, [design(r, d) + g for r, g in zip(rs, gts)])}
+        kr = [(r, g) for r, g in zip(rs, gts) if r["kp_var"] is not None]
+        if k is not None and kr:
+            out[name]["keypoint_rms"] = float(np.sqrt(np.median([r["kp_var"] for r, _ in kr])))
+            out[name]["keypoint_variance"] = nees([r for r, _ in kr],
+                                                  [keypoints(r, k) + g for r, g in kr])
     return out
 
 
@@ -431,9 +448,12 @@ def main() -> int:
     alt = summary["alternatives"]
     for name, v in alt.items():
         if isinstance(v, dict):
+            kp = v.get("keypoint_variance")
             print(f"{name:22s} constant floor {v['constant_floor']['nees6_mean']:8.2f} / "
                   f"{v['constant_floor']['in95_6']:.0%}   design effect "
-                  f"{v['design_effect']['nees6_mean']:8.2f} / {v['design_effect']['in95_6']:.0%}")
+                  f"{v['design_effect']['nees6_mean']:8.2f} / {v['design_effect']['in95_6']:.0%}"
+                  + (f"   keypoint variance {kp['nees6_mean']:8.2f} / {kp['in95_6']:.0%} (RMS "
+                     f"{v['keypoint_rms']:.2f} px)" if kp else ""))
     if "deployment" in summary:
         print("deployment", json.dumps(summary["deployment"]))
     for s in per_set:
