@@ -2,6 +2,7 @@
 sets (``server/engine/calibration.py`` holds what this prints).
 
     python bench/calibrate_fit.py DUMP.pkl ... --out bench/results/calibration [--check]
+        [--deployment HELD_OUT.pkl]
 
 DUMPs come from ``bench/calibrate_dump.py``; a set whose name starts with ``7scenes`` or
 ``tum`` (or ``neg-`` followed by one of them) is real: it is only checked, never fitted.
