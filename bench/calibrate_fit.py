@@ -1,5 +1,5 @@
-"""Fit the covariance's whole-view share and the confidence on the synthetic worlds; check both on the real
-sets (``server/engine/calibration.py`` holds what this prints).
+"""Fit the covariance's whole-view share and the confidence on the synthetic worlds; check
+both on the real sets (``server/engine/calibration.py`` holds what this prints).
 
     python bench/calibrate_fit.py DUMP.pkl ... --out bench/results/calibration [--check]
         [--deployment HELD_OUT.pkl]
