@@ -69,18 +69,13 @@ class Retrieval:
     align_references: int = 2             # database images nearest a start whose points align
     prior_max_distance_m: float = 5.0     # with a prior: references within this distance ...
     prior_max_angle_deg: float = 60.0     # ... and viewing-direction angle of the prior pose
-    bow_size: int = 1024                  # keypoint vocabulary trained at ingest (0: none) ...
-    bow_shortlist: int = 100              # ... re-ranks this many of the global descriptor's best (0: off) ...
-    bow_references: bool = False          # ... for the references too (False: only the deeper fallback ranks)
     index_type: str = "flat"              # "flat" (exact inner product) or "ivfpq" (large maps); ingest
     ivf_nlist: int = 64                   # IVF cells (ivfpq only); ingest
     pq_m: int = 16                        # PQ sub-quantisers (ivfpq only); ingest
 
     def __post_init__(self) -> None:
         _check(self, positive=("num_references", "align_references", "ivf_nlist", "pq_m"),
-               non_negative=("bow_size", "bow_shortlist"), choices={"index_type": INDEX_TYPES})
-        if 0 < int(self.bow_size) < 16:
-            raise ValueError(f"EngineConfig.bow_size must be 0 (none) or >= 16, got {self.bow_size!r}")
+               choices={"index_type": INDEX_TYPES})
 
 
 @dataclass(frozen=True)
@@ -112,9 +107,6 @@ class Hypotheses:
     pnp_spread_max: int = 8               # aliasing: PnP against this many map images spread around the retrieved places (0: off)
     deep_references: int = 60             # retrieval ranks down to this are pooled too when nothing is supported ...
     deep_places: int = 12                 # ... at most this many places of them (deep_references <= num_references: off)
-    use_reference_hypotheses: bool = True # also start from the best reference's pose ...
-    reference_pan_deg: float = 7.5        # ... and from it turned about its y axis by +- this (0: no pan)
-    polish: bool = True                   # re-align the best on the references nearest to it
 
     def __post_init__(self) -> None:
         _check(self, positive=("max_hypotheses", "pnp_pool_size", "pnp_pool_seeds", "deep_places"),

@@ -14,9 +14,9 @@ alignment reached ``early_accept_support``), are:
    inliers against each image, enough against all of them);
 4. ``SpreadPnP``: PnP against map images spread around the distinct retrieved places
    (aliasing, below);
-5. ``DeepPnP``: pooled PnP at places further down the (bag-of-words fused) ranking;
-6. ``ReferencePoses``: the best reference's own pose, also panned about its y axis (every
-   reference's when nothing else made a start).
+5. ``DeepPnP``: pooled PnP at places further down the retrieval's ranking;
+6. ``RetrievedPoses``: when nothing else made a start (no prior, no keypoints), the
+   references' own poses, each also panned about its y axis.
 
 Repetitive scenes (a corridor whose doors, lights and panels repeat every metre) alias: a
 database image one period away from the query looks like the query, and PnP against it
@@ -56,7 +56,8 @@ SPREAD_BELOW_SUPPORT = 0.9   # ... the best support is below this and
 SPREAD_CHECK = 5             # ... these best references lie at more than one place
 POOL_ANGLE_DEG = 45.0        # pooled PnP: a place's images within this angle of its axis,
 POOL_STEP_M = 0.2            # ... at least this far from each other
-PAN_STEP_DEG = 7.5           # reference poses: panned in these steps up to reference_pan_deg,
+PAN_DEG = 7.5                # reference poses (the fallback): panned by up to +- this ...
+PAN_STEP_DEG = 7.5           # ... in these steps,
 REFERENCE_TRIES = 3          # ... pre-scored on the coarsest level, this many aligned
 
 
@@ -347,7 +348,7 @@ class SpreadPnP(_AfterRetrievedPnP):
 
 class DeepPnP(_AfterRetrievedPnP):
     """Retrieval missed: pooled PnP at up to ``deep_places`` places further down its ranking
-    (``deeper()``: those ranks, fused with the bag of words)."""
+    (``deeper()``: those ranks)."""
 
     def __init__(self, first: RetrievedPnP, deeper: Callable[[], list[int]]):
         super().__init__(first)
@@ -364,35 +365,24 @@ class DeepPnP(_AfterRetrievedPnP):
         yield new
 
 
-class ReferencePoses(Source):
-    """Rough starts: the best reference's pose, panned by ``pan_angles`` (with
-    ``use_reference_hypotheses``); the poses of every reference (up to ``max_hypotheses``)
-    when no other source made a start."""
+class RetrievedPoses(Source):
+    """The fallback when nothing else made a start (no prior, no keypoints): the poses of the
+    references (up to ``max_hypotheses``), each panned by ``pan_angles``. (The best
+    reference's panned pose as an extra start after the PnP ones was a source too; it never
+    changed a pose on tum-fr1-rpy, 7-Scenes-50, office, office off-path, office-moving or
+    small: server/engine/README.md, "Ablation".)"""
 
     def __init__(self, prepared: "PreparedMap", refs: list[int], st: Any):
         self.prepared, self.refs, self.st = prepared, refs, st
 
     def wanted(self, search) -> bool:
-        return (not search.settled and self.st.hypotheses.use_reference_hypotheses
-                and search.tried > 0)
-
-    def batches(self):
-        yield self._poses(self.refs[:1])
-
-    def _poses(self, refs: list[int]) -> list[Start]:
-        names, T, st = self.prepared.names, self.prepared.T_map_cam, self.st
-        return [Start("reference", panned(T[i], yaw), names[i], pan_deg=yaw) for i in refs
-                for yaw in pan_angles(st.hypotheses.reference_pan_deg, PAN_STEP_DEG)]
-
-
-class RetrievedPoses(ReferencePoses):
-    """The fallback when nothing else made a start (no prior, no keypoints)."""
-
-    def wanted(self, search) -> bool:
         return not search.settled and not search.tried
 
     def batches(self):
-        yield self._poses(self.refs[: self.st.hypotheses.max_hypotheses])
+        names, T = self.prepared.names, self.prepared.T_map_cam
+        yield [Start("reference", panned(T[i], yaw), names[i], pan_deg=yaw)
+               for i in self.refs[: self.st.hypotheses.max_hypotheses]
+               for yaw in pan_angles(PAN_DEG, PAN_STEP_DEG)]
 
 
 def sources(prepared: "PreparedMap", qm: "QueryMatches | None", camera: Camera, refs: list[int],
@@ -404,4 +394,4 @@ def sources(prepared: "PreparedMap", qm: "QueryMatches | None", camera: Camera, 
         first = RetrievedPnP(PnPStarts(prepared, qm, camera, PNP_AGREE_M, PNP_AGREE_DEG),
                              refs, st, timer)
         out += [first, PooledPnP(first), SpreadPnP(first), DeepPnP(first, deeper)]
-    return out + [ReferencePoses(prepared, refs, st), RetrievedPoses(prepared, refs, st)]
+    return out + [RetrievedPoses(prepared, refs, st)]

@@ -1,5 +1,5 @@
 """Map ingest: from a MapData to a PreparedMap (global descriptors, FAISS index, cached
-reference features at co-visible points, lifted keypoints and their bag of words)."""
+reference features at co-visible points, lifted keypoints)."""
 from __future__ import annotations
 
 import logging
@@ -9,7 +9,7 @@ import numpy as np
 
 from cloudvision_vps.geometry import Camera
 
-from . import bow, extract, retrieve
+from . import extract, retrieve
 from .init import SparseInitializer
 from .networks import DenseFeatureNet, GlobalDescriptorNet
 from .prepared import PreparedMap
@@ -42,8 +42,7 @@ def _check_map(map_data) -> None:
 def prepare_map(map_data, dense: DenseFeatureNet, global_net: GlobalDescriptorNet,
                 keypoints: SparseInitializer, index_type: str = "flat", ivf_nlist: int = 64,
                 pq_m: int = 16, max_points_per_image: int = 3000, seed: int = 0,
-                progress: Callable[[int, int], None] | None = None, info: dict | None = None,
-                bow_size: int = 1024) -> PreparedMap:
+                progress: Callable[[int, int], None] | None = None, info: dict | None = None) -> PreparedMap:
     _check_map(map_data)
     points = np.ascontiguousarray(map_data.points, dtype=np.float32)
     indptr = np.asarray(map_data.covis_indptr, dtype=np.int64)
@@ -67,16 +66,6 @@ def prepare_map(map_data, dense: DenseFeatureNet, global_net: GlobalDescriptorNe
     kp_indptr = np.concatenate([[0], np.cumsum([len(k.xyz) for k in kps])])
     log.info("prepared %d images: %d cached point samples, %d keypoints", n,
              ref_indptr[-1], kp_indptr[-1])
-    vocabulary = bags = None
-    if bow_size and keypoints.kind == "sift" and kp_indptr[-1]:
-        desc_all = np.concatenate([k.descriptors for k in kps])
-        image_of = np.repeat(np.arange(n), np.diff(kp_indptr))
-        vocabulary = bow.train_vocabulary(desc_all, image_of, n, bow_size, seed)
-        if vocabulary is not None:
-            words = vocabulary.assign(desc_all)
-            bags = bow.ImageBags.build([vocabulary.bag(words[kp_indptr[i]:kp_indptr[i + 1]])
-                                        for i in range(n)])
-            log.info("bag of words: %d words", vocabulary.size)
     pm = PreparedMap(
         names=[im.name for im in map_data.images],
         cameras=[im.camera for im in map_data.images],
@@ -93,8 +82,6 @@ def prepare_map(map_data, dense: DenseFeatureNet, global_net: GlobalDescriptorNe
         kp_xyz=np.concatenate([k.xyz for k in kps]),
         kp_desc=np.concatenate([k.descriptors for k in kps]),
         info=dict(info or {}),
-        vocabulary=vocabulary,
-        bags=bags,
     )
     pm.check()
     return pm

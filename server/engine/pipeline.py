@@ -21,7 +21,7 @@ import numpy as np
 from cloudvision_vps.geometry import Camera, Pose
 from cloudvision_vps.mapstore.format.atomic import file_sha256
 
-from . import bow, hypotheses, lm, retrieve, select
+from . import hypotheses, lm, retrieve, select
 from .config import EngineConfig, flat_keys
 from .factory import Stages, build_stages, keypoint_initializer
 from .ingest import prepare_map
@@ -44,7 +44,7 @@ ANCHOR_SCALE_PX = 2.0        # ... each with a Cauchy loss of this scale
 KEYPOINT_SETTLE_INLIERS = 100
 
 FIXED_KEYS = ("dense_features", "global_descriptor", "num_threads", "dense_max_side",
-              "retrieval_max_side", "keypoints", "num_keypoints", "keypoint_max_side", "bow_size",
+              "retrieval_max_side", "keypoints", "num_keypoints", "keypoint_max_side",
               "max_points_per_image",
               "index_type", "ivf_nlist", "pq_m")
 
@@ -97,8 +97,7 @@ class Attempt:
     database images they came from (``references``: names), the LM result, its dense
     ``support``, its ``score`` (the support, raised to ``early_accept_support`` when the
     keypoints back it: ``early_accept_inliers``) and its keypoint inliers (set for every
-    attempt after the search, on the matches of the whole query). A polished attempt keeps
-    its start and ``points``, with the polish's result, support and references."""
+    attempt after the search, on the matches of the whole query)."""
 
     start: hypotheses.Start
     points: int
@@ -178,7 +177,7 @@ class Localizer:
         return prepare_map(map_data, self.dense, self.global_net, keypoint_initializer(c),
                            c.retrieval.index_type, c.retrieval.ivf_nlist, c.retrieval.pq_m,
                            c.alignment.max_points_per_image, c.alignment.seed, progress,
-                           self.ingest_info(), c.retrieval.bow_size)
+                           self.ingest_info())
 
     def ingest_info(self) -> dict:
         """What ``prepare_map`` records in ``PreparedMap.info``: the models (file name and
@@ -205,13 +204,9 @@ class Localizer:
         self.check_compatible(prepared)
         timer = _Timer.start()
         qm = QueryMatches(st.initializer, image_rgb, prepared.keypoints) if st.initializer else None
-        if qm is not None and prior is None and st.retrieval.bow_references \
-                and prepared.vocabulary is not None:
-            with timer("init"):  # detected once: the bag of words, then the PnP
-                qm.keypoints
         # 1. retrieve: the references near the prior, else the retrieval's best
         with timer("retrieve"):
-            refs, deeper = self._references(prepared, image_rgb, prior, st, qm)
+            refs, deeper = self._references(prepared, image_rgb, prior, st)
         # 2. extract: the query's dense features (the references' are cached in the map)
         with timer("extract"):
             dense = self.dense(image_rgb, camera)
@@ -224,8 +219,6 @@ class Localizer:
         with timer("verify"):  # the same keypoint evidence for every pose
             attempts = [replace(a, keypoint_inliers=self._keypoint_inliers(q, a.result))
                         for a in attempts]
-        if st.hypotheses.polish:  # 4b. the chosen one once more, on the references nearest to it
-            attempts = self._polish(q, attempts)
         # 5. verify
         with timer("verify"):
             verdict = st.verifier([a.start for a in attempts], [a.result for a in attempts],
@@ -261,14 +254,11 @@ class Localizer:
                              + ", ".join(f"{k} {a!r} vs {b!r}" for k, (a, b) in bad.items())
                              + "; prepare the map again")
 
-    def _references(self, prepared: PreparedMap, image, prior: Prior | None, st: Stages,
-                    qm: QueryMatches | None) -> tuple[list[int], Callable[[], list[int]]]:
+    def _references(self, prepared: PreparedMap, image, prior: Prior | None, st: Stages
+                    ) -> tuple[list[int], Callable[[], list[int]]]:
         """(references, deeper ones on demand): near the prior, else the top
         ``num_references`` of the retrieval and, when asked for (a fallback when none of the
-        top ones gives a supported pose), its next ranks up to ``deep_references``. With a
-        bag of words in the map, the global descriptor's best ``bow_shortlist`` are re-ranked
-        by the keypoints' words for the deeper ones (for the references too with
-        ``bow_references``)."""
+        top ones gives a supported pose), its next ranks up to ``deep_references``."""
         if prior is not None:
             # a loose prior widens the search: 3 sigma, at least the configured radius
             ids = retrieve.references_near_prior(
@@ -279,35 +269,17 @@ class Localizer:
                 return [int(i) for i in ids], list
             log.info("no database image near the prior: falling back to retrieval")
         ids, _ = retrieve.search(prepared.index, self.global_net(image),
-                                 max(st.retrieval.num_references, st.hypotheses.deep_references,
-                                     st.retrieval.bow_shortlist))
-        if st.retrieval.bow_references:
-            ids = self._fused(prepared, qm, ids, st)
+                                 max(st.retrieval.num_references, st.hypotheses.deep_references))
         refs = [int(i) for i in ids[: st.retrieval.num_references]]
 
         def deeper() -> list[int]:
-            ranked = ids if st.retrieval.bow_references else self._fused(prepared, qm, ids, st)
             taken = set(refs)
-            out = [int(i) for i in ranked[: max(st.retrieval.num_references,
-                                                 st.hypotheses.deep_references)]
+            out = [int(i) for i in ids[: max(st.retrieval.num_references,
+                                             st.hypotheses.deep_references)]
                    if int(i) not in taken]
             return out[: max(st.hypotheses.deep_references - st.retrieval.num_references, 0)]
 
         return refs, deeper
-
-    def _fused(self, prepared: PreparedMap, qm: QueryMatches | None, ids: np.ndarray,
-               st: Stages) -> np.ndarray:
-        """``ids`` (the global descriptor's order) with its best ``bow_shortlist`` re-ranked
-        by reciprocal-rank fusion with the keypoints' bag of words (unchanged without one)."""
-        if prepared.vocabulary is None or qm is None or st.retrieval.bow_shortlist < 2:
-            return ids
-        desc = qm.keypoints[1]
-        if not len(desc):
-            return ids
-        voc = prepared.vocabulary
-        short = ids[: st.retrieval.bow_shortlist]
-        sim = prepared.bags.similarity(short, voc.bag(voc.assign(desc)), voc.size)
-        return np.concatenate([bow.fuse_rankings(short, sim), ids[st.retrieval.bow_shortlist:]])
 
     def _search(self, q: "_Query", sources: list[hypotheses.Source]) -> list["Attempt"]:
         """Try the starts of each source in turn while it is wanted (``Source.wanted``: the
@@ -382,32 +354,6 @@ class Localizer:
         if q.qm is None or not res.success:
             return 0
         return q.qm.inliers(q.camera, res.T_cam_map, q.st.initializer.threshold_px)
-
-    def _polish(self, q: "_Query", attempts: list["Attempt"]) -> list["Attempt"]:
-        """The attempt the verdict would choose (``Verifier.choose``) aligned once more on the
-        finest levels, with the points of the references nearest to the *aligned* pose (those
-        nearest to a rough or aliased start can be a metre away); kept when its support is not
-        lower (its keypoint inliers recounted)."""
-        b = q.st.verifier.choose([a.result for a in attempts], [a.support for a in attempts],
-                                 [a.keypoint_inliers for a in attempts] if q.qm is not None else None)
-        if b is None:
-            return attempts
-        T_cam_map = attempts[b].result.T_cam_map
-        with q.timer("select"):
-            sel, levels, refs = self._select(q, T_cam_map)
-        names = [q.prepared.names[i] for i in refs]
-        if names == attempts[b].references:
-            return attempts
-        with q.timer("align"):
-            res = lm.align(sel.xyz, levels[-LEVELS_FROM_PNP:], T_cam_map, q.st.lm_options,
-                           self._anchors(q, T_cam_map))
-        with q.timer("verify"):
-            sup = q.st.verifier.support(sel.xyz, levels[-1], q.st.lm_options, res)
-        if not (res.success and sup >= attempts[b].support):
-            return attempts
-        return attempts[:b] + [replace(attempts[b], result=res, support=sup, references=names,
-                                       keypoint_inliers=self._keypoint_inliers(q, res))] \
-            + attempts[b + 1:]
 
     def _select(self, q: "_Query", T_cam_map: Pose):
         """Points and levels for one start: the references nearest to its pose (their

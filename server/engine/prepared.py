@@ -13,11 +13,10 @@ Folder layout (arrays as ``.npy``, memory-mapped on load):
     kp_indptr.npy          (M + 1,) int64 CSR over images of the lifted keypoints
     kp_xyz.npy             (K, 3) float32
     kp_desc.npy            (K, B) uint8 (ORB) or float32 (SIFT)
-    bow_words.npy          (V, B) float32 visual words (optional: SIFT keypoints only)
-    bow_idf.npy            (V,) float32
-    bow_indptr.npy         (M + 1,) int64 CSR over images of their tf-idf vectors
-    bow_ids.npy            (n,) int32 word ids
-    bow_weights.npy        (n,) float32
+
+Maps prepared by engines before 2026-12-17 may also hold ``bow_*.npy`` (a keypoint bag of
+words, since removed: it beat the noise on no benchmark, server/engine/README.md
+"Ablation"); they are left alone and not read.
 """
 from __future__ import annotations
 
@@ -32,7 +31,6 @@ import numpy as np
 
 from cloudvision_vps.geometry import Camera, Pose
 
-from .bow import ImageBags, Vocabulary
 from .init import Keypoints3D
 from .retrieve import CameraCentres, read_index, write_index
 
@@ -48,10 +46,10 @@ MUST_MATCH = ("dense_features", "dense_features_sha256", "dense_max_side",
               "global_descriptor", "global_descriptor_sha256", "retrieval_max_side",
               "keypoints", "keypoint_max_side")
 #: Recorded for provenance, not compared: they shape only the map side (how many points and
-#: keypoints per image were cached, the vocabulary and the index structure, the sampling
+#: keypoints per image were cached, the index structure, the sampling
 #: seed), and the query reads them from the map, so a server configured otherwise still uses
 #: the map as it was prepared.
-MAP_ONLY = ("num_keypoints", "max_points_per_image", "bow_size", "index_type", "ivf_nlist",
+MAP_ONLY = ("num_keypoints", "max_points_per_image", "index_type", "ivf_nlist",
             "pq_m", "seed")
 
 
@@ -80,8 +78,6 @@ class PreparedMap:
     kp_xyz: np.ndarray
     kp_desc: np.ndarray
     info: dict = field(default_factory=dict)
-    vocabulary: Vocabulary | None = None   # keypoint bag of words (None: retrieval by the
-    bags: ImageBags | None = None          # global descriptor alone)
     #: camera centres and axes of ``T_map_cam`` as arrays (pose-based reference search)
     camera_centres: CameraCentres = field(init=False, repr=False, compare=False)
 
@@ -119,19 +115,6 @@ class PreparedMap:
         k = int(self.kp_indptr[-1]) if m else 0
         if len(self.kp_xyz) != k or len(self.kp_desc) != k:
             raise ValueError(f"PreparedMap: kp_xyz/kp_desc must have {k} rows")
-        if (self.vocabulary is None) != (self.bags is None):
-            raise ValueError("PreparedMap: vocabulary and bags go together")
-        if self.bags is not None:
-            b = self.bags
-            if len(b.indptr) != m + 1 or len(b.words) != int(b.indptr[-1]) or len(b.weights) != len(b.words):
-                raise ValueError("PreparedMap.bags: indptr must have M + 1 rows, words/weights its last value")
-            if len(b.indptr) and (int(b.indptr[0]) != 0 or np.any(np.diff(b.indptr) < 0)):
-                raise ValueError("PreparedMap.bags: indptr must start at 0 and not decrease")
-            if np.ndim(self.kp_desc) == 2 and self.vocabulary.words.shape[1] != np.shape(self.kp_desc)[1]:
-                raise ValueError(f"PreparedMap.vocabulary: {self.vocabulary.words.shape[1]}-D words for "
-                                 f"{np.shape(self.kp_desc)[1]}-D keypoint descriptors")
-            if len(b.words) and (int(np.max(b.words)) >= self.vocabulary.size or int(np.min(b.words)) < 0):
-                raise ValueError("PreparedMap.bags: word ids outside the vocabulary")
 
     # ------------------------------------------------------------------ persistence
     def save(self, folder: str | os.PathLike, overwrite: bool = False) -> Path:
@@ -155,12 +138,6 @@ class PreparedMap:
             }
             for lvl, f in enumerate(self.ref_features):
                 arrays[f"ref_features_{lvl}"] = np.asarray(f, np.float16)
-            if self.vocabulary is not None:
-                arrays.update(bow_words=np.asarray(self.vocabulary.words, np.float32),
-                              bow_idf=np.asarray(self.vocabulary.idf, np.float32),
-                              bow_indptr=np.asarray(self.bags.indptr, np.int64),
-                              bow_ids=np.asarray(self.bags.words, np.int32),
-                              bow_weights=np.asarray(self.bags.weights, np.float32))
             for key, arr in arrays.items():
                 np.save(tmp / f"{key}.npy", arr)
             write_index(self.index, tmp / "index.faiss")
@@ -203,13 +180,6 @@ class PreparedMap:
                 raise ValueError(f"{path}: cannot read ({exc})") from None
 
         strides = tuple(int(s) for s in doc["strides"])
-        vocabulary = bags = None
-        if (root / "bow_words.npy").is_file():  # maps prepared before the bag of words lack it
-            try:
-                vocabulary = Vocabulary(np.asarray(arr("bow_words")), np.asarray(arr("bow_idf")))
-                bags = ImageBags(np.asarray(arr("bow_indptr")), arr("bow_ids"), arr("bow_weights"))
-            except ValueError as exc:
-                raise ValueError(f"{root}: bag of words: {exc}") from None
         pm = cls(
             names=list(doc["names"]),
             cameras=[Camera.from_dict(c) for c in doc["cameras"]],
@@ -226,8 +196,6 @@ class PreparedMap:
             kp_xyz=arr("kp_xyz"),
             kp_desc=arr("kp_desc"),
             info=dict(doc.get("info", {})),
-            vocabulary=vocabulary,
-            bags=bags,
         )
         pm.check()
         return pm

@@ -81,7 +81,7 @@ def test_sparse_init_widens_the_basin(world):
         T_true = perturb(db[3 * k], 0.3, 25.0, rng)
         img = scene.render(CAM, T_true)[0]
         prior = Prior(db[3 * k], 0.5, 30.0)
-        opts = {"use_reference_hypotheses": False, "prior_max_angle_deg": 90.0}
+        opts = {"prior_max_angle_deg": 90.0}
         a = loc.localize(pm, img, CAM, prior=prior, options={**opts, "use_sparse_init": True})
         b = loc.localize(pm, img, CAM, prior=prior, options={**opts, "use_sparse_init": False})
         ea, eb = pose_errors(a.T_map_cam, T_true), pose_errors(b.T_map_cam, T_true)
