@@ -1894,6 +1894,17 @@ components:
           description: 'accept a pose only if its confidence (the probability that it is within 25 cm
             and 5 deg) is at least this; default: the server''s (trade recall for safety per request)'
           title: Min Confidence
+        deadline_ms:
+          anyOf:
+          - gt: 0
+            le: 600000
+            type: number
+          - type: 'null'
+          default: null
+          description: 'time budget of the query in the engine: no new alignment starts after it, and
+            the best pose so far is verified (or not_localized, details.deadline_reached); default: the
+            server''s (CLOUDVISION_ENGINE deadline_ms, none unless set)'
+          title: Deadline Ms
         preset:
           anyOf:
           - enum:

@@ -343,8 +343,9 @@ class Operations:
     def localize(self, map_id: str, image: ImageInput, camera: "Camera | Mapping[str, Any]",
                  prior: "Prior | Mapping[str, Any] | None", timestamp: float | None,
                  top_k: int | None, image_format: str = "jpeg",
-                 jpeg_quality: int = DEFAULT_JPEG_QUALITY) -> Op:
-        request = build_localize_request(camera, prior, timestamp, top_k)
+                 jpeg_quality: int = DEFAULT_JPEG_QUALITY,
+                 deadline_ms: float | None = None) -> Op:
+        request = build_localize_request(camera, prior, timestamp, top_k, deadline_ms)
         try:
             filename, data, content_type = encode_image(image, image_format, jpeg_quality)
         except (ValueError, TypeError) as exc:
@@ -358,7 +359,7 @@ class Operations:
         return _parse(r, LocalizationResult.from_dict)
 
 
-def build_localize_request(camera, prior, timestamp, top_k) -> dict[str, Any]:
+def build_localize_request(camera, prior, timestamp, top_k, deadline_ms=None) -> dict[str, Any]:
     """The ``request`` JSON part of a localize call, validated field by field."""
     if isinstance(camera, Camera):
         cam = camera.to_dict()
@@ -382,5 +383,11 @@ def build_localize_request(camera, prior, timestamp, top_k) -> dict[str, Any]:
     if top_k is not None:
         if isinstance(top_k, bool) or int(top_k) != top_k or top_k < 1:
             raise InvalidArgumentError(f"top_k must be a positive integer, got {top_k!r}")
-        out["options"] = {"top_k": int(top_k)}
+        out.setdefault("options", {})["top_k"] = int(top_k)
+    if deadline_ms is not None:
+        if isinstance(deadline_ms, bool) or not isinstance(deadline_ms, (int, float)) \
+                or not math.isfinite(deadline_ms) or not 0 < deadline_ms <= 600_000:
+            raise InvalidArgumentError(f"deadline_ms must be a number in (0, 600000], got "
+                                       f"{deadline_ms!r}")
+        out.setdefault("options", {})["deadline_ms"] = float(deadline_ms)
     return out

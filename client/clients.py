@@ -132,15 +132,18 @@ class Client(_BaseClient):
                  prior: Prior | Mapping[str, Any] | None = None,
                  timestamp: float | None = None, top_k: int | None = None, *,
                  image_format: str = "jpeg",
-                 jpeg_quality: int = DEFAULT_JPEG_QUALITY) -> LocalizationResult:
+                 jpeg_quality: int = DEFAULT_JPEG_QUALITY,
+                 deadline_ms: float | None = None) -> LocalizationResult:
         """Localize one image: a path, PNG/JPEG bytes, or an (H, W, 3) uint8 RGB array.
 
         Arrays and PNG files go as JPEG of ``jpeg_quality`` unless ``image_format="png"``
         (lossless; files then go as they are); JPEG files are never re-encoded.
         A query that cannot be localized is not an error: ``result.localized`` is False.
+        ``deadline_ms``: the query's time budget in the engine (no new alignment after it;
+        the best pose so far, or not localized); default: the server's.
         """
         return self._run(self._ops.localize(map_id, image, camera, prior, timestamp, top_k,
-                                            image_format, jpeg_quality))
+                                            image_format, jpeg_quality, deadline_ms))
 
     # ----------------------------------------------------------------- lifetime
     def close(self) -> None:
@@ -213,9 +216,10 @@ class AsyncClient(_BaseClient):
                        prior: Prior | Mapping[str, Any] | None = None,
                        timestamp: float | None = None,
                        top_k: int | None = None, *, image_format: str = "jpeg",
-                       jpeg_quality: int = DEFAULT_JPEG_QUALITY) -> LocalizationResult:
+                       jpeg_quality: int = DEFAULT_JPEG_QUALITY,
+                       deadline_ms: float | None = None) -> LocalizationResult:
         return await self._run(self._ops.localize(map_id, image, camera, prior, timestamp, top_k,
-                                                  image_format, jpeg_quality))
+                                                  image_format, jpeg_quality, deadline_ms))
 
     # ----------------------------------------------------------------- lifetime
     async def aclose(self) -> None:

@@ -132,6 +132,11 @@ class LocalizeOptions(BaseModel):
         None, description="accept a pose only if its confidence (the probability that it is "
                           "within 25 cm and 5 deg) is at least this; default: the server's "
                           "(trade recall for safety per request)")
+    deadline_ms: Annotated[Number, Field(gt=0, le=600_000)] | None = Field(
+        None, description="time budget of the query in the engine: no new alignment starts "
+                          "after it, and the best pose so far is verified (or not_localized, "
+                          "details.deadline_reached); default: the server's "
+                          "(CLOUDVISION_ENGINE deadline_ms, none unless set)")
     preset: Literal["default", "fast", "wide_baseline"] | None = Field(
         None, description="the engine preset for this query (server/engine/config.py PRESETS: "
                           "fast tries fewer references and starting poses, wide_baseline more); "

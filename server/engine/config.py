@@ -101,6 +101,7 @@ class Hypotheses:
     max_hypotheses: int = 8               # alignments per query at most
     early_accept_support: float = 0.5     # the stop rule: settled once an alignment has this support ...
     early_accept_inliers: int = 40        # ... or has min_support and this many keypoint inliers, or pipeline.KEYPOINT_SETTLE_INLIERS (0: both off)
+    deadline_ms: float | None = None      # no new alignment once the query has run this long; the best so far is verified (None: no limit)
     pnp_pool_size: int = 8                # wide baseline: matches of this many images of one place pooled (1: off) ...
     pnp_pool_seeds: int = 3               # ... for this many distinct retrieved places ...
     pnp_pool_m: float = 1.5               # ... (seeds this far apart, their images within this)
@@ -109,6 +110,8 @@ class Hypotheses:
     deep_places: int = 12                 # ... at most this many places of them (deep_references <= num_references: off)
 
     def __post_init__(self) -> None:
+        if self.deadline_ms is not None and not float(self.deadline_ms) > 0:
+            raise ValueError(f"EngineConfig.deadline_ms must be > 0 or None, got {self.deadline_ms!r}")
         _check(self, positive=("max_hypotheses", "pnp_pool_size", "pnp_pool_seeds", "deep_places"),
                above_zero=("pnp_pool_m",),
                non_negative=("deep_references", "early_accept_inliers", "pnp_spread_max"))

@@ -68,6 +68,9 @@ class _Timer(dict):
         self.cpu["total"] = 1e3 * (time.process_time() - self._c0)
         return {"cpu_ms": dict(self.cpu)}
 
+    def elapsed_ms(self) -> float:
+        return 1e3 * (time.perf_counter() - self._t0)
+
     @contextmanager
     def __call__(self, name: str):
         t0, c0 = time.perf_counter(), time.process_time()
@@ -110,11 +113,14 @@ class Attempt:
 
 class _Search:
     """The attempts so far and the one stop rule: ``settled`` once an attempt's score
-    reaches ``early_accept_support``; ``full`` at ``max_hypotheses`` attempts."""
+    reaches ``early_accept_support``; ``full`` at ``max_hypotheses`` attempts, or once the
+    query has run ``deadline_ms`` (``late``)."""
 
-    def __init__(self, st: Stages):
+    def __init__(self, st: Stages, timer: "_Timer"):
         self.st = st
+        self.timer = timer
         self.attempts: list[Attempt] = []
+        self.late = False
 
     @property
     def best(self) -> float:
@@ -130,7 +136,10 @@ class _Search:
 
     @property
     def full(self) -> bool:
-        return len(self.attempts) >= self.st.hypotheses.max_hypotheses
+        deadline = self.st.hypotheses.deadline_ms
+        if deadline is not None and self.timer.elapsed_ms() >= deadline:
+            self.late = True
+        return self.late or len(self.attempts) >= self.st.hypotheses.max_hypotheses
 
 
 def _not_localized(why: str, confidence: float, references: list[str], num_points: int,
@@ -212,8 +221,14 @@ class Localizer:
             dense = self.dense(image_rgb, camera)
         q = _Query(prepared, camera, dense, qm, refs, st, timer)
         # 3. hypotheses -> 4. align, source after source until the search is settled
-        attempts = self._search(q, hypotheses.sources(prepared, qm, camera, refs, deeper, prior,
-                                                      st, timer))
+        search = self._search(q, hypotheses.sources(prepared, qm, camera, refs, deeper, prior,
+                                                    st, timer))
+        attempts = search.attempts
+        if not attempts and search.late:
+            details = timer.stop() | {"deadline_reached": True}
+            return _not_localized(f"deadline of {st.hypotheses.deadline_ms:g} ms reached before "
+                                  "any alignment", 0.0, [prepared.names[i] for i in refs], 0,
+                                  timer, details)
         if not attempts:  # no prior and no reference to start from
             raise ValueError("map has no database images")
         with timer("verify"):  # the same keypoint evidence for every pose
@@ -224,7 +239,7 @@ class Localizer:
             verdict = st.verifier([a.start for a in attempts], [a.result for a in attempts],
                                   [a.support for a in attempts],
                                   [a.keypoint_inliers for a in attempts] if qm is not None else None)
-        details = timer.stop() | _details(attempts, verdict)
+        details = timer.stop() | _details(attempts, verdict) | {"deadline_reached": search.late}
         if not verdict.localized:
             return _not_localized(verdict.message, verdict.confidence,
                                   [prepared.names[i] for i in refs],
@@ -281,11 +296,12 @@ class Localizer:
 
         return refs, deeper
 
-    def _search(self, q: "_Query", sources: list[hypotheses.Source]) -> list["Attempt"]:
+    def _search(self, q: "_Query", sources: list[hypotheses.Source]) -> "_Search":
         """Try the starts of each source in turn while it is wanted (``Source.wanted``: the
         one stop rule, ``_Search.settled``, and the source's own condition), at most
-        ``max_hypotheses`` of them -> one ``Attempt`` per alignment."""
-        search = _Search(q.st)
+        ``max_hypotheses`` of them and none after ``deadline_ms`` -> one ``Attempt`` per
+        alignment."""
+        search = _Search(q.st, q.timer)
         for source in sources:
             batches = source.batches()
             while not search.full and source.wanted(search):
@@ -294,7 +310,7 @@ class Localizer:
                     break
                 if batch:
                     self._try(q, batch, search)
-        return search.attempts
+        return search
 
     def _try(self, q: "_Query", batch: list[hypotheses.Start], search: "_Search") -> None:
         """Align the starts of one batch, most supported first (pre-scored before any LM when

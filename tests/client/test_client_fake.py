@@ -86,6 +86,8 @@ def test_localize_path_bytes_array_round_trip(make_client, fake, toy_map_dir):
         np.testing.assert_allclose(r.T_map_cam.t, [64, 48, nbytes])
         assert r.matrix.shape == (4, 4) and r.covariance.shape == (6, 6)
         assert r.references == ["000001.png"] and r.num_points == 321 and r.map_id == map_id
+    robot.localize(map_id, png, CAMERA, top_k=2, deadline_ms=250, image_format="png")
+    assert state.localize_requests[-1]["request"]["options"] == {"top_k": 2, "deadline_ms": 250.0}
     # a dict camera works too, and "not localized" is a result, not an error
     r = robot.localize(map_id, png, {"model": "PINHOLE", "width": 4, "height": 3,
                                      "params": [5, 5, 1.5, 1]})
@@ -106,6 +108,9 @@ def test_client_side_validation(make_client):
         c.localize("m1", np.zeros((4, 4, 3), np.float32), CAMERA)
     with pytest.raises(ValueError, match="top_k"):
         c.localize("m1", np.zeros((4, 4, 3), np.uint8), CAMERA, top_k=0)
+    for bad in (0, -5, float("nan"), True, "100"):
+        with pytest.raises(ValueError, match="deadline_ms"):
+            c.localize("m1", np.zeros((4, 4, 3), np.uint8), CAMERA, deadline_ms=bad)
     with pytest.raises(FileNotFoundError, match="no such map"):
         c.upload_map("/nonexistent/map")
 

@@ -273,3 +273,20 @@ def test_service_engine_refuses_a_map_prepared_for_another_engine(world, tmp_pat
     other = RealEngine(loc.config.replace(dense_max_side=120).to_dict())
     with pytest.raises(ValueError, match="upload the map again"):
         other.load_prepared(tmp_path / "prepared")
+
+
+def test_deadline_stops_the_search(world):
+    """``deadline_ms``: no alignment starts once the query has run that long; with no
+    attempt at all the answer is not_localized and says why. A budget the query never
+    reaches changes nothing."""
+    scene, db, loc, pm = world
+    (T_true, img), = _queries(scene, db, 1, 0.04, 2.0, seed=3)
+    base = loc.localize(pm, img, CAM)
+    roomy = loc.localize(pm, img, CAM, options={"deadline_ms": 600_000})
+    assert roomy.localized == base.localized and not roomy.details["deadline_reached"]
+    assert np.allclose(roomy.T_map_cam.matrix(), base.T_map_cam.matrix())
+    late = loc.localize(pm, img, CAM, options={"deadline_ms": 1e-6})
+    assert not late.localized and late.details["deadline_reached"]
+    assert "deadline" in late.message
+    with pytest.raises(ValueError, match="deadline_ms"):
+        loc.localize(pm, img, CAM, options={"deadline_ms": 0})
