@@ -172,14 +172,6 @@ class Verifier:
         level = levels[0] if rough else (levels[-2] if len(levels) > 1 else levels[-1])
         return support_fraction(points, level, T_cam_map, opts, self.inlier_threshold)
 
-    def choose(self, results: list[lm.AlignResult], supports: list[float],
-               sparse: list[int] | None) -> int | None:
-        """Index of the result the verdict reports (``choose`` over ``candidates``; None:
-        no alignment succeeded). ``sparse`` None: no keypoints (support alone)."""
-        sparse = list(sparse) if sparse is not None else [0] * len(results)
-        ok = candidates(results, sparse, self.sparse_fraction, self.sparse_min_inliers)
-        return choose(results, supports, sparse, ok, self.min_support) if ok else None
-
     def __call__(self, hypotheses: list[Hypothesis], results: list[lm.AlignResult],
                  supports: list[float], sparse: list[int] | None = None) -> Verdict:
         """``sparse``: per result, the query keypoints whose matched map points reproject
