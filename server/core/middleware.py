@@ -65,11 +65,12 @@ class CatchAllMiddleware:
 
 
 class _Ticket:
-    """One admitted localize request while it is *young*: admitted less than ``young_s`` ago
-    and its body not yet in. Young requests count against the slots at admission (each is
-    about to want one), so a burst is refused at the door instead of after its body; a body
-    still arriving after ``young_s`` stops counting (a stalled client cannot lock others out;
-    the body timeout ends it)."""
+    """One admitted localize request: *pending* (counted against ``max_pending``) until it
+    ends or only waits to send a delayed refusal (``leave``), and *young* while admitted less
+    than ``young_s`` ago with its body not yet in. Young requests count against the slots at
+    admission (each is about to want one), so a burst is refused at the door instead of after
+    its body; a body still arriving after ``young_s`` stops counting (a stalled client cannot
+    lock others out; the body timeout ends it)."""
 
     __slots__ = ("owner", "young", "timer", "inside")
 
@@ -81,6 +82,7 @@ class _Ticket:
         self.inside = True
         owner.young += 1
         owner.pending += 1
+        owner.services.metrics.pending.set(owner.pending)
         self.timer = asyncio.get_running_loop().call_later(young_s, self.done)
 
     def done(self) -> None:
@@ -145,7 +147,6 @@ class AdmissionMiddleware:
             return
         ticket = _Ticket(self, self.YOUNG_S)
         scope.setdefault("state", {})["admission"] = ticket
-        self.services.metrics.pending.set(self.pending)
         try:
             await self.app(scope, receive, send)
         finally:
