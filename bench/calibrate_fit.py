@@ -331,9 +331,13 @@ def main() -> int:
     ap.add_argument("--deployment", help="dump of held-out frames of a real map's own recording: "
                                          "gamma fitted on them, checked on that map's queries")
     args = ap.parse_args()
-    from cloudvision_vps.server.engine import EngineConfig, calibration as cal
+    from cloudvision_vps.server.engine import calibration as cal, verify
 
-    cfg = EngineConfig()
+    # the verdict's thresholds (verify's constants since 2026-12-17, engine keys before)
+    cfg = SimpleNamespace(min_support=verify.MIN_SUPPORT, sparse_fraction=verify.SPARSE_FRACTION,
+                          sparse_min_inliers=verify.SPARSE_MIN_INLIERS,
+                          sparse_accept=verify.SPARSE_ACCEPT,
+                          sparse_min_support=verify.SPARSE_MIN_SUPPORT)
     rows = [r for r in load(args.dumps) if r.get("best") is not None]
     for r in rows:
         r["real"] = real_kind(r["set"])

@@ -7,7 +7,9 @@ matching, PnP, bilinear sampling).
 ``VARIANTS``: settings the engine already has (``EngineConfig`` keys), each measured on the
 same decoded queries: latency, CPU time and accuracy. Keys fixed at ingest
 (``pipeline.FIXED_KEYS``) get their own Localizer and prepared map; the others are passed
-per query (``localize(options=...)``) on the default prepared map.
+per query (``localize(options=...)``) on the default prepared map. (``early_accept_support=0.3``
+and ``lm_max_iterations=10``, measured in ``results/table.md``, are constants since 2026-12-17:
+``pipeline.SETTLE_SUPPORT``, ``lm.LMOptions``; no option reaches them.)
 """
 from __future__ import annotations
 
@@ -29,9 +31,7 @@ VARIANTS: dict[str, dict] = {
     "keypoints=orb": {"keypoints": "orb"},
     "dense_max_side=320": {"dense_max_side": 320},
     "max_hypotheses=2": {"max_hypotheses": 2},
-    "early_accept_support=0.3": {"early_accept_support": 0.3},
     "max_points=512": {"max_points": 512},
-    "lm_max_iterations=10": {"lm_max_iterations": 10},
     "num_references=2": {"num_references": 2},
     "fast A (combined)": {"num_threads": 1, "num_keypoints": 500, "max_points": 512,
                           "max_hypotheses": 2},

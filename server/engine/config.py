@@ -1,19 +1,32 @@
-"""Engine configuration: six small frozen sections, named presets, every default defined once.
+"""Engine configuration: the 20 choices a user makes, in six small frozen sections, with named
+presets; every default defined once.
 
 ``EngineConfig(preset="default", **keys)`` / ``EngineConfig.from_dict(mapping)``: ``keys`` are
-the flat option names (``"loss_scale": 0.2``, the form of server configs, localize
+the flat option names (``"max_points": 512``, the form of server configs, localize
 ``options`` and ``cloudvision eval --engine-option``) or whole sections
-(``"alignment": {"loss_scale": 0.2}``); ``"preset"`` names one of ``PRESETS``. The values are
+(``"alignment": {"max_points": 512}``); ``"preset"`` names one of ``PRESETS``. The values are
 the sections' defaults, then the preset's, then the keys given. Unknown keys raise
-ValueError listing the valid ones. Read a value as ``config.alignment.loss_scale`` (or, for
-the flat name, ``config.loss_scale``). The stage classes never see this object:
+ValueError listing the valid ones. Read a value as ``config.alignment.max_points`` (or, for
+the flat name, ``config.max_points``). The stage classes never see this object:
 ``factory.build_stages`` unpacks it into plain arguments.
 
-What no user would choose is a constant beside the code that uses it (the LM's step
-tolerances and divergence guards: ``lm.LMOptions``; the ratio test and the PnP threshold:
-``init.SparseInitializer``; the geometry of the spread and pooled PnP and of the reference
-pans: ``hypotheses``; the keypoint anchors' scale and gate and the levels aligned from a PnP
-start: ``pipeline``).
+A key is a choice a user makes: the models and their input sizes, the threads, the index for
+large maps, the keypoint detector and its count, how many references and alignments, the
+time budget, each optional source of starts and the keypoint anchors (each with the value
+that switches it off), and the safety threshold. What no user would choose is a constant
+with a comment beside the code that uses it (issue #14; 22 keys became constants on
+2026-12-17, their values unchanged): the stop rule's support and inliers
+(``pipeline.SETTLE_SUPPORT``, ``pipeline.SETTLE_INLIERS``), the references aligned and the
+prior's search radius (``pipeline.ALIGN_REFERENCES``, ``PRIOR_RADIUS_M``,
+``PRIOR_ANGLE_DEG``), the point sampling seed (``pipeline.SEED``); the robust loss, its scale
+and the iterations (``lm.LMOptions``); the verdict's thresholds (``verify.INLIER_THRESHOLD``,
+``MIN_SUPPORT``, ``SPARSE_*``); the pool's radius and the deep places
+(``hypotheses.POOL_RADIUS_M``, ``DEEP_RANKS_PER_PLACE``), the spread's angle
+(``hypotheses.SPREAD_ANGLE_DEG``); the PnP solver (``init.SparseInitializer``: PoseLib); the
+map-side sampling and the IVF-PQ cells (``ingest.MAX_POINTS_PER_IMAGE``, ``IVF_NLIST``,
+``PQ_M``, ``SEED``); the feature levels (all of them). ``pnp_pool_seeds`` stays a key
+because the ``wide_baseline`` preset widens it (3 -> 5 places) and no other key says how
+many places the pooled PnP visits.
 """
 from __future__ import annotations
 
@@ -23,13 +36,11 @@ from typing import Any, Mapping
 
 from . import calibration
 
-LOSSES = ("squared", "cauchy", "barron0", "huber")
 INDEX_TYPES = ("flat", "ivfpq")
 KEYPOINTS = ("orb", "sift")
-PNP_METHODS = ("poselib", "usac_fast", "magsac", "usac_default", "ransac")  # server.engine.pnp
 
 
-def _check(section: Any, positive: tuple = (), above_zero: tuple = (), non_negative: tuple = (),
+def _check(section: Any, positive: tuple = (), non_negative: tuple = (),
            choices: dict | None = None) -> None:
     """ValueError naming the flat key (``EngineConfig.<key>``) of the first bad value."""
     for key, valid in (choices or {}).items():
@@ -38,9 +49,6 @@ def _check(section: Any, positive: tuple = (), above_zero: tuple = (), non_negat
     for key in positive:
         if int(getattr(section, key)) < 1:
             raise ValueError(f"EngineConfig.{key} must be >= 1, got {getattr(section, key)!r}")
-    for key in above_zero:
-        if not float(getattr(section, key)) > 0:
-            raise ValueError(f"EngineConfig.{key} must be > 0, got {getattr(section, key)!r}")
     for key in non_negative:
         if int(getattr(section, key)) < 0:
             raise ValueError(f"EngineConfig.{key} must be >= 0, got {getattr(section, key)!r}")
@@ -66,16 +74,10 @@ class Retrieval:
     """Which database images a query is compared with."""
 
     num_references: int = 15              # top-k database images per query (PnP candidates, lazily)
-    align_references: int = 2             # database images nearest a start whose points align
-    prior_max_distance_m: float = 5.0     # with a prior: references within this distance ...
-    prior_max_angle_deg: float = 60.0     # ... and viewing-direction angle of the prior pose
     index_type: str = "flat"              # "flat" (exact inner product) or "ivfpq" (large maps); ingest
-    ivf_nlist: int = 64                   # IVF cells (ivfpq only); ingest
-    pq_m: int = 16                        # PQ sub-quantisers (ivfpq only); ingest
 
     def __post_init__(self) -> None:
-        _check(self, positive=("num_references", "align_references", "ivf_nlist", "pq_m"),
-               choices={"index_type": INDEX_TYPES})
+        _check(self, positive=("num_references",), choices={"index_type": INDEX_TYPES})
 
 
 @dataclass(frozen=True)
@@ -85,13 +87,12 @@ class Keypoints:
     use_sparse_init: bool = True          # keypoints and PnP at all (False: dense alignment from reference poses)
     detector: str = "sift"                # flat key "keypoints": "sift" (robust on smooth texture) or "orb" (fast); ingest
     num_keypoints: int = 1000             # per image; ingest
-    keypoint_max_side: int | None = 320   # detect on the image resized to this max side; ingest
-    pnp_method: str = "poselib"           # PoseLib LO-RANSAC + refinement (server.engine.pnp; bench/README.md: as accurate as OpenCV "magsac" on tum-fr1-rpy / 7-Scenes, 60-150x less time per call); OpenCV: "magsac", "usac_fast", "usac_default", "ransac"
+    keypoint_max_side: int | None = 320   # detect on the image resized to this max side (None: full size); ingest
 
     def __post_init__(self) -> None:
         if self.detector not in KEYPOINTS:
             raise ValueError(f"EngineConfig.keypoints: {self.detector!r} is not one of {list(KEYPOINTS)}")
-        _check(self, positive=("num_keypoints",), choices={"pnp_method": PNP_METHODS})
+        _check(self, positive=("num_keypoints",))
 
 
 @dataclass(frozen=True)
@@ -99,58 +100,39 @@ class Hypotheses:
     """Where the alignment starts (``hypotheses.sources``) and when the search stops."""
 
     max_hypotheses: int = 8               # alignments per query at most
-    early_accept_support: float = 0.5     # the stop rule: settled once an alignment has this support ...
-    early_accept_inliers: int = 40        # ... or has min_support and this many keypoint inliers, or pipeline.KEYPOINT_SETTLE_INLIERS (0: both off)
     deadline_ms: float | None = None      # no new alignment once the query has run this long; the best so far is verified (None: no limit)
-    pnp_pool_size: int = 8                # wide baseline: matches of this many images of one place pooled (1: off) ...
-    pnp_pool_seeds: int = 3               # ... for this many distinct retrieved places ...
-    pnp_pool_m: float = 1.5               # ... (seeds this far apart, their images within this)
+    pnp_pool_size: int = 8                # wide baseline: matches of this many images of one place pooled in one PnP (1: off; also the deep PnP) ...
+    pnp_pool_seeds: int = 3               # ... at this many distinct retrieved places
     pnp_spread_max: int = 8               # aliasing: PnP against this many map images spread around the retrieved places (0: off)
-    deep_references: int = 60             # retrieval ranks down to this are pooled too when nothing is supported ...
-    deep_places: int = 12                 # ... at most this many places of them (deep_references <= num_references: off)
+    deep_references: int = 60             # nothing supported: places among the retrieval ranks down to this pooled too, one per hypotheses.DEEP_RANKS_PER_PLACE ranks (<= num_references: off)
 
     def __post_init__(self) -> None:
         if self.deadline_ms is not None and not float(self.deadline_ms) > 0:
             raise ValueError(f"EngineConfig.deadline_ms must be > 0 or None, got {self.deadline_ms!r}")
-        _check(self, positive=("max_hypotheses", "pnp_pool_size", "pnp_pool_seeds", "deep_places"),
-               above_zero=("pnp_pool_m",),
-               non_negative=("deep_references", "early_accept_inliers", "pnp_spread_max"))
+        _check(self, positive=("max_hypotheses", "pnp_pool_size", "pnp_pool_seeds"),
+               non_negative=("deep_references", "pnp_spread_max"))
 
 
 @dataclass(frozen=True)
 class Alignment:
-    """The points aligned and the feature-metric Levenberg-Marquardt."""
+    """The points aligned and what joins them in the feature-metric LM."""
 
-    max_points_per_image: int = 3000      # cached reference points per database image; ingest
     max_points: int = 1024                # points aligned per query (after dedupe)
-    levels: tuple[int, ...] | None = None # feature levels to use (None: all), any order
-    loss: str = "barron0"                 # robust loss on squared feature residual norms
-    loss_scale: float = 0.1               # its scale (PixLoc: 0.1)
-    lm_max_iterations: int = 30           # per level
-    anchor_weight: float = 0.1            # keypoint matches consistent with a PnP start join its LM with this weight each (0: dense alone)
-    seed: int = 0                         # for point subsampling
+    anchor_weight: float = 0.1            # keypoint matches consistent with a PnP start join its LM with this weight each (0: off, dense alone)
 
     def __post_init__(self) -> None:
-        _check(self, positive=("max_points_per_image", "max_points", "lm_max_iterations"),
-               above_zero=("loss_scale",), choices={"loss": LOSSES})
-        if self.levels is not None:
-            object.__setattr__(self, "levels", tuple(int(x) for x in self.levels))
+        _check(self, positive=("max_points",))
+        if not float(self.anchor_weight) >= 0:
+            raise ValueError(f"EngineConfig.anchor_weight must be >= 0, got {self.anchor_weight!r}")
 
 
 @dataclass(frozen=True)
 class Verification:
-    """The verdict (``verify.Verifier``): which alignment wins, and whether to trust it."""
+    """The verdict (``verify.Verifier``): whether to trust the pose it chose."""
 
-    inlier_threshold: float = 0.5         # squared feature residual norm counted as support
-    min_support: float = 0.3              # fraction of points with low residual to accept
-    min_confidence: float = calibration.MIN_CONFIDENCE  # P(within 25 cm, 5 deg) below this: not_localized (per request: safety vs recall)
-    sparse_fraction: float = 0.3          # results with fewer keypoint inliers than this x the most are out ...
-    sparse_min_inliers: int = 8           # ... when the most is at least this
-    sparse_accept: int = 20               # keypoint inliers that accept a pose below min_support ...
-    sparse_min_support: float = 0.2       # ... if its support is at least this (wide baselines); verify.STRONG_KEYPOINTS x sparse_accept inliers need only verify.WEAK_SUPPORT (blurred real images)
+    min_confidence: float = calibration.MIN_CONFIDENCE  # P(within 25 cm, 5 deg) below this: not_localized (per request: safety vs recall; 0: off)
 
     def __post_init__(self) -> None:
-        _check(self, non_negative=("sparse_min_inliers", "sparse_accept"))
         if not 0.0 <= float(self.min_confidence) <= 1.0:
             raise ValueError(f"EngineConfig.min_confidence must be in [0, 1], got {self.min_confidence!r}")
 
@@ -166,16 +148,15 @@ FLAT = {("keypoints" if f.name == "detector" else f.name): (s, f.name)
 #: names is set by each: to the preset's value, else the default). They are choices, not
 #: measured claims: ``fast`` tries fewer references and starts (no pooled, spread or deep
 #: PnP: a view far from every database image, or an aliased place, is more often not
-#: localized); ``wide_baseline`` widens every PnP source and allows more alignments (slower
-#: where the first starts fail). All of them change query-time keys only, so a request may
+#: localized); ``wide_baseline`` widens every PnP source (the deep PnP visits 20 places:
+#: 100 ranks) and allows more alignments (slower where the first starts fail). All of them change query-time keys only, so a request may
 #: name one (``options={"preset": ...}``).
 PRESETS: dict[str, dict[str, Any]] = {
     "default": {},
     "fast": {"num_references": 5, "max_hypotheses": 4, "pnp_pool_size": 1, "pnp_spread_max": 0,
              "deep_references": 0},
     "wide_baseline": {"num_references": 20, "max_hypotheses": 12, "pnp_pool_size": 12,
-                      "pnp_pool_seeds": 5, "pnp_spread_max": 12, "deep_references": 100,
-                      "deep_places": 20},
+                      "pnp_pool_seeds": 5, "pnp_spread_max": 12, "deep_references": 100},
 }
 PRESET_KEYS = sorted({k for p in PRESETS.values() for k in p})
 

@@ -23,21 +23,18 @@ class Stages:
 
 
 def build_stages(config: EngineConfig) -> Stages:
-    a, k, v = config.alignment, config.keypoints, config.verification
-    lm_options = lm.LMOptions(loss=a.loss, loss_scale=a.loss_scale, max_iterations=a.lm_max_iterations)
-    initializer = SparseInitializer(kind=k.detector, num_keypoints=k.num_keypoints,
-                                    pnp_method=k.pnp_method, max_side=k.keypoint_max_side,
-                                    ) if k.use_sparse_init else None
-    verifier = Verifier(inlier_threshold=v.inlier_threshold, min_support=v.min_support,
-                        min_confidence=v.min_confidence, sparse_fraction=v.sparse_fraction,
-                        sparse_min_inliers=v.sparse_min_inliers, sparse_accept=v.sparse_accept,
-                        sparse_min_support=v.sparse_min_support)
-    return Stages(config.retrieval, config.hypotheses, a, lm_options, initializer, verifier)
+    """The LM, the PnP solver and the verdict's thresholds are their modules' constants
+    (``lm.LMOptions``, ``init.SparseInitializer``, ``verify``): no key reaches them."""
+    k = config.keypoints
+    initializer = keypoint_initializer(config) if k.use_sparse_init else None
+    verifier = Verifier(min_confidence=config.verification.min_confidence)
+    return Stages(config.retrieval, config.hypotheses, config.alignment, lm.LMOptions(),
+                  initializer, verifier)
 
 
 def keypoint_initializer(config: EngineConfig) -> SparseInitializer:
-    """The keypoint extractor used at ingest (always built: the cache does not depend on
-    ``use_sparse_init``, so the switch can change per query)."""
+    """The keypoints and PnP: at ingest always (the cache does not depend on
+    ``use_sparse_init``, so the switch can change per query), at query time when on."""
     k = config.keypoints
     return SparseInitializer(kind=k.detector, num_keypoints=k.num_keypoints,
                              max_side=k.keypoint_max_side)

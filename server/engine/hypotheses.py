@@ -3,7 +3,7 @@
 A ``Start`` is an initial ``T_cam_map`` with what made it (kind, reference image, PnP
 inliers and votes). The sources, tried by ``pipeline.Localizer`` in the order of
 ``sources()`` while each is ``wanted`` by the search's one stop rule (``settled``: some
-alignment reached ``early_accept_support``), are:
+alignment reached ``pipeline.SETTLE_SUPPORT``), are:
 
 1. ``PriorStart``: the caller's prior pose;
 2. ``RetrievedPnP``: PnP against each retrieved reference, one at a time (matches cached per
@@ -51,11 +51,15 @@ MIN_HYPOTHESES = 2           # a settled search still aligns this many PnP start
 #                              reference PnP, or of one batch) unless a second reference confirmed
 SPREAD_SEEDS = 2             # spread PnP: map images around this many distinct retrieved places,
 SPREAD_RADIUS_M = 3.0        # ... within this of them,
-SPREAD_STEP_M = 0.4          # ... at least this far from each other; also when settled, while
+SPREAD_STEP_M = 0.4          # ... at least this far from each other, their axes within
+SPREAD_ANGLE_DEG = 60.0      # ... this of a place's; also when settled, while
 SPREAD_BELOW_SUPPORT = 0.9   # ... the best support is below this and
 SPREAD_CHECK = 5             # ... these best references lie at more than one place
-POOL_ANGLE_DEG = 45.0        # pooled PnP: a place's images within this angle of its axis,
+POOL_RADIUS_M = 1.5          # pooled PnP: a place's images within this of it (places this far apart),
+POOL_ANGLE_DEG = 45.0        # ... within this angle of its axis,
 POOL_STEP_M = 0.2            # ... at least this far from each other
+DEEP_RANKS_PER_PLACE = 5     # deep PnP: one place per this many ranks down to deep_references
+#                              (60 -> 12 places by default, 100 -> 20 in the wide_baseline preset)
 PAN_DEG = 7.5                # reference poses (the fallback): panned by up to +- this ...
 PAN_STEP_DEG = 7.5           # ... in these steps,
 REFERENCE_TRIES = 3          # ... pre-scored on the coarsest level, this many aligned
@@ -306,9 +310,9 @@ class _AfterRetrievedPnP(Source):
         images around its best-ranked member, for a pooled PnP."""
         db = self.db
         h = self.st.hypotheses
-        return [place_group(db, db.centres[s], db.axes[s], h.pnp_pool_m, POOL_ANGLE_DEG,
+        return [place_group(db, db.centres[s], db.axes[s], POOL_RADIUS_M, POOL_ANGLE_DEG,
                             POOL_STEP_M, h.pnp_pool_size)
-                for s in distinct_places(db, ids, h.pnp_pool_m, limit)]
+                for s in distinct_places(db, ids, POOL_RADIUS_M, limit)]
 
 
 class PooledPnP(_AfterRetrievedPnP):
@@ -340,15 +344,15 @@ class SpreadPnP(_AfterRetrievedPnP):
         st = self.st
         with self.timer("init"):
             spread = spread_references(self.db, self.first.refs, SPREAD_SEEDS, SPREAD_RADIUS_M,
-                                       st.retrieval.prior_max_angle_deg, SPREAD_STEP_M,
+                                       SPREAD_ANGLE_DEG, SPREAD_STEP_M,
                                        st.hypotheses.pnp_spread_max)
             new = self.pnp([[i] for i in spread])
         yield new
 
 
 class DeepPnP(_AfterRetrievedPnP):
-    """Retrieval missed: pooled PnP at up to ``deep_places`` places further down its ranking
-    (``deeper()``: those ranks)."""
+    """Retrieval missed: pooled PnP at up to ``deep_references // DEEP_RANKS_PER_PLACE``
+    places further down its ranking (``deeper()``: those ranks)."""
 
     def __init__(self, first: RetrievedPnP, deeper: Callable[[], list[int]]):
         super().__init__(first)
@@ -361,7 +365,8 @@ class DeepPnP(_AfterRetrievedPnP):
         with self.timer("retrieve"):
             deep = self.deeper()
         with self.timer("init"):
-            new = self.pnp(self.groups(deep, self.st.hypotheses.deep_places)) if deep else []
+            places = max(self.st.hypotheses.deep_references // DEEP_RANKS_PER_PLACE, 1)
+            new = self.pnp(self.groups(deep, places)) if deep else []
         yield new
 
 

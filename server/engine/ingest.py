@@ -16,6 +16,15 @@ from .prepared import PreparedMap
 
 log = logging.getLogger(__name__)
 
+# The map side (constants: no user would choose them; recorded in the prepared map's info)
+MAX_POINTS_PER_IMAGE = 3000  # cached reference points per database image
+IVF_NLIST = 64               # IVF cells of an "ivfpq" index
+PQ_M = 16                    # its PQ sub-quantisers
+SEED = 0                     # the sampling of the cached points
+#: what ``Localizer.ingest_info`` records of them (``prepared.MAP_ONLY``)
+RECORDED = {"max_points_per_image": MAX_POINTS_PER_IMAGE, "ivf_nlist": IVF_NLIST, "pq_m": PQ_M,
+            "seed": SEED}
+
 
 def decode_image(data: bytes, camera: Camera, name: str) -> np.ndarray:
     """Encoded PNG/JPEG bytes -> (H, W, 3) uint8 RGB, checked against the camera size."""
@@ -40,8 +49,8 @@ def _check_map(map_data) -> None:
 
 
 def prepare_map(map_data, dense: DenseFeatureNet, global_net: GlobalDescriptorNet,
-                keypoints: SparseInitializer, index_type: str = "flat", ivf_nlist: int = 64,
-                pq_m: int = 16, max_points_per_image: int = 3000, seed: int = 0,
+                keypoints: SparseInitializer, index_type: str = "flat", ivf_nlist: int = IVF_NLIST,
+                pq_m: int = PQ_M, max_points_per_image: int = MAX_POINTS_PER_IMAGE, seed: int = SEED,
                 progress: Callable[[int, int], None] | None = None, info: dict | None = None) -> PreparedMap:
     _check_map(map_data)
     points = np.ascontiguousarray(map_data.points, dtype=np.float32)

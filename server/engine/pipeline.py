@@ -21,7 +21,7 @@ import numpy as np
 from cloudvision_vps.geometry import Camera, Pose
 from cloudvision_vps.mapstore.format.atomic import file_sha256
 
-from . import hypotheses, lm, retrieve, select
+from . import hypotheses, ingest, lm, retrieve, select
 from .config import EngineConfig, flat_keys
 from .factory import Stages, build_stages, keypoint_initializer
 from .ingest import prepare_map
@@ -29,7 +29,7 @@ from .init import QueryMatches
 from .networks import DenseFeatureNet, GlobalDescriptorNet, check_image, resolve_model
 from .prepared import MAP_ONLY, MUST_MATCH, PreparedMap, incompatibilities
 from .results import LOCALIZED, NOT_LOCALIZED, LocalizationResult, Prior
-from .verify import WEAK_SUPPORT, Verdict
+from .verify import MIN_SUPPORT, WEAK_SUPPORT, Verdict
 
 log = logging.getLogger(__name__)
 
@@ -37,16 +37,23 @@ log = logging.getLogger(__name__)
 LEVELS_FROM_PNP = 2          # finest levels aligned (the coarse ones are for rough starts)
 ANCHOR_THRESHOLD_PX = 8.0    # keypoint matches within this of the start join as anchors ...
 ANCHOR_SCALE_PX = 2.0        # ... each with a Cauchy loss of this scale
-#: keypoint inliers that settle the search for a pose below min_support (with support >=
-#: verify.WEAK_SUPPORT; 0 early_accept_inliers: off too): on tum-fr1-rpy the alignments per
-#: query fall from 4.3 to 2.3 for the same poses within noise; the aliased corridor poses of
-#: the synthetic office that the keypoints back have <= 86 (bench/README.md, "Verdict")
+# the stop rule (``_Search.settled``): an attempt settles the search with this support ...
+SETTLE_SUPPORT = 0.5
+SETTLE_INLIERS = 40          # ... or with verify.MIN_SUPPORT and this many keypoint inliers
+#: ... or with this many keypoint inliers at support >= verify.WEAK_SUPPORT: on tum-fr1-rpy
+#: the alignments per query fall from 4.3 to 2.3 for the same poses within noise; the aliased
+#: corridor poses of the synthetic office that the keypoints back have <= 86 (bench/README.md,
+#: "Verdict")
 KEYPOINT_SETTLE_INLIERS = 100
+# the references and points of one alignment
+ALIGN_REFERENCES = 2         # its points come from the database images nearest its start ...
+PRIOR_RADIUS_M = 5.0         # ... within this distance and
+PRIOR_ANGLE_DEG = 60.0       # ... viewing-direction angle (with a prior: its 3 sigma if wider)
+SEED = 0                     # the points' subsampling (seeded: the same pose whatever ran before)
 
 FIXED_KEYS = ("dense_features", "global_descriptor", "num_threads", "dense_max_side",
               "retrieval_max_side", "keypoints", "num_keypoints", "keypoint_max_side",
-              "max_points_per_image",
-              "index_type", "ivf_nlist", "pq_m")
+              "index_type")
 
 
 class _Timer(dict):
@@ -98,8 +105,8 @@ class _Query:
 class Attempt:
     """One alignment: its start, the points selected for it (``points``: their number), the
     database images they came from (``references``: names), the LM result, its dense
-    ``support``, its ``score`` (the support, raised to ``early_accept_support`` when the
-    keypoints back it: ``early_accept_inliers``) and its keypoint inliers (set for every
+    ``support``, its ``score`` (the support, raised to ``SETTLE_SUPPORT`` when the
+    keypoints back it: ``SETTLE_INLIERS``) and its keypoint inliers (set for every
     attempt after the search, on the matches of the whole query)."""
 
     start: hypotheses.Start
@@ -113,7 +120,7 @@ class Attempt:
 
 class _Search:
     """The attempts so far and the one stop rule: ``settled`` once an attempt's score
-    reaches ``early_accept_support``; ``full`` at ``max_hypotheses`` attempts, or once the
+    reaches ``SETTLE_SUPPORT``; ``full`` at ``max_hypotheses`` attempts, or once the
     query has run ``deadline_ms`` (``late``)."""
 
     def __init__(self, st: Stages, timer: "_Timer"):
@@ -128,7 +135,7 @@ class _Search:
 
     @property
     def settled(self) -> bool:
-        return self.best >= self.st.hypotheses.early_accept_support
+        return self.best >= SETTLE_SUPPORT
 
     @property
     def tried(self) -> int:
@@ -184,18 +191,15 @@ class Localizer:
     def prepare_map(self, map_data, progress: Callable[[int, int], None] | None = None) -> PreparedMap:
         c = self.config
         return prepare_map(map_data, self.dense, self.global_net, keypoint_initializer(c),
-                           c.retrieval.index_type, c.retrieval.ivf_nlist, c.retrieval.pq_m,
-                           c.alignment.max_points_per_image, c.alignment.seed, progress,
-                           self.ingest_info())
+                           c.retrieval.index_type, progress=progress, info=self.ingest_info())
 
     def ingest_info(self) -> dict:
         """What ``prepare_map`` records in ``PreparedMap.info``: the models (file name and
         SHA-256) and every ingest setting; ``check_compatible`` compares the ones of
         ``prepared.MUST_MATCH``."""
-        c = self.config
         info = dict(self._models)
-        flat = c.to_dict()
-        info.update({k: flat[k] for k in MUST_MATCH + MAP_ONLY if k not in info})
+        values = self.config.to_dict() | ingest.RECORDED  # keys, and the ingest's constants
+        info.update({k: values[k] for k in MUST_MATCH + MAP_ONLY if k not in info})
         return info
 
     # ------------------------------------------------------------------ query
@@ -278,8 +282,8 @@ class Localizer:
             # a loose prior widens the search: 3 sigma, at least the configured radius
             ids = retrieve.references_near_prior(
                 prepared.camera_centres, prior.T_map_cam, st.retrieval.num_references,
-                max(st.retrieval.prior_max_distance_m, 3.0 * prior.sigma_t_m),
-                min(max(st.retrieval.prior_max_angle_deg, 3.0 * prior.sigma_r_deg), 180.0))
+                max(PRIOR_RADIUS_M, 3.0 * prior.sigma_t_m),
+                min(max(PRIOR_ANGLE_DEG, 3.0 * prior.sigma_r_deg), 180.0))
             if len(ids):
                 return [int(i) for i in ids], list
             log.info("no database image near the prior: falling back to retrieval")
@@ -345,11 +349,10 @@ class Localizer:
         with q.timer("verify"):
             sup = st.verifier.support(sel.xyz, levels[-1], st.lm_options, res)
             score = sup
-            if st.hypotheses.early_accept_inliers and res.success and sup >= WEAK_SUPPORT:
+            if res.success and sup >= WEAK_SUPPORT:
                 kp = self._keypoint_inliers(q, res)
-                if kp >= KEYPOINT_SETTLE_INLIERS or (
-                        sup >= st.verifier.min_support and kp >= st.hypotheses.early_accept_inliers):
-                    score = max(sup, st.hypotheses.early_accept_support)
+                if kp >= KEYPOINT_SETTLE_INLIERS or (sup >= MIN_SUPPORT and kp >= SETTLE_INLIERS):
+                    score = max(sup, SETTLE_SUPPORT)
         return Attempt(start, len(sel), [q.prepared.names[i] for i in refs], res, sup, score)
 
     def _anchors(self, q: "_Query", T_cam_map: Pose) -> lm.Anchors | None:
@@ -376,20 +379,19 @@ class Localizer:
         features resemble the query's most), else the retrieved ones."""
         st, prepared = q.st, q.prepared
         near = retrieve.references_near_prior(prepared.camera_centres, T_cam_map.inverse(),
-                                              st.retrieval.align_references,
-                                              st.retrieval.prior_max_distance_m,
-                                              st.retrieval.prior_max_angle_deg)
-        refs = [int(i) for i in near] if len(near) else q.refs[: st.retrieval.align_references]
+                                              ALIGN_REFERENCES, PRIOR_RADIUS_M,
+                                              PRIOR_ANGLE_DEG)
+        refs = [int(i) for i in near] if len(near) else q.refs[:ALIGN_REFERENCES]
         sel = select.gather(prepared, refs)
         sel = select.select_for_query(sel, q.camera, T_cam_map, st.alignment.max_points,
-                                      np.random.default_rng(st.alignment.seed))
-        return sel, self._levels(sel, q.dense, prepared, st), refs
+                                      np.random.default_rng(SEED))
+        return sel, self._levels(sel, q.dense, prepared), refs
 
-    def _levels(self, sel: select.Selection, dense, prepared: PreparedMap, st: Stages) -> list[lm.Level]:
+    def _levels(self, sel: select.Selection, dense, prepared: PreparedMap) -> list[lm.Level]:
+        """Every feature level, coarse to fine."""
         if tuple(dense.strides) != tuple(prepared.strides):
             raise ValueError(f"map was prepared with strides {list(prepared.strides)}, "
                              f"the dense model has {list(dense.strides)}")
-        order = st.alignment.levels if st.alignment.levels is not None else range(len(dense.strides))
-        order = sorted(set(order), key=lambda lvl: -dense.strides[lvl])  # coarse to fine
+        order = sorted(range(len(dense.strides)), key=lambda lvl: -dense.strides[lvl])  # coarse to fine
         return [lm.Level(sel.features[lvl], sel.confidence[:, lvl], dense.features[lvl],
                          dense.confidences[lvl], dense.cameras[lvl]) for lvl in order]

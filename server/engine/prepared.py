@@ -48,7 +48,9 @@ MUST_MATCH = ("dense_features", "dense_features_sha256", "dense_max_side",
 #: Recorded for provenance, not compared: they shape only the map side (how many points and
 #: keypoints per image were cached, the index structure, the sampling
 #: seed), and the query reads them from the map, so a server configured otherwise still uses
-#: the map as it was prepared.
+#: the map as it was prepared. Since 2026-12-17 only ``num_keypoints`` and ``index_type`` are
+#: engine keys; the others are ``ingest``'s constants, recorded with the same names and values
+#: as before (a map prepared earlier, or with other values, loads and is used the same way).
 MAP_ONLY = ("num_keypoints", "max_points_per_image", "index_type", "ivf_nlist",
             "pq_m", "seed")
 

@@ -2,9 +2,9 @@
 ``not_localized`` rather than return a wrong pose.
 
 Each hypothesis is aligned on the points of the references nearest to it. ``choose`` picks
-the result to report: while some result has dense *support* >= ``min_support`` (the fraction
+the result to report: while some result has dense *support* >= ``MIN_SUPPORT`` (the fraction
 of the selected points that project into the query with a squared feature residual below
-``inlier_threshold`` at the finest level), the highest support wins (ties: lowest cost); the
+``INLIER_THRESHOLD`` at the finest level), the highest support wins (ties: lowest cost); the
 dense features decide there, and they tell an aliased place (a corridor one period off, whose
 keypoints match as well) from the right one. Below it, the dense evidence is too weak to rank
 poses (motion-blurred real images: the right poses of tum-fr1-rpy have support 0.05-0.2, their
@@ -134,8 +134,16 @@ def confidence(features: dict, keypoints: bool = True) -> float:
     return float(1.0 / (1.0 + np.exp(-np.clip(z, -50.0, 50.0))))
 
 
-#: Strong keypoint evidence, weak dense evidence: a pose with support below sparse_min_support
-#: is still accepted with at least STRONG_KEYPOINTS x sparse_accept keypoint inliers and support
+# The verdict's thresholds (constants: no user would choose them; the per-request safety
+# knob is ``min_confidence``, the calibrated probability that the pose is right)
+INLIER_THRESHOLD = 0.5   # squared feature residual norm (finest level) that counts as support
+MIN_SUPPORT = 0.3        # support that accepts a pose on the dense evidence alone (and ranks by it)
+SPARSE_FRACTION = 0.3    # results with fewer keypoint inliers than this x the most are out ...
+SPARSE_MIN_INLIERS = 8   # ... when the most is at least this
+SPARSE_ACCEPT = 20       # keypoint inliers that accept a pose below MIN_SUPPORT ...
+SPARSE_MIN_SUPPORT = 0.2  # ... if its support is at least this (wide baselines)
+#: Strong keypoint evidence, weak dense evidence: a pose with support below SPARSE_MIN_SUPPORT
+#: is still accepted with at least STRONG_KEYPOINTS x SPARSE_ACCEPT keypoint inliers and support
 #: >= WEAK_SUPPORT. The right poses of motion-blurred real images (tum-fr1-rpy) have support
 #: 0.05-0.2 and 60-300 inliers; the aliased poses of the synthetic moving office that reach
 #: support 0.1-0.16 have 40-51 (bench/README.md, "Verdict on real images")
@@ -144,12 +152,14 @@ WEAK_SUPPORT = 0.05
 
 
 class Verifier:
-    """Chooses among aligned hypotheses and decides whether to trust the result."""
+    """Chooses among aligned hypotheses and decides whether to trust the result (the
+    thresholds other than ``min_confidence`` are arguments for the tests only: the engine
+    uses the module's constants)."""
 
-    def __init__(self, inlier_threshold: float = 0.5, min_support: float = 0.3,
+    def __init__(self, inlier_threshold: float = INLIER_THRESHOLD, min_support: float = MIN_SUPPORT,
                  min_confidence: float = calibration.MIN_CONFIDENCE, agree_m: float = 0.05, agree_deg: float = 2.0,
-                 sparse_fraction: float = 0.3, sparse_min_inliers: int = 8,
-                 sparse_accept: int = 20, sparse_min_support: float = 0.2):
+                 sparse_fraction: float = SPARSE_FRACTION, sparse_min_inliers: int = SPARSE_MIN_INLIERS,
+                 sparse_accept: int = SPARSE_ACCEPT, sparse_min_support: float = SPARSE_MIN_SUPPORT):
         self.inlier_threshold = float(inlier_threshold)
         self.min_support = float(min_support)
         self.min_confidence = float(min_confidence)

@@ -20,39 +20,69 @@ def test_every_default_is_defined_once_in_its_section():
         assert c.to_dict()[key] == default == getattr(getattr(c, section), field)
     # the values the engine ran with before the sections (a few, by their flat names)
     assert (c.num_references, c.max_hypotheses, c.pnp_pool_size, c.pnp_spread_max, c.deep_references,
-            c.loss_scale, c.min_support, c.to_dict()["keypoints"]) == (15, 8, 8, 8, 60, 0.1, 0.3, "sift")
+            c.anchor_weight, c.max_points, c.to_dict()["keypoints"]) == (15, 8, 8, 8, 60, 0.1, 1024, "sift")
+
+
+def test_the_config_is_the_choices_a_user_makes_and_the_rest_are_the_same_constants():
+    """20 keys (issue #14); the 22 that became constants keep their former defaults, and a
+    stage built from the config runs with them."""
+    from cloudvision_vps.server.engine import hypotheses, ingest, lm, pipeline, verify
+
+    assert len(FLAT) == 20
+    st = build_stages(EngineConfig())
+    assert st.lm_options == lm.LMOptions(loss="barron0", loss_scale=0.1, max_iterations=30)
+    v = st.verifier
+    assert (v.inlier_threshold, v.min_support, v.sparse_fraction, v.sparse_min_inliers,
+            v.sparse_accept, v.sparse_min_support) == (0.5, 0.3, 0.3, 8, 20, 0.2)
+    assert st.initializer.pnp_method == "poselib"
+    assert (pipeline.SETTLE_SUPPORT, pipeline.SETTLE_INLIERS, pipeline.ALIGN_REFERENCES,
+            pipeline.PRIOR_RADIUS_M, pipeline.PRIOR_ANGLE_DEG, pipeline.SEED) == (0.5, 40, 2, 5.0, 60.0, 0)
+    assert (hypotheses.POOL_RADIUS_M, hypotheses.SPREAD_ANGLE_DEG) == (1.5, 60.0)
+    # the deep PnP's places: 12 by default, 20 in wide_baseline, as the former deep_places
+    assert EngineConfig().deep_references // hypotheses.DEEP_RANKS_PER_PLACE == 12
+    assert EngineConfig(preset="wide_baseline").deep_references // hypotheses.DEEP_RANKS_PER_PLACE == 20
+    assert ingest.RECORDED == {"max_points_per_image": 3000, "ivf_nlist": 64, "pq_m": 16, "seed": 0}
+    for gone in ("loss", "loss_scale", "lm_max_iterations", "levels", "seed", "inlier_threshold",
+                 "min_support", "sparse_fraction", "sparse_min_inliers", "sparse_accept",
+                 "sparse_min_support", "early_accept_support", "early_accept_inliers",
+                 "align_references", "prior_max_distance_m", "prior_max_angle_deg", "ivf_nlist",
+                 "pq_m", "max_points_per_image", "pnp_method", "pnp_pool_m", "deep_places"):
+        assert gone not in FLAT
+        with pytest.raises(ValueError, match=rf"unknown engine option\(s\) \['{gone}'\]; valid: .*min_confidence"):
+            EngineConfig.from_dict({gone: 1})
+    assert verify.MIN_SUPPORT == 0.3
 
 
 def test_sections_and_flat_keys_are_the_same_config():
-    a = EngineConfig(loss_scale=0.2, keypoints="orb", num_references=4)
-    b = EngineConfig.from_dict({"alignment": {"loss_scale": 0.2}, "keypoints": {"detector": "orb"},
+    a = EngineConfig(anchor_weight=0.2, keypoints="orb", num_references=4)
+    b = EngineConfig.from_dict({"alignment": {"anchor_weight": 0.2}, "keypoints": {"detector": "orb"},
                                 "retrieval": {"num_references": 4}})
-    c = EngineConfig(alignment=Alignment(loss_scale=0.2), keypoints="orb", num_references=4)
-    assert a == b == c and a.alignment.loss_scale == 0.2 == a.loss_scale
+    c = EngineConfig(alignment=Alignment(anchor_weight=0.2), keypoints="orb", num_references=4)
+    assert a == b == c and a.alignment.anchor_weight == 0.2 == a.anchor_weight
     assert a.keypoints.detector == "orb" and a.to_dict()["keypoints"] == "orb"
     # a flat key beside its section is the more specific: it wins
-    assert EngineConfig(alignment={"loss_scale": 0.2}, loss_scale=0.3).loss_scale == 0.3
+    assert EngineConfig(alignment={"anchor_weight": 0.2}, anchor_weight=0.3).anchor_weight == 0.3
     # round trips: flat dict and nested sections
     for cfg in (a, EngineConfig(preset="fast", min_confidence=0.9)):
         assert EngineConfig.from_dict(cfg.to_dict()) == cfg
         assert EngineConfig.from_dict(cfg.sections()) == cfg
     assert a.replace(alignment={"max_points": 7}).max_points == 7
-    assert a.replace(alignment={"max_points": 7}).loss_scale == 0.2
+    assert a.replace(alignment={"max_points": 7}).anchor_weight == 0.2
 
 
 def test_unknown_keys_and_bad_values_are_refused_with_the_valid_ones():
-    with pytest.raises(ValueError, match=r"unknown engine option\(s\) \['lm_iterations'\]; valid: .*loss_scale"):
+    with pytest.raises(ValueError, match=r"unknown engine option\(s\) \['lm_iterations'\]; valid: .*anchor_weight"):
         EngineConfig.from_dict({"lm_iterations": 3})
-    with pytest.raises(ValueError, match=r"\['loss_scal'\] in section 'alignment'; valid: .*loss_scale"):
-        EngineConfig.from_dict({"alignment": {"loss_scal": 3}})
+    with pytest.raises(ValueError, match=r"\['anchor_weigth'\] in section 'alignment'; valid: .*anchor_weight"):
+        EngineConfig.from_dict({"alignment": {"anchor_weigth": 3}})
     with pytest.raises(ValueError, match="is a section"):
         EngineConfig.from_dict({"alignment": 3})
     with pytest.raises(ValueError, match=r"unknown engine preset 'fastest'; valid: \['default', 'fast', 'wide_baseline'\]"):
         EngineConfig.from_dict({"preset": "fastest"})
     with pytest.raises(ValueError, match="unknown engine preset"):
         EngineConfig().replace(preset="fastest")
-    with pytest.raises(ValueError, match="EngineConfig.loss_scale must be > 0"):
-        EngineConfig(alignment={"loss_scale": 0})
+    with pytest.raises(ValueError, match="EngineConfig.anchor_weight must be >= 0"):
+        EngineConfig(alignment={"anchor_weight": -0.5})
     with pytest.raises(ValueError, match="EngineConfig.keypoints"):
         EngineConfig(keypoints="akaze")
     # knobs that became constants are unknown keys now
@@ -104,8 +134,8 @@ def test_per_request_options_take_a_preset_and_refuse_fixed_keys_in_any_form():
             stages(bad)
     with pytest.raises(ValueError, match="valid"):
         stages({"nope": 1})
-    assert flat_keys({"preset": "fast", "alignment": {"max_points": 3}, "seed": 1}) == \
-        {"max_points": 3, "seed": 1}
+    assert flat_keys({"preset": "fast", "alignment": {"max_points": 3}, "anchor_weight": 0}) == \
+        {"max_points": 3, "anchor_weight": 0}
 
 
 def test_the_api_offers_the_engine_presets():

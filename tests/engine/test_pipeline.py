@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from cloudvision_vps.geometry import Camera, pose_errors
-from cloudvision_vps.server.engine import EngineConfig, Localizer, PreparedMap, Prior
+from cloudvision_vps.server.engine import EngineConfig, Localizer, PreparedMap, Prior, ingest
 from cloudvision_vps.server.engine.prepared import MAP_ONLY, MUST_MATCH
 
 from synthetic import RoomScene, make_map, orbit_poses, perturb
@@ -81,9 +81,8 @@ def test_sparse_init_widens_the_basin(world):
         T_true = perturb(db[3 * k], 0.3, 25.0, rng)
         img = scene.render(CAM, T_true)[0]
         prior = Prior(db[3 * k], 0.5, 30.0)
-        opts = {"prior_max_angle_deg": 90.0}
-        a = loc.localize(pm, img, CAM, prior=prior, options={**opts, "use_sparse_init": True})
-        b = loc.localize(pm, img, CAM, prior=prior, options={**opts, "use_sparse_init": False})
+        a = loc.localize(pm, img, CAM, prior=prior, options={"use_sparse_init": True})
+        b = loc.localize(pm, img, CAM, prior=prior, options={"use_sparse_init": False})
         ea, eb = pose_errors(a.T_map_cam, T_true), pose_errors(b.T_map_cam, T_true)
         ok_pnp += a.localized and ea[0] < 0.01 and ea[1] < 0.3
         ok_dense += b.localized and eb[0] < 0.01 and eb[1] < 0.3
@@ -205,8 +204,21 @@ def test_ingest_records_every_setting(world):
     assert pm.info["dense_features_sha256"] == hashlib.sha256(loc.dense.path.read_bytes()).hexdigest()
     assert pm.info["global_descriptor_sha256"] == hashlib.sha256(
         loc.global_net.path.read_bytes()).hexdigest()
-    for key in MAP_ONLY:
-        assert pm.info[key] == getattr(loc.config, key), key
+    for key in MAP_ONLY:  # an engine key's value, or the ingest constant's (issue #14)
+        assert pm.info[key] == (ingest.RECORDED[key] if key in ingest.RECORDED
+                                else getattr(loc.config, key)), key
+
+
+def test_a_map_recorded_with_the_former_ingest_keys_still_loads_and_is_used(world, tmp_path):
+    """Maps prepared before 2026-12-17 recorded max_points_per_image, ivf_nlist, pq_m and
+    seed as engine keys: the same names and values as now, and never compared."""
+    scene, db, loc, pm = world
+    old = copy.copy(pm)
+    old.info = {**pm.info, "max_points_per_image": 2000, "ivf_nlist": 32, "pq_m": 8, "seed": 3}
+    loaded = PreparedMap.load(old.save(tmp_path / "old"))
+    loc.check_compatible(loaded)
+    (T_true, img), = _queries(scene, db, 1, 0.04, 2.0, seed=1)
+    assert loc.localize(loaded, img, CAM).localized
 
 
 @pytest.mark.parametrize("key", MUST_MATCH)

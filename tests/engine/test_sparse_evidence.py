@@ -255,18 +255,18 @@ def test_without_keypoints_the_verdict_is_the_dense_one():
 
 
 # ---------------------------------------------------------------------------- config
-def test_config_checks_the_pooling_and_sparse_keys():
+def test_config_checks_the_pooling_keys():
     assert EngineConfig(deep_references=0).deep_references == 0
     with pytest.raises(ValueError, match="deep_references"):
         EngineConfig(deep_references=-1)
     with pytest.raises(ValueError, match="deep_references"):
         EngineConfig.from_dict({"deep_references": -5})
-    for bad in (0.0, -1.5):
-        with pytest.raises(ValueError, match="pnp_pool_m"):
-            EngineConfig(pnp_pool_m=bad)
-    for key in ("pnp_pool_size", "pnp_pool_seeds", "deep_places"):
+    for key in ("pnp_pool_size", "pnp_pool_seeds"):
         with pytest.raises(ValueError, match=key):
             EngineConfig(**{key: 0})
-    for key in ("sparse_min_inliers", "sparse_accept"):
-        with pytest.raises(ValueError, match=key):
-            EngineConfig(**{key: -1})
+    with pytest.raises(ValueError, match="pnp_spread_max"):
+        EngineConfig(pnp_spread_max=-1)
+    # the pool's radius, the deep places and the verdict's keypoint thresholds are constants
+    for gone in ("pnp_pool_m", "deep_places", "sparse_min_inliers", "sparse_accept"):
+        with pytest.raises(ValueError, match="unknown engine option"):
+            EngineConfig(**{gone: 1})

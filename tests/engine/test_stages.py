@@ -193,16 +193,17 @@ def test_covariance_moves_to_the_map_frame():
 
 
 def test_config_factory_and_validation():
-    cfg = EngineConfig.from_dict({"loss": "cauchy", "loss_scale": 0.3, "use_sparse_init": False})
+    cfg = EngineConfig.from_dict({"min_confidence": 0.9, "use_sparse_init": False})
     st = build_stages(cfg)
-    assert st.lm_options.loss == "cauchy" and st.lm_options.loss_scale == 0.3
+    assert st.verifier.min_confidence == 0.9 and st.lm_options == lm.LMOptions()
     assert st.initializer is None
     assert build_stages(EngineConfig()).initializer.kind == "sift"
     with pytest.raises(ValueError, match="max_points"):
         EngineConfig(max_points=0)
     with pytest.raises(ValueError, match="valid"):
         EngineConfig().replace(bogus=1)
-    assert EngineConfig(levels=[2, 1]).levels == (2, 1)
+    with pytest.raises(ValueError, match="unknown engine option"):  # a constant now (issue #14)
+        EngineConfig(levels=[2, 1])
 
 
 def test_import_is_light():

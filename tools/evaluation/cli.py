@@ -87,7 +87,7 @@ def register(cli) -> None:
                    help="A/B in the same run: the rows named (ours/raw/sfm: EngineConfig keys, "
                         "sift: SiftPnPConfig keys) again with these options, right after the base "
                         "row, keyed ROW@NAME, compared per query in the table; repeatable. E.g. "
-                        "opencv:ours.pnp_method=magsac,sift.pnp_method=magsac")
+                        "nopool:ours.pnp_pool_size=1 or opencv:sift.pnp_method=magsac")
 
 
 def parse_options(items: list[str], what: str) -> dict:

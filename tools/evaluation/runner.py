@@ -49,8 +49,9 @@ ENGINE_ROWS = ("ours", "raw", "sfm")
 
 
 def parse_variant(spec: str) -> tuple[str, dict]:
-    """"opencv:ours.pnp_method=magsac,sift.pnp_method=magsac" -> ("opencv", {"ours":
-    {"pnp_method": "magsac"}, "sift": {...}}); values parsed as JSON when they parse."""
+    """"wide:ours.preset=wide_baseline,sift.pnp_method=magsac" -> ("wide", {"ours":
+    {"preset": "wide_baseline"}, "sift": {"pnp_method": "magsac"}}); values parsed as JSON
+    when they parse."""
     import json
 
     name, sep, rest = spec.partition(":")
