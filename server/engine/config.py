@@ -21,7 +21,8 @@ prior's search radius (``pipeline.ALIGN_REFERENCES``, ``PRIOR_RADIUS_M``,
 ``PRIOR_ANGLE_DEG``), the point sampling seed (``pipeline.SEED``); the robust loss, its scale
 and the iterations (``lm.LMOptions``); the verdict's thresholds (``verify.INLIER_THRESHOLD``,
 ``MIN_SUPPORT``, ``SPARSE_*``); the pool's radius and the deep places
-(``hypotheses.POOL_RADIUS_M``, ``DEEP_RANKS_PER_PLACE``), the spread's angle
+(``hypotheses.POOL_RADIUS_M``; one place per ``DEEP_RANKS_PER_PLACE`` = 5 deep ranks: the
+former ``deep_places`` of the default and of ``wide_baseline``, 12 and 20), the spread's angle
 (``hypotheses.SPREAD_ANGLE_DEG``); the PnP solver (``init.SparseInitializer``: PoseLib); the
 map-side sampling and the IVF-PQ cells (``ingest.MAX_POINTS_PER_IMAGE``, ``IVF_NLIST``,
 ``PQ_M``, ``SEED``); the feature levels (all of them). ``pnp_pool_seeds`` stays a key
@@ -149,8 +150,8 @@ FLAT = {("keypoints" if f.name == "detector" else f.name): (s, f.name)
 #: measured claims: ``fast`` tries fewer references and starts (no pooled, spread or deep
 #: PnP: a view far from every database image, or an aliased place, is more often not
 #: localized); ``wide_baseline`` widens every PnP source (the deep PnP visits 20 places:
-#: 100 ranks) and allows more alignments (slower where the first starts fail). All of them change query-time keys only, so a request may
-#: name one (``options={"preset": ...}``).
+#: 100 ranks) and allows more alignments (slower where the first starts fail). All of them
+#: change query-time keys only, so a request may name one (``options={"preset": ...}``).
 PRESETS: dict[str, dict[str, Any]] = {
     "default": {},
     "fast": {"num_references": 5, "max_hypotheses": 4, "pnp_pool_size": 1, "pnp_spread_max": 0,
