@@ -8,7 +8,9 @@ alignment reached ``pipeline.SETTLE_SUPPORT``), are:
 1. ``PriorStart``: the caller's prior pose;
 2. ``RetrievedPnP``: PnP against each retrieved reference, one at a time (matches cached per
    database image in ``init.QueryMatches``; a pose agreeing with an earlier one is a
-   confirmation, not a new start);
+   confirmation, not a new start); once the search is settled, the rest of the references
+   still run PnP, and a start at another place with as many inliers (a *rival*: the settled
+   pose may be its alias) is aligned too, so the verdict compares the two;
 3. ``PooledPnP``: one PnP on the pooled matches of up to ``pnp_pool_size`` map images around
    each of ``pnp_pool_seeds`` distinct retrieved places (a wide baseline has a handful of
    inliers against each image, enough against all of them);
@@ -63,6 +65,9 @@ DEEP_RANKS_PER_PLACE = 5     # deep PnP: one place per this many ranks down to d
 PAN_DEG = 7.5                # reference poses (the fallback): panned by up to +- this ...
 PAN_STEP_DEG = 7.5           # ... in these steps,
 REFERENCE_TRIES = 3          # ... pre-scored on the coarsest level, this many aligned
+RIVAL_M, RIVAL_DEG = 0.25, 5.0  # settled: a PnP start this far from the best pose (RetrievedPnP) ...
+RIVAL_FRACTION = 0.5         # ... with this share of its start's PnP inliers is a rival, aligned too,
+RIVAL_TRIES = 3              # ... at most this many (office-moving: 4 -> 0 aliased poses; README "Aliases")
 
 
 @dataclass(frozen=True)
@@ -272,26 +277,50 @@ class PriorStart(Source):
 class RetrievedPnP(Source):
     """PnP against each retrieved reference in rank order. Runs when the search is not
     settled; once it is, goes on until a second reference confirmed a pose or
-    ``MIN_HYPOTHESES`` PnP starts exist."""
+    ``MIN_HYPOTHESES`` PnP starts exist, and then through the rest of the references for
+    *rivals* (``rivals``): look-alike places the settled pose may have been confused with."""
 
     def __init__(self, pnp: PnPStarts, refs: list[int], st: Any, timer: Timer):
         self.pnp, self.refs, self.st, self.timer = pnp, refs, st, timer
         self.ran = False
+        self.search = None    # the search asking (``wanted``), read by ``batches``
+        self.rivals = 0
+
+    def confirmed(self, search) -> bool:
+        return search.settled and (self.pnp.confirmations > 0
+                                   or len(self.pnp.made) >= MIN_HYPOTHESES)
 
     def wanted(self, search) -> bool:
+        self.search = search
         if not self.ran:
             return not search.settled
-        return not (search.settled and (self.pnp.confirmations > 0
-                                        or len(self.pnp.made) >= MIN_HYPOTHESES))
+        return not self.confirmed(search) or self.rivals < RIVAL_TRIES
+
+    def rivals_of(self, new: list[Start]) -> list[Start]:
+        """Of the new starts of a confirmed search, those at another place than its best
+        pose (beyond ``RIVAL_M`` / ``RIVAL_DEG``) with ``RIVAL_FRACTION`` of that pose's PnP
+        inliers, at most ``RIVAL_TRIES`` in all: a repeated corridor or a copy of a room
+        gives PnP poses one period off with as many inliers as the truth (office-moving: 4
+        of 287 localized poses were such an alias, the right pose a start or two further
+        down the references, better supported; server/engine/README.md, "Aliases")."""
+        best = max(self.search.attempts, key=lambda a: a.score)
+        T_best = best.result.T_cam_map.inverse()
+        need = RIVAL_FRACTION * max(best.start.inliers, 1)
+        out = [s for s in new if s.inliers >= need
+               and not poses_agree(s.T_cam_map.inverse(), T_best, RIVAL_M, RIVAL_DEG)]
+        out = out[: max(RIVAL_TRIES - self.rivals, 0)]
+        self.rivals += len(out)
+        return out
 
     def batches(self):
         if not self.refs:
             return
         self.ran = True
         for i in self.refs:
+            confirmed = self.search is not None and self.confirmed(self.search)
             with self.timer("init"):
                 new = self.pnp([[i]])
-            yield new
+            yield self.rivals_of(new) if confirmed else new
 
 
 class _AfterRetrievedPnP(Source):

@@ -56,3 +56,81 @@ def test_pan_angles_and_panned_pose():
     assert np.allclose(turned.t, T_map_cam.t)
     assert np.allclose(turned.R[:, 2], T_map_cam.R[:, 0], atol=1e-12)   # axis -> old x (right)
     assert np.allclose(turned.R[:, 1], T_map_cam.R[:, 1], atol=1e-12)   # about its own y
+
+
+class _FakePnP:
+    """``PnPStarts`` stand-in: each reference's PnP gives the starts listed for it."""
+
+    def __init__(self, per_ref: dict):
+        self.per_ref, self.made, self.confirmations = per_ref, [], 0
+
+    def __call__(self, groups):
+        new = list(self.per_ref.get(groups[0][0], []))
+        self.made += new
+        return new
+
+
+def _run(source) -> list[str]:
+    """Drive a source as ``pipeline.Localizer._search`` does, each start aligned where it
+    starts with score 0.8 (the first settles the search) -> the references aligned."""
+    from types import SimpleNamespace
+
+    search = SimpleNamespace(attempts=[], settled=False)
+    batches, aligned = source.batches(), []
+    while source.wanted(search):
+        batch = next(batches, None)
+        if batch is None:
+            break
+        for s in batch:
+            aligned.append(s.reference)
+            search.attempts.append(SimpleNamespace(
+                start=s, score=0.8, result=SimpleNamespace(T_cam_map=s.T_cam_map)))
+            search.settled = True
+    return aligned
+
+
+def test_a_settled_search_aligns_the_rivals_of_its_pose():
+    """After the settling pose and its second start (MIN_HYPOTHESES), the rest of the
+    references still run PnP: a start one corridor period away with as many inliers is
+    aligned (the settled pose may be its alias); one with few inliers, or at the settled
+    pose, is not; at most RIVAL_TRIES rivals."""
+    from contextlib import nullcontext
+
+    from cloudvision_vps.server.engine.hypotheses import RIVAL_TRIES, RetrievedPnP, Start
+
+    db = _corridor(8, 1.0)                                     # one image every metre
+
+    def start(k, inliers, name, dx=0.0):
+        T = Pose(np.eye(3), np.array([dx, 0.0, 0.0])) @ db[k].inverse()
+        return Start("pnp", T, name, inliers=inliers)
+
+    per_ref = {0: [start(0, 100, "settles")], 1: [start(1, 20, "second")],
+               2: [start(2, 10, "few inliers")], 3: [start(0, 100, "same place", dx=0.05)],
+               **{k: [start(k, 60 + k, f"rival {k}")] for k in range(4, 8)}}
+    source = RetrievedPnP(_FakePnP(per_ref), list(range(8)), st=None,
+                          timer=lambda name: nullcontext())
+    aligned = _run(source)
+    rivals = [f"rival {k}" for k in range(4, 8)][:RIVAL_TRIES]
+    assert aligned == ["settles", "second", *rivals]
+    assert source.rivals == len(rivals) == RIVAL_TRIES < 4
+
+
+def test_an_unsettled_search_aligns_every_new_start():
+    """Nothing settles (no attempt is recorded as aligned): every reference's start is
+    yielded, and none counts as a rival."""
+    from contextlib import nullcontext
+    from types import SimpleNamespace
+
+    from cloudvision_vps.server.engine.hypotheses import RetrievedPnP, Start
+
+    db = _corridor(3, 1.0)
+    per_ref = {k: [Start("pnp", db[k].inverse(), f"{k}", inliers=5)] for k in range(3)}
+    source = RetrievedPnP(_FakePnP(per_ref), [0, 1, 2], st=None, timer=lambda name: nullcontext())
+    search = SimpleNamespace(attempts=[], settled=False)
+    batches, yielded = source.batches(), []
+    while source.wanted(search):
+        batch = next(batches, None)
+        if batch is None:
+            break
+        yielded += [s.reference for s in batch]
+    assert yielded == ["0", "1", "2"] and source.rivals == 0
