@@ -40,7 +40,11 @@ CONFIDENCE_WEIGHTS = {"support": 6.0341, "log_inliers": 4.0474, "margin": 3.8368
 #: ... and of the dense evidence alone (the engine run without keypoints), same samples
 DENSE_CONFIDENCE_BIAS = -17.8888
 DENSE_CONFIDENCE_WEIGHTS = {"support": 11.0113, "margin": 4.3997, "log_sigma_t": -2.5404}
-#: default acceptance: the lowest confidence >= 0.5 with <= 0.5 % wrong among the accepted
-#: synthetic queries (the 4 wrong poses of queries from another room that pass the support
-#: / keypoint gates have confidence <= 0.6068)
-MIN_CONFIDENCE = 0.607
+#: default acceptance: the lowest threshold (in steps of 0.01) at which every query set of the
+#: benchmarks has <= 0.5 % wrong among its localized poses (off by more than CORRECT_M or
+#: CORRECT_DEG): tum-fr1-rpy, 7-Scenes-50, office-moving, office seed 1 and seed 0 off the
+#: scout path, with the rival scan of ``hypotheses.RetrievedPnP`` (server/engine/README.md,
+#: "Aliases"). It is set by one pose (office seed 1, 35 cm / 3.6 deg off at 0.862); 0.607, the
+#: former value (the same rule on the synthetic fit queries alone), let 2 of 283 and 1 of 96
+#: wrong poses through there.
+MIN_CONFIDENCE = 0.87
