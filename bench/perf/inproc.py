@@ -102,17 +102,31 @@ def run_sift(map_data, items, engine_options: dict | None = None, warmup: int = 
 
 def dense_pass(localizer, items, repeats: int = 10) -> dict:
     """Wall and CPU ms of one pass of the engine's dense network on a query image (the first
-    query, at its own size: 640 x 480 on the real sets), ``repeats`` times after a warm-up:
-    the reference for "engine CPU per query <= 1.5 x one dense pass" (issue #18)."""
+    query), ``repeats`` times after a warm-up. ``wall_ms`` / ``cpu_ms``: the shipped model's
+    session on the image at its own size (640 x 480 on the real sets), whatever the engine's
+    ``dense_max_side``: the fixed reference of "engine CPU per query <= 1.5 x one dense pass
+    at 640 x 480" (issue #18). ``engine_cpu_ms``: the engine's own pass (``localizer.dense``,
+    resized to ``dense_max_side``), for comparison."""
+    from cloudvision_vps.server.engine.networks import _to_input
+
     q, img = items[0]
-    localizer.dense(img, q.camera)
-    wall, cpu = [], []
-    for _ in range(repeats):
-        c0, t0 = time.process_time(), time.perf_counter()
-        localizer.dense(img, q.camera)
-        wall.append(1e3 * (time.perf_counter() - t0))
-        cpu.append(1e3 * (time.process_time() - c0))
-    return {"image_hw": list(img.shape[:2]), "wall_ms": percentiles(wall), "cpu_ms": percentiles(cpu)}
+    net = localizer.dense
+    feed = {"image": _to_input(img)}
+
+    def timed(fn):
+        fn()
+        wall, cpu = [], []
+        for _ in range(repeats):
+            c0, t0 = time.process_time(), time.perf_counter()
+            fn()
+            wall.append(1e3 * (time.perf_counter() - t0))
+            cpu.append(1e3 * (time.process_time() - c0))
+        return percentiles(wall), percentiles(cpu)
+
+    wall, cpu = timed(lambda: net.session.run(net.output_names, feed))
+    e_wall, e_cpu = timed(lambda: net(img, q.camera))
+    return {"image_hw": list(img.shape[:2]), "wall_ms": wall, "cpu_ms": cpu,
+            "engine_max_side": net.max_side, "engine_wall_ms": e_wall, "engine_cpu_ms": e_cpu}
 
 
 def ratios(ours: dict, theirs: dict) -> dict:

@@ -79,6 +79,10 @@ def side_table(doc: dict) -> str:
             rows.append((name, f"one dense pass {d['image_hw'][1]}x{d['image_hw'][0]}",
                          d["wall_ms"]["p50"], d["wall_ms"]["p95"], d["cpu_ms"]["p50"],
                          None, None, None, None))
+            if "engine_cpu_ms" in d:
+                rows.append((name, f"the engine's dense pass (max side {d['engine_max_side']})",
+                             d["engine_wall_ms"]["p50"], d["engine_wall_ms"]["p95"],
+                             d["engine_cpu_ms"]["p50"], None, None, None, None))
     return md_table(["dataset", "pipeline", "p50 ms", "p95 ms", "CPU p50 ms", "med. t cm",
                      "med. r deg", "(5cm,2°) %", "failed"], rows)
 
@@ -137,6 +141,13 @@ def targets(doc: dict) -> list[tuple]:
         if "latency_p95" in r:
             out.append((f"p95 latency ours/SIFT ({name})", r["latency_p95"], "<= 1.0",
                         verdict(r["latency_p95"], TARGETS["latency_p95_vs_sift"])))
+        http = doc.get("latency", {}).get(name)
+        if http:  # the server's round trip (HTTP, decode included) against the SIFT row in process
+            for q in ("p50", "p95"):
+                x = http["round_trip_ms"][q] / sec["sift"]["latency_ms"][q]
+                out.append((f"HTTP {q} ours / SIFT {q} in process ({name})", x,
+                            "<= 0.7" if q == "p50" else "<= 1.0",
+                            verdict(x, TARGETS[f"latency_{q}_vs_sift"])))
         if "cpu_p50_vs_dense_pass" in r:
             out.append((f"engine CPU per query / one dense pass ({name})",
                         r["cpu_p50_vs_dense_pass"], "<= 1.5",

@@ -46,6 +46,7 @@ HOTSPOTS = {
     "onnx_run": "onnxruntime",
     "bf_knn_match": "knnMatch",
     "pnp_ransac": "solvePnPRansac",
+    "poselib_pnp": "estimate_absolute_pose",
     "bilinear_take": "method 'take'",
 }
 
