@@ -73,8 +73,9 @@ def _to_input(image: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True)
 class DenseFeatures:
-    """Per level l (finest first): features (C_l, H_l, W_l) float32, confidence (H_l, W_l)
-    float32 and the camera of that level (``camera.scaled`` convention)."""
+    """Per level l (finest first): features (C_l, H_l, W_l) float32 (views of cell-major
+    (H_l, W_l, C_l) arrays), confidence (H_l, W_l) float32 and the camera of that level
+    (``camera.scaled`` convention)."""
 
     features: list
     confidences: list
@@ -115,7 +116,10 @@ class DenseFeatureNet:
         n = self.num_levels
         feats, confs, cams = [], [], []
         for f, c in zip(outs[:n], outs[n:]):
-            f = np.ascontiguousarray(f[0], dtype=np.float32)
+            # (C, H, W) views of cell-major (H, W, C) arrays: bilinear sampling gathers one
+            # point's C values in one read (``sampling._gather``)
+            f = np.ascontiguousarray(np.asarray(f[0], dtype=np.float32).transpose(1, 2, 0))
+            f = f.transpose(2, 0, 1)
             feats.append(f)
             confs.append(np.ascontiguousarray(c[0, 0], dtype=np.float32))
             cams.append(camera.scaled(f.shape[2] / camera.width, f.shape[1] / camera.height))
