@@ -52,25 +52,53 @@ def sample(fmap: np.ndarray, uv: np.ndarray, margin: float = 0.0) -> tuple[np.nd
     return top * (1 - ay) + bot * ay, valid
 
 
+#: The cells (dx, dy) from the one below-left of a point's bilinear cell that its value and
+#: its four neighbours one cell away read (a 4 x 4 patch without its corners).
+_PATCH = ((0, -1), (1, -1), (-1, 0), (0, 0), (1, 0), (2, 0),
+          (-1, 1), (0, 1), (1, 1), (2, 1), (0, 2), (1, 2))
+
+
 def sample_with_gradient(
     fmap: np.ndarray, uv: np.ndarray, margin: float = 2.0
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """-> values (N, C), gradients (N, C, 2) = d value / d (u, v), valid (N,).
 
-    ``margin`` must be >= 1 for the central differences to stay inside the map.
+    ``margin`` must be >= 1 for the central differences to stay inside the map. The five
+    bilinear samples (the point and one cell left, right, up and down) share their weights
+    and 12 cells (``_PATCH``), gathered once; values of invalid points are those of clamped
+    cells.
     """
     if margin < 1.0:
         raise ValueError(f"margin must be >= 1 cell for gradients, got {margin}")
     uv = np.asarray(uv, dtype=np.float64)
+    c, h, w = fmap.shape
     n = len(uv)
-    shifts = np.array([[0.0, 0.0], [1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
-    s, ok = sample(fmap, (uv[None] + shifts[:, None]).reshape(-1, 2), 0.0)
-    s = s.reshape(5, n, -1)
-    _, h, w = fmap.shape
-    valid = ok[:n] & (uv[:, 0] >= margin) & (uv[:, 0] <= w - 1 - margin) \
-        & (uv[:, 1] >= margin) & (uv[:, 1] <= h - 1 - margin)
-    grad = np.stack([(s[1] - s[2]) * 0.5, (s[3] - s[4]) * 0.5], axis=-1)
-    return s[0], grad, valid
+    finite = np.all(np.isfinite(uv), axis=1)
+    u = np.where(finite, uv[:, 0], 0.0)
+    v = np.where(finite, uv[:, 1], 0.0)
+    valid = finite & (u >= margin) & (u <= w - 1 - margin) & (v >= margin) & (v <= h - 1 - margin)
+    u = np.clip(u, 0.0, w - 1.0)
+    v = np.clip(v, 0.0, h - 1.0)
+    x0 = np.minimum(np.floor(u).astype(np.int64), max(w - 2, 0))
+    y0 = np.minimum(np.floor(v).astype(np.int64), max(h - 2, 0))
+    ax = (u - x0)[:, None].astype(np.float32)
+    ay = (v - y0)[:, None].astype(np.float32)
+    xs = np.clip(x0[None] + np.array([d[0] for d in _PATCH])[:, None], 0, w - 1)
+    ys = np.clip(y0[None] + np.array([d[1] for d in _PATCH])[:, None], 0, h - 1)
+    cells = _gather(fmap.reshape(c, h * w), w, xs.reshape(-1), ys.reshape(-1)).reshape(len(_PATCH), n, c)
+    p = dict(zip(_PATCH, cells))
+
+    def row(dx, dy):  # the horizontal lerp of row y0 + dy between columns x0 + dx, x0 + dx + 1
+        return p[dx, dy] * (1 - ax) + p[dx + 1, dy] * ax
+
+    r = {(dx, dy): row(dx, dy) for dx, dy in ((-1, 0), (0, 0), (1, 0), (-1, 1), (0, 1), (1, 1),
+                                              (0, -1), (0, 2))}
+
+    def at(dx, dy):  # the bilinear value one cell (dx, dy) away
+        return r[dx, dy] * (1 - ay) + r[dx, dy + 1] * ay
+
+    grad = np.stack([(at(1, 0) - at(-1, 0)) * 0.5, (at(0, 1) - at(0, -1)) * 0.5], axis=-1)
+    return at(0, 0), grad, valid
 
 
 def sample_scalar(cmap: np.ndarray | None, uv: np.ndarray) -> np.ndarray:
