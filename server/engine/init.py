@@ -131,6 +131,43 @@ class SparseInitializer:
                  if len(m) == 2 and m[0].distance < self.ratio * m[1].distance]
         return np.array(pairs, dtype=np.int64).reshape(-1, 2)
 
+    def match_many(self, desc_q: np.ndarray, refs: list[np.ndarray]) -> list[np.ndarray]:
+        """``match`` of the query's descriptors against each of ``refs``, the same pairs.
+        SIFT descriptors (OpenCV's: integers in float32, at most 255) go through one matrix
+        product per chunk of references: ``|a|^2 + |b|^2 - 2 a.b`` is exact in float32 for
+        them (every partial sum an integer below 2^24), so the distances, the nearest two and
+        the ratio test are those of the brute-force matcher (15 references: 2-3x faster)."""
+        if not (self.kind == "sift" and _exact_l2(desc_q) and all(_exact_l2(r) for r in refs)):
+            return [self.match(desc_q, r) for r in refs]
+        out: list[np.ndarray] = [np.zeros((0, 2), np.int64)] * len(refs)
+        if len(desc_q) < 2:
+            return out
+        q = np.asarray(desc_q, np.float32)
+        qn = np.einsum("ij,ij->i", q, q)
+        rows = np.arange(len(q))
+        todo = [k for k, r in enumerate(refs) if len(r) >= 2]
+        while todo:  # chunks of at most MATCH_COLUMNS reference descriptors (memory)
+            chunk, cols = [], 0
+            while todo and (not chunk or cols + len(refs[todo[0]]) <= MATCH_COLUMNS):
+                chunk.append(todo.pop(0))
+                cols += len(refs[chunk[-1]])
+            r_all = np.concatenate([np.asarray(refs[k], np.float32) for k in chunk])
+            # OpenCV's product: numpy's multi-threaded BLAS spins on a busy machine (3x the CPU)
+            d2 = _cv2().gemm(q, r_all, -2.0, None, 0.0, flags=_cv2().GEMM_2_T)
+            d2 += qn[:, None]
+            d2 += np.einsum("ij,ij->i", r_all, r_all)[None]
+            start = 0
+            for k in chunk:
+                dk = d2[:, start:start + len(refs[k])]
+                start += len(refs[k])
+                j = np.argmin(dk, axis=1)
+                two = np.partition(dk, 1, axis=1)
+                best = np.sqrt(np.maximum(two[:, 0], 0.0)).astype(np.float64)
+                second = np.sqrt(np.maximum(two[:, 1], 0.0)).astype(np.float64)
+                keep = best < self.ratio * second
+                out[k] = np.stack([rows[keep], j[keep]], axis=1).astype(np.int64)
+        return out
+
     def estimate(self, query: tuple[np.ndarray, np.ndarray], camera: Camera,
                  ref: Keypoints3D) -> PnPResult | None:
         """PnP-RANSAC of the query's keypoints ``query`` = ``detect(image)`` against one
@@ -154,6 +191,18 @@ class SparseInitializer:
         return PnPResult(sol.T_cam_map, sol.num_inliers, sol.num_matches)
 
 
+#: ``match_many``: reference descriptors per matrix product at most (its (K, cols) float32
+#: distances: 40 MB at 1000 query keypoints)
+MATCH_COLUMNS = 10000
+
+
+def _exact_l2(desc: np.ndarray) -> bool:
+    """float32 descriptors whose L2 distances are exact in float32 (integers in [0, 255])."""
+    d = np.asarray(desc)
+    return d.dtype == np.float32 and (d.size == 0 or (
+        float(d.min()) >= 0.0 and float(d.max()) <= 255.0 and bool(np.all(d == np.rint(d)))))
+
+
 class QueryMatches:
     """One query's keypoints and its matches to database images, each computed once per
     query: the per-reference and the pooled PnP reuse them."""
@@ -164,6 +213,13 @@ class QueryMatches:
         self._kq: tuple[np.ndarray, np.ndarray] | None = None
         self._keypoints_of = keypoints_of      # database image id -> Keypoints3D
         self._cache: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        self._expected: list[int] = []          # matched together on the first need of one ...
+        self._ahead: dict[int, np.ndarray] = {}  # ... their pairs, until asked for
+
+    def expect(self, ids) -> None:
+        """Database images the query will likely be matched with (the retrieved ones): the
+        first ``matches`` of any of them matches all of them at once (``match_many``)."""
+        self._expected = [int(i) for i in ids]
 
     @property
     def keypoints(self) -> tuple[np.ndarray, np.ndarray]:
@@ -177,8 +233,17 @@ class QueryMatches:
         ratio-test matches to database image ``i``."""
         if i not in self._cache:
             uv, desc = self.keypoints
+            if i in self._expected and i not in self._ahead:
+                ids = [j for j in dict.fromkeys(self._expected)
+                       if j not in self._cache and j not in self._ahead]
+                found = self.init.match_many(
+                    desc, [np.asarray(self._keypoints_of(j).descriptors) for j in ids])
+                self._ahead.update(zip(ids, found))
+            m = self._ahead.pop(i, None)
             ref = self._keypoints_of(i)
-            m = self.init.match(desc, np.asarray(ref.descriptors))
+            if m is None:
+                m = self.init.match(desc, np.asarray(ref.descriptors))
+            # (the cache holds the images asked for, in that order: ``consistent`` reads it)
             self._cache[i] = (np.asarray(ref.xyz, np.float64)[m[:, 1]], uv[m[:, 0]], m[:, 0])
         return self._cache[i]
 

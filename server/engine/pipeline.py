@@ -220,6 +220,8 @@ class Localizer:
         # 1. retrieve: the references near the prior, else the retrieval's best
         with timer("retrieve"):
             refs, deeper = self._references(prepared, image_rgb, prior, st)
+        if qm is not None:  # PnP visits every retrieved reference: matched in one go
+            qm.expect(refs)
         # 2. extract: the query's dense features (the references' are cached in the map)
         with timer("extract"):
             dense = self.dense(image_rgb, camera)
