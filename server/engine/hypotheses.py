@@ -254,10 +254,14 @@ class PnPStarts:
 
 class Source:
     """Starting poses in batches, made lazily: the search asks ``wanted(search)`` before it
-    takes each batch of ``batches()`` (``search``: ``settled``, ``best``, ``tried``)."""
+    takes each batch of ``batches()``, and aligns what ``admit(batch, search)`` keeps of it
+    (``search``: ``settled``, ``best``, ``tried``, ``attempts``)."""
 
     def wanted(self, search) -> bool:
         return not search.settled
+
+    def admit(self, batch: list[Start], search) -> list[Start]:
+        return batch
 
     def batches(self) -> Iterator[list[Start]]:
         raise NotImplementedError
@@ -278,35 +282,37 @@ class RetrievedPnP(Source):
     """PnP against each retrieved reference in rank order. Runs when the search is not
     settled; once it is, goes on until a second reference confirmed a pose or
     ``MIN_HYPOTHESES`` PnP starts exist, and then through the rest of the references for
-    *rivals* (``rivals``): look-alike places the settled pose may have been confused with."""
+    *rivals* (``admit``): look-alike places the settled pose may have been confused with."""
 
     def __init__(self, pnp: PnPStarts, refs: list[int], st: Any, timer: Timer):
         self.pnp, self.refs, self.st, self.timer = pnp, refs, st, timer
         self.ran = False
-        self.search = None    # the search asking (``wanted``), read by ``batches``
         self.rivals = 0
+        self._before = (0, 0)  # (starts made, confirmations) before the latest batch's PnP
 
-    def confirmed(self, search) -> bool:
-        return search.settled and (self.pnp.confirmations > 0
-                                   or len(self.pnp.made) >= MIN_HYPOTHESES)
+    def _confirmed(self, search, made: int, confirmations: int) -> bool:
+        return search.settled and (confirmations > 0 or made >= MIN_HYPOTHESES)
 
     def wanted(self, search) -> bool:
-        self.search = search
         if not self.ran:
             return not search.settled
-        return not self.confirmed(search) or self.rivals < RIVAL_TRIES
+        return (not self._confirmed(search, len(self.pnp.made), self.pnp.confirmations)
+                or self.rivals < RIVAL_TRIES)
 
-    def rivals_of(self, new: list[Start]) -> list[Start]:
-        """Of the new starts of a confirmed search, those at another place than its best
-        pose (beyond ``RIVAL_M`` / ``RIVAL_DEG``) with ``RIVAL_FRACTION`` of that pose's PnP
-        inliers, at most ``RIVAL_TRIES`` in all: a repeated corridor or a copy of a room
-        gives PnP poses one period off with as many inliers as the truth (office-moving: 4
-        of 287 localized poses were such an alias, the right pose a start or two further
-        down the references, better supported; server/engine/README.md, "Aliases")."""
-        best = max(self.search.attempts, key=lambda a: a.score)
+    def admit(self, batch: list[Start], search) -> list[Start]:
+        """Every new start while the search was not confirmed when its PnP ran; after that
+        only the rivals: starts at another place than the best pose (beyond ``RIVAL_M`` /
+        ``RIVAL_DEG``) with ``RIVAL_FRACTION`` of that pose's PnP inliers, at most
+        ``RIVAL_TRIES`` in all. A repeated corridor or a copy of a room gives PnP poses one
+        period off with as many inliers as the truth (office-moving: 4 of 287 localized poses
+        were such an alias, the right pose a start or two further down the references, better
+        supported; server/engine/README.md, "Aliases")."""
+        if not self._confirmed(search, *self._before):
+            return batch
+        best = max(search.attempts, key=lambda a: a.score)
         T_best = best.result.T_cam_map.inverse()
         need = RIVAL_FRACTION * max(best.start.inliers, 1)
-        out = [s for s in new if s.inliers >= need
+        out = [s for s in batch if s.inliers >= need
                and not poses_agree(s.T_cam_map.inverse(), T_best, RIVAL_M, RIVAL_DEG)]
         out = out[: max(RIVAL_TRIES - self.rivals, 0)]
         self.rivals += len(out)
@@ -317,10 +323,10 @@ class RetrievedPnP(Source):
             return
         self.ran = True
         for i in self.refs:
-            confirmed = self.search is not None and self.confirmed(self.search)
+            self._before = (len(self.pnp.made), self.pnp.confirmations)
             with self.timer("init"):
                 new = self.pnp([[i]])
-            yield self.rivals_of(new) if confirmed else new
+            yield new
 
 
 class _AfterRetrievedPnP(Source):

@@ -314,6 +314,7 @@ class Localizer:
                 batch = next(batches, None)
                 if batch is None:
                     break
+                batch = source.admit(batch, search)
                 if batch:
                     self._try(q, batch, search)
         return search

@@ -71,8 +71,9 @@ class _FakePnP:
 
 
 def _run(source) -> list[str]:
-    """Drive a source as ``pipeline.Localizer._search`` does, each start aligned where it
-    starts with score 0.8 (the first settles the search) -> the references aligned."""
+    """Drive a source as ``pipeline.Localizer._search`` does (``wanted``, next batch,
+    ``admit``), each start aligned where it starts with score 0.8 (the first settles the
+    search) -> the references aligned."""
     from types import SimpleNamespace
 
     search = SimpleNamespace(attempts=[], settled=False)
@@ -81,7 +82,7 @@ def _run(source) -> list[str]:
         batch = next(batches, None)
         if batch is None:
             break
-        for s in batch:
+        for s in source.admit(batch, search):
             aligned.append(s.reference)
             search.attempts.append(SimpleNamespace(
                 start=s, score=0.8, result=SimpleNamespace(T_cam_map=s.T_cam_map)))
@@ -132,5 +133,5 @@ def test_an_unsettled_search_aligns_every_new_start():
         batch = next(batches, None)
         if batch is None:
             break
-        yielded += [s.reference for s in batch]
+        yielded += [s.reference for s in source.admit(batch, search)]
     assert yielded == ["0", "1", "2"] and source.rivals == 0
