@@ -161,9 +161,11 @@ class SparseInitializer:
                 dk = d2[:, start:start + len(refs[k])]
                 start += len(refs[k])
                 j = np.argmin(dk, axis=1)
-                two = np.partition(dk, 1, axis=1)
-                best = np.sqrt(np.maximum(two[:, 0], 0.0)).astype(np.float64)
-                second = np.sqrt(np.maximum(two[:, 1], 0.0)).astype(np.float64)
+                best = dk[rows, j]
+                dk[rows, j] = np.inf          # (this reference's columns are not read again)
+                second = dk.min(axis=1)
+                best = np.sqrt(np.maximum(best, 0.0)).astype(np.float64)
+                second = np.sqrt(np.maximum(second, 0.0)).astype(np.float64)
                 keep = best < self.ratio * second
                 out[k] = np.stack([rows[keep], j[keep]], axis=1).astype(np.int64)
         return out
