@@ -9,7 +9,7 @@ import pytest
 
 from cloudvision_vps.evaluation.queries import (
     QuerySetError, read_7scenes_queries, read_negatives, read_pose_file_queries, read_queries,
-    read_robot_run, seven_scenes_split,
+    read_robot_negatives, read_robot_run, seven_scenes_split,
 )
 from cloudvision_vps.geometry import Camera, Pose, so3_exp
 
@@ -127,6 +127,17 @@ def test_pose_file_queries(tmp_path):
         read_pose_file_queries(tmp_path, gt, cam)
     with pytest.raises(QuerySetError, match="not found"):
         read_pose_file_queries(tmp_path, tmp_path / "none.txt", cam)
+
+
+def test_robot_run_as_negatives(tmp_path):
+    """Another world's robot run: its images with its own camera, no pose read."""
+    cam = _robot_run(tmp_path, n=4)
+    qs = read_robot_negatives(tmp_path / "robot", 3)
+    assert qs.format == "negatives" and len(qs) == 3
+    assert all(q.T_map_cam is None and np.allclose(q.camera.params, cam.params) for q in qs.queries)
+    (tmp_path / "robot" / "camera.json").write_text("{}")
+    with pytest.raises(QuerySetError, match="not a valid camera"):
+        read_robot_negatives(tmp_path / "robot")
 
 
 def test_negatives(tmp_path):

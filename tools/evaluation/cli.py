@@ -57,7 +57,7 @@ def register(cli) -> None:
                    help="images of another place (a folder, a TUM or 7-Scenes sequence): each row's "
                         "localized rate on them is reported (should be 0)")
     p.add_argument("--negatives-camera", metavar="MODEL:p1,...",
-                   help="camera of --negatives (default: TUM freiburg1 for a TUM folder, the "
+                   help="camera of --negatives (default: a robot run's camera.json, TUM freiburg1 for a TUM folder, the "
                         "7-Scenes pinhole for a 7-Scenes folder; else required)")
     p.add_argument("--max-negatives", type=int, default=50, help="negatives evaluated (evenly spread)")
     p.add_argument("--rows", default=None,
@@ -275,6 +275,11 @@ def _negatives(args):
     from .queries import SEVEN_SCENES_COLOR, read_negatives
 
     spec = args.negatives_camera
+    robot = args.negatives / "camera.json"
+    if spec is None and robot.is_file():  # a robot run (or a world's robot/): its own camera
+        from .queries import read_robot_negatives
+
+        return read_robot_negatives(args.negatives, args.max_negatives)
     if spec is None:
         if (args.negatives / "rgb.txt").is_file():
             spec = TUM_FR1_CAMERA

@@ -300,6 +300,18 @@ def read_negatives(folder: str | Path, camera: Camera, max_images: int | None = 
     return qs.head(max_images)
 
 
+def read_robot_negatives(folder: str | Path, max_images: int | None = None) -> QuerySet:
+    """The images of a robot run (``camera.json`` + ``images/``, e.g. a synthetic world's
+    ``robot/`` of another place) as negatives, with the run's camera; its poses are not read."""
+    root = Path(folder)
+    cam_file = root / "camera.json"
+    try:
+        camera = Camera.from_dict(json.loads(cam_file.read_text()))
+    except (OSError, ValueError, TypeError) as exc:
+        raise QuerySetError(cam_file, f"not a valid camera: {exc}") from None
+    return read_negatives(root / "images" if (root / "images").is_dir() else root, camera, max_images)
+
+
 def read_queries(folder: str | Path, fmt: str = "auto", **kwargs) -> QuerySet:
     """Read a query set, detecting the format ("robot" or "7scenes") when ``fmt`` is "auto"."""
     root = Path(folder)
