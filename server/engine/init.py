@@ -281,7 +281,14 @@ class QueryMatches:
         """PnP-RANSAC on the matches to the images ``ids`` pooled (one image: ``estimate``).
         Pool only images of one place: pooled matches of look-alike places can agree on a
         wrong pose."""
-        pairs = [self.correspondences(int(i)) for i in ids]
+        ids = [int(i) for i in ids]
+        todo = [i for i in dict.fromkeys(ids) if i not in self._cache and i not in self._ahead
+                and i not in self._expected]
+        if len(todo) > 1:  # a pool's images matched in one go (``matches`` takes them in order)
+            found = self.init.match_many(
+                self.keypoints[1], [np.asarray(self._keypoints_of(i).descriptors) for i in todo])
+            self._ahead.update(zip(todo, found))
+        pairs = [self.correspondences(i) for i in ids]
         if not pairs:
             return None
         return self.init.pnp(np.concatenate([p[0] for p in pairs]),

@@ -57,3 +57,28 @@ def test_query_matches_expected_batch_keeps_request_order():
         m = init.match(kq[1], db[i].descriptors)
         np.testing.assert_array_equal(qm.matches(i)[2], m[:, 0])
     np.testing.assert_array_equal(first[1], kq[0][init.match(kq[1], db[1].descriptors)[:, 0]])
+
+
+def test_query_matches_pool_matched_in_one_go_same_pairs_and_order(monkeypatch):
+    rng = np.random.default_rng(5)
+    init = SparseInitializer("sift")
+    kq = (rng.random((120, 2)) * 100, _sift_like(rng, 120))
+    db = {i: Keypoints3D(rng.random((80, 3)).astype(np.float32),
+                         np.concatenate([kq[1][i * 10:i * 10 + 20], _sift_like(rng, 60)]))
+          for i in range(6)}
+    calls = []
+    many = SparseInitializer.match_many
+    monkeypatch.setattr(SparseInitializer, "match_many",
+                        lambda self, q, refs: calls.append(len(refs)) or many(self, q, refs))
+    qm = QueryMatches(init, np.zeros((4, 4, 3), np.uint8), db.__getitem__)
+    qm._kq = kq
+    qm.expect([0])
+    qm.matches(5)                                   # asked before: stays where it is
+    ids = [4, 2, 5, 3]
+    todo = [i for i in ids if i not in qm._cache]
+    monkeypatch.setattr(init, "pnp", lambda obj, img, camera: None)
+    assert qm.pnp(ids, camera=None) is None
+    assert calls[-1] == len(todo) == 3
+    assert list(qm._cache) == [5, 4, 2, 3]
+    for i in ids:
+        np.testing.assert_array_equal(qm.matches(i)[2], init.match(kq[1], db[i].descriptors)[:, 0])
