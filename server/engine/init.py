@@ -20,6 +20,7 @@ import numpy as np
 from cloudvision_vps.geometry import Camera, Pose
 from cloudvision_vps.geometry.zbuffer import project_points, zbuffer
 
+from .config import Keypoints
 from .networks import resize_for
 from .pnp import PNP_METHODS, PnPOptions, solve_pnp
 
@@ -59,11 +60,12 @@ def depth_buffer(points: np.ndarray, camera: Camera, T_map_cam: Pose, cell: int)
 
 
 class SparseInitializer:
-    """Keypoints at ingest (``prepare``) and PnP-RANSAC at query time (``estimate``)."""
+    """Keypoints at ingest (``prepare``) and PnP-RANSAC at query time (``estimate``). The
+    detector, count and input size default to the engine config's (``config.Keypoints``)."""
 
-    def __init__(self, kind: str = "orb", num_keypoints: int = 1500, ratio: float = 0.85,
-                 pnp_method: str = "poselib", threshold_px: float = 4.0, min_inliers: int = 12,
-                 max_side: int | None = None):
+    def __init__(self, kind: str = Keypoints.detector, num_keypoints: int = Keypoints.num_keypoints,
+                 ratio: float = 0.85, pnp_method: str = "poselib", threshold_px: float = 4.0,
+                 min_inliers: int = 12, max_side: int | None = Keypoints.keypoint_max_side):
         if kind not in ("orb", "sift"):
             raise ValueError(f"unknown keypoints {kind!r}; valid: ['orb', 'sift']")
         if pnp_method not in PNP_METHODS:
