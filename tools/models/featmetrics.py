@@ -9,7 +9,8 @@ Per level, over correspondences of rendered view pairs (:mod:`.pairs`, full 640 
   ``p_B`` along +-x and +-y (steps of 0.5 level pixels up to 8); a wide basin lets the
   Levenberg-Marquardt alignment converge from farther away;
 * ``support``: fraction whose squared feature residual at the true point is below
-  ``support_threshold`` (0.5, the engine's ``inlier_threshold``: what its verification counts);
+  ``support_threshold`` (0.5, the engine's ``verify.INLIER_THRESHOLD``: what its verification
+  counts);
 * the same with view B photometrically changed (``photometric``: gain 0.6, gamma 1.3), to see
   exposure robustness;
 * ``runtime_ms``: median onnxruntime time at 640 x 480 (one and two threads).
