@@ -27,13 +27,11 @@ def _gather(flat: np.ndarray, width: int, x: np.ndarray, y: np.ndarray) -> np.nd
     return np.take(flat, y * width + x, axis=1).T.astype(np.float32, copy=False)
 
 
-def sample(fmap: np.ndarray, uv: np.ndarray, margin: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
-    """Bilinear values of ``fmap`` (C, H, W) at ``uv`` (N, 2) float64 cell coordinates.
-
-    -> values (N, C) float32 and valid (N,) bool: finite and at least ``margin`` cells inside
-    the map (values of invalid points are those of the nearest border cell).
-    """
-    c, h, w = fmap.shape
+def _cell(uv: np.ndarray, w: int, h: int, margin: float):
+    """The bilinear cell of each point ``uv`` (N, 2) cell coordinates in a ``w`` x ``h`` map
+    -> valid (N,) (finite, at least ``margin`` cells inside), the cell's below-left corner
+    x0, y0 (N,) int64 (clamped: the last cell for points on or past the border) and the
+    weights ax, ay (N, 1) float32 towards x0 + 1, y0 + 1."""
     uv = np.asarray(uv, dtype=np.float64)
     finite = np.all(np.isfinite(uv), axis=1)
     u = np.where(finite, uv[:, 0], 0.0)
@@ -43,9 +41,20 @@ def sample(fmap: np.ndarray, uv: np.ndarray, margin: float = 0.0) -> tuple[np.nd
     v = np.clip(v, 0.0, h - 1.0)
     x0 = np.minimum(np.floor(u).astype(np.int64), max(w - 2, 0))
     y0 = np.minimum(np.floor(v).astype(np.int64), max(h - 2, 0))
-    x1, y1 = np.minimum(x0 + 1, w - 1), np.minimum(y0 + 1, h - 1)
     ax = (u - x0)[:, None].astype(np.float32)
     ay = (v - y0)[:, None].astype(np.float32)
+    return valid, x0, y0, ax, ay
+
+
+def sample(fmap: np.ndarray, uv: np.ndarray, margin: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Bilinear values of ``fmap`` (C, H, W) at ``uv`` (N, 2) float64 cell coordinates.
+
+    -> values (N, C) float32 and valid (N,) bool: finite and at least ``margin`` cells inside
+    the map (values of invalid points are those of the nearest border cell).
+    """
+    c, h, w = fmap.shape
+    valid, x0, y0, ax, ay = _cell(uv, w, h, margin)
+    x1, y1 = np.minimum(x0 + 1, w - 1), np.minimum(y0 + 1, h - 1)
     flat = fmap.reshape(c, h * w)
     top = _gather(flat, w, x0, y0) * (1 - ax) + _gather(flat, w, x1, y0) * ax
     bot = _gather(flat, w, x0, y1) * (1 - ax) + _gather(flat, w, x1, y1) * ax
@@ -70,19 +79,9 @@ def sample_with_gradient(
     """
     if margin < 1.0:
         raise ValueError(f"margin must be >= 1 cell for gradients, got {margin}")
-    uv = np.asarray(uv, dtype=np.float64)
     c, h, w = fmap.shape
     n = len(uv)
-    finite = np.all(np.isfinite(uv), axis=1)
-    u = np.where(finite, uv[:, 0], 0.0)
-    v = np.where(finite, uv[:, 1], 0.0)
-    valid = finite & (u >= margin) & (u <= w - 1 - margin) & (v >= margin) & (v <= h - 1 - margin)
-    u = np.clip(u, 0.0, w - 1.0)
-    v = np.clip(v, 0.0, h - 1.0)
-    x0 = np.minimum(np.floor(u).astype(np.int64), max(w - 2, 0))
-    y0 = np.minimum(np.floor(v).astype(np.int64), max(h - 2, 0))
-    ax = (u - x0)[:, None].astype(np.float32)
-    ay = (v - y0)[:, None].astype(np.float32)
+    valid, x0, y0, ax, ay = _cell(uv, w, h, margin)
     xs = np.clip(x0[None] + np.array([d[0] for d in _PATCH])[:, None], 0, w - 1)
     ys = np.clip(y0[None] + np.array([d[1] for d in _PATCH])[:, None], 0, h - 1)
     cells = _gather(fmap.reshape(c, h * w), w, xs.reshape(-1), ys.reshape(-1)).reshape(len(_PATCH), n, c)
