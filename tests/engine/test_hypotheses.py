@@ -70,10 +70,10 @@ class _FakePnP:
         return new
 
 
-def _run(source) -> list[str]:
+def _run(source, settles: bool = True) -> list[str]:
     """Drive a source as ``pipeline.Localizer._search`` does (``wanted``, next batch,
     ``admit``), each start aligned where it starts with score 0.8 (the first settles the
-    search) -> the references aligned."""
+    search when ``settles``) -> the references aligned."""
     from types import SimpleNamespace
 
     search = SimpleNamespace(attempts=[], settled=False)
@@ -86,7 +86,7 @@ def _run(source) -> list[str]:
             aligned.append(s.reference)
             search.attempts.append(SimpleNamespace(
                 start=s, score=0.8, result=SimpleNamespace(T_cam_map=s.T_cam_map)))
-            search.settled = True
+            search.settled = settles
     return aligned
 
 
@@ -117,21 +117,12 @@ def test_a_settled_search_aligns_the_rivals_of_its_pose():
 
 
 def test_an_unsettled_search_aligns_every_new_start():
-    """Nothing settles (no attempt is recorded as aligned): every reference's start is
-    yielded, and none counts as a rival."""
+    """Nothing settles: every reference's start is aligned, and none counts as a rival."""
     from contextlib import nullcontext
-    from types import SimpleNamespace
 
     from cloudvision_vps.server.engine.hypotheses import RetrievedPnP, Start
 
     db = _corridor(3, 1.0)
     per_ref = {k: [Start("pnp", db[k].inverse(), f"{k}", inliers=5)] for k in range(3)}
     source = RetrievedPnP(_FakePnP(per_ref), [0, 1, 2], st=None, timer=lambda name: nullcontext())
-    search = SimpleNamespace(attempts=[], settled=False)
-    batches, yielded = source.batches(), []
-    while source.wanted(search):
-        batch = next(batches, None)
-        if batch is None:
-            break
-        yielded += [s.reference for s in source.admit(batch, search)]
-    assert yielded == ["0", "1", "2"] and source.rivals == 0
+    assert _run(source, settles=False) == ["0", "1", "2"] and source.rivals == 0
