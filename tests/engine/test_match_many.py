@@ -38,15 +38,22 @@ def test_match_many_falls_back_for_non_integer_descriptors():
     np.testing.assert_array_equal(init.match_many(q, refs)[0], init.match(q, refs[0]))
 
 
-def test_query_matches_expected_batch_keeps_request_order():
-    rng = np.random.default_rng(4)
+def _query_and_map(seed: int, images: int):
+    """A query's keypoints (120, SIFT-like) and ``images`` database images sharing 20 of
+    them each -> (initializer, query keypoints, database, QueryMatches with the keypoints set)."""
+    rng = np.random.default_rng(seed)
     init = SparseInitializer("sift")
     kq = (rng.random((120, 2)) * 100, _sift_like(rng, 120))
     db = {i: Keypoints3D(rng.random((80, 3)).astype(np.float32),
                          np.concatenate([kq[1][i * 10:i * 10 + 20], _sift_like(rng, 60)]))
-          for i in range(5)}
+          for i in range(images)}
     qm = QueryMatches(init, np.zeros((4, 4, 3), np.uint8), db.__getitem__)
     qm._kq = kq
+    return init, kq, db, qm
+
+
+def test_query_matches_expected_batch_keeps_request_order():
+    init, kq, db, qm = _query_and_map(4, 5)
     qm.expect([3, 1, 4])
     first = qm.matches(1)                    # matches 3, 1, 4 at once; exposes only 1
     assert list(qm._cache) == [1]
@@ -60,18 +67,11 @@ def test_query_matches_expected_batch_keeps_request_order():
 
 
 def test_query_matches_pool_matched_in_one_go_same_pairs_and_order(monkeypatch):
-    rng = np.random.default_rng(5)
-    init = SparseInitializer("sift")
-    kq = (rng.random((120, 2)) * 100, _sift_like(rng, 120))
-    db = {i: Keypoints3D(rng.random((80, 3)).astype(np.float32),
-                         np.concatenate([kq[1][i * 10:i * 10 + 20], _sift_like(rng, 60)]))
-          for i in range(6)}
     calls = []
     many = SparseInitializer.match_many
     monkeypatch.setattr(SparseInitializer, "match_many",
                         lambda self, q, refs: calls.append(len(refs)) or many(self, q, refs))
-    qm = QueryMatches(init, np.zeros((4, 4, 3), np.uint8), db.__getitem__)
-    qm._kq = kq
+    init, kq, db, qm = _query_and_map(5, 6)
     qm.expect([0])
     qm.matches(5)                                   # asked before: stays where it is
     ids = [4, 2, 5, 3]
