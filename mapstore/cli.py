@@ -82,6 +82,7 @@ def cmd_build(args: argparse.Namespace) -> int:
         min_range=args.min_range, max_range=args.max_range, outlier_removal=args.outliers,
         flying_threshold=None if args.no_flying_filter else args.flying_threshold,
         remove_dynamic=not args.keep_moving, calibration=args.calibration, progress=args.progress,
+        pose_check=not args.no_pose_check,
     )
     try:
         rec = read_recording(args.source, args.format, **_reader_options(args))
@@ -118,6 +119,11 @@ def cmd_build(args: argparse.Namespace) -> int:
               f"{[round(x, 4) for x in cal['camera_after']['params']]}, extrinsic correction "
               f"{1000 * cal['delta_t_m']:.1f} mm / {cal['delta_r_deg']:.2f} deg "
               f"({s.get('calibration_s', 0):.0f} s)")
+    pc = m.metadata.get("pose_consistency")
+    if pc:
+        print(f"  pose noise (database frames' range data registered to their neighbours): "
+              f"RMS {1000 * pc['rms_t_m']:.1f} mm / {pc['rms_r_deg']:.2f} deg over {pc['frames']} "
+              f"frames ({s.get('pose_check_s', 0):.0f} s; the engine adds it to its covariance)")
     if s.get("dynamic"):
         d = s["dynamic"]
         print(f"  moving objects: {d['dynamic_removed']:,} of {d['points_in']:,} points removed "
@@ -215,6 +221,9 @@ def register(cli) -> None:
                         "held-out images' reprojection error falls >= 10 %%; on: always; off")
     g.add_argument("--refine-calibration", dest="calibration", action="store_const", const="on",
                    help="same as --calibration on")
+    g.add_argument("--no-pose-check", action="store_true",
+                   help="skip registering database frames' range data against their neighbours "
+                        "(the map's pose noise, which the engine adds to its covariance)")
     g = p.add_argument_group("points")
     g.add_argument("--voxel", type=float, help="voxel size in metres (default 0.05 LiDAR, 0.02 depth)")
     g.add_argument("--raw", action="store_true", help="keep raw points (no voxel downsampling)")

@@ -3,8 +3,10 @@
 1. frames (``frames``) -> 2. poses (given or kiss-icp) -> 3. points in the map frame
 (LiDAR scans, back-projected depth with the flying-pixel filter, or the folder's cloud),
 voxel-downsampled in chunks unless ``raw`` -> 4. optional statistical outlier removal ->
-5. database images (every N-th / min motion / list) -> 6. co-visibility -> MapData ->
-7. calibration refinement of the database camera (``calibration``; auto: kept when it helps).
+5. database images (every N-th / min motion / list) -> 6. the poses checked against the range
+data (``consistency.py``: the map's pose noise, recorded for the engine's covariance) ->
+7. co-visibility -> MapData -> 8. calibration refinement of the database camera
+(``calibration``; auto: kept when it helps).
 LiDAR scans: after 3/4, points on things that moved during the recording are removed (free-space
 carving, ``dynamic.py``; ``remove_dynamic=False`` keeps them) and each database image's
 co-visibility drops the points its own scan saw hidden behind a mover.
@@ -22,6 +24,7 @@ from cloudvision_vps.geometry import Pose
 
 from ..readers.recording import Recording, RecordingError
 from . import select
+from .consistency import pose_consistency
 from .covis import covisibility
 from .depth import depth_to_points
 from .dynamic import DynamicOptions, filter_covisibility, remove_dynamic
@@ -66,6 +69,7 @@ class BuildOptions:
     remove_dynamic: bool = True          # LiDAR: remove points on moving objects (dynamic.py)
     dynamic_scan_step: int = 2           # ... testing with every N-th scan (5 Hz of a 10 Hz LiDAR)
     calibration: str = "auto"            # database camera refinement: "auto" | "on" | "off"
+    pose_check: bool = True              # register database frames' range data (pose noise)
     progress: bool = False
     stats: dict = field(default_factory=dict, repr=False)  # filled in: timings, counts
 
@@ -225,6 +229,13 @@ def build_map(recording: Recording, options: BuildOptions | None = None):
         f = rec.frames[i]
         images.append(DatabaseImage(name=f.name, camera=f.camera, T_map_cam=T_world_cam[i],
                                     data=f.load_image(), timestamp=f.timestamp))
+    # ---- the poses against the range data: the map's pose noise
+    consistency = None
+    if opt.pose_check:
+        t4 = time.perf_counter()
+        consistency = pose_consistency(rec, T_world_cam, T_world_lidar, db,
+                                       voxel or DEFAULT_VOXEL[kind])
+        timings["pose_check_s"] = time.perf_counter() - t4
     # ---- co-visibility
     t2 = time.perf_counter()
     points = pts.astype(np.float32)
@@ -252,6 +263,8 @@ def build_map(recording: Recording, options: BuildOptions | None = None):
     }
     if dyn is not None:
         meta["dynamic"] = dyn
+    if consistency is not None:
+        meta["pose_consistency"] = consistency
     m = MapData(points=points, images=images, covis_indptr=indptr, covis_indices=indices,
                 intensity=None if inten is None else inten.astype(np.float32), metadata=meta)
     _refine_calibration(m, kind, opt)
