@@ -6,7 +6,8 @@
 Runs the engine in process (as ``bench/engine_smoke.py``) and records, per query, what the
 verifier saw for its chosen hypothesis (support, keypoint inliers, agreement, the runner-up,
 the finest level's Hessian, residual variance, per-point score terms and projections) and the
-error of that hypothesis against the ground truth, whether it was accepted or not:
+error of that hypothesis against the ground truth, whether it was accepted or not (and the
+map's pose noise, ``map_pose_noise``, which the engine adds to the reported covariance):
 ``dt = t_est - t_true`` (map frame, m), ``dr = log(R_est R_true^T)`` (map frame, rad).
 ``--negatives``: the queries come from another place (no pose in this map is right).
 ``--format tum`` also records the ground truth's motion at the query and at its reference
@@ -152,7 +153,8 @@ def main() -> int:
                "localized": bool(res.localized), "confidence": float(res.confidence),
                "message": res.message, "covariance": res.covariance,
                "T_map_cam": None if res.T_map_cam is None else res.T_map_cam.matrix(),
-               "references": list(res.references)}
+               "references": list(res.references),
+               "map_pose_noise": prepared.info.get("pose_noise")}
         if twist is not None:
             row.update(gt_twist=twist(stamp(q.name)),
                        ref_twists=[twist(stamp(n)) for n in res.references])

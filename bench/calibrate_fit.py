@@ -2,7 +2,7 @@
 both on the real sets (``server/engine/calibration.py`` holds what this prints).
 
     python bench/calibrate_fit.py DUMP.pkl ... --out bench/results/calibration [--check]
-        [--deployment HELD_OUT.pkl]
+        [--deployment HELD_OUT.pkl] [--map-noise SET=POSE_CONSISTENCY.json ...]
 
 DUMPs come from ``bench/calibrate_dump.py``; a set whose name starts with ``7scenes`` or
 ``tum`` (or ``neg-`` followed by one of them) is real: it is only checked, never fitted.
@@ -21,6 +21,13 @@ predicted covariance (and is also reported without it):
   (its rotation errors agree best with the ground truth read 5-10 ms earlier), plus
   ``TUM_MOCAP`` (1 mm, 0.1 deg RMS, assumed) for the mocap itself. A second row adds the same
   for the map's reference images (their poses come from the same mocap), as if independent.
+
+The map's pose noise (``map build``'s ``pose_consistency``, mapstore/build/consistency.py),
+which the engine adds to every result's covariance, is added to the model: from the dump
+(``map_pose_noise``, recorded by ``calibrate_dump.py``) or from ``--map-noise SET=FILE`` (that
+JSON, or a map's metadata.json holding it) for dumps made before it. On a real set whose
+ground truth comes from the same source as the map's poses (TUM: one mocap), a further row
+takes the ground truth's own error to be as large as the map frames' (``+ map noise as GT``).
 
 Also: the former model (a constant floor, ``CONFIDENCE_COV_FLOOR_PX``, which the
 confidence's ``log_sigma_t`` still uses) and, per real set, the isotropic error beyond the
@@ -145,6 +152,12 @@ def model_cov(t: dict, floor_px: float, common: float) -> np.ndarray:
     return t["S"] + (floor_px ** 2 + common * t["s2"]) * t["F"]
 
 
+def map_noise(r: dict) -> np.ndarray:
+    """The map's pose noise of the row's map (camera centre, rotation; zeros: none)."""
+    m = r.get("map_pose_noise")
+    return np.zeros((6, 6)) if m is None else np.asarray(m, np.float64)
+
+
 def gt_cov(r: dict, kind: str | None, with_map: bool = False) -> np.ndarray | None:
     """Covariance of the ground truth's own error (module doc): 7-Scenes isotropic; TUM
     ``TUM_STAMP_S^2 xi xi^T`` (xi the ground truth's twist at the query: a time-stamp error
@@ -199,7 +212,7 @@ def covariance_rows(pos: list[dict], common: float) -> list[dict]:
         if not rs:
             continue
         kind = rs[0]["real"] if name != "synthetic (all)" else None
-        new = [model_cov(r["terms"], 0.0, common) for r in rs]
+        new = [model_cov(r["terms"], 0.0, common) + map_noise(r) for r in rs]
         old = [model_cov(r["terms"], cal.CONFIDENCE_COV_FLOOR_PX, 0.0) for r in rs]
         row = {"set": name, "model": nees(rs, new), "before": nees(rs, old),
                "median_dt_mm": float(1e3 * np.median([np.linalg.norm(r["dt"]) for r in rs])),
@@ -211,6 +224,9 @@ def covariance_rows(pos: list[dict], common: float) -> list[dict]:
             if kind == "tum":
                 gtm = [gt_cov(r, kind, with_map=True) for r in rs]
                 row["model_plus_gt_and_map_noise"] = nees(rs, [c + g for c, g in zip(new, gtm)])
+                if any(r.get("map_pose_noise") is not None for r in rs):
+                    row["model_plus_map_noise_as_gt"] = nees(rs, [c + map_noise(r)
+                                                                  for c, r in zip(new, rs)])
             # the isotropic error (RMS 3-D, m and deg) beyond the model and the ground truth's
             # noise that a mean NEES of 3 of the translation / rotation block would need
             cg = [c + g for c, g in zip(new, gts)]
@@ -330,6 +346,9 @@ def main() -> int:
     ap.add_argument("--check", action="store_true", help="evaluate calibration.py as it is")
     ap.add_argument("--deployment", help="dump of held-out frames of a real map's own recording: "
                                          "gamma fitted on them, checked on that map's queries")
+    ap.add_argument("--map-noise", action="append", default=[], metavar="SET=FILE",
+                    help="the map's pose noise of a set's map: a pose_consistency JSON or a map's "
+                         "metadata.json (for dumps without map_pose_noise)")
     args = ap.parse_args()
     from cloudvision_vps.server.engine import calibration as cal, verify
 
@@ -339,12 +358,24 @@ def main() -> int:
                           sparse_accept=verify.SPARSE_ACCEPT,
                           sparse_min_support=verify.SPARSE_MIN_SUPPORT)
     rows = [r for r in load(args.dumps) if r.get("best") is not None]
+    given = {}
+    for spec in args.map_noise:
+        name, path = spec.split("=", 1)
+        doc = json.loads(Path(path).read_text())
+        given[name] = doc.get("pose_consistency", doc)["covariance"]
+    for r in rows:
+        if r["set"] in given:
+            r["map_pose_noise"] = given[r["set"]]
+    summary_map_noise = {k: [float(np.sqrt(np.trace(np.asarray(v)[:3, :3]))),
+                             float(np.degrees(np.sqrt(np.trace(np.asarray(v)[3:, 3:]))))]
+                         for k, v in given.items()}
     for r in rows:
         r["real"] = real_kind(r["set"])
         r["correct"] = is_correct(r, cal)
         r["features"] = features(r, cfg)
     syn = [r for r in rows if r["real"] is None]
-    summary: dict = {"dumps": args.dumps, "sets": sorted({r["set"] for r in rows})}
+    summary: dict = {"dumps": args.dumps, "sets": sorted({r["set"] for r in rows}),
+                     "map_noise_rms_m_deg": summary_map_noise}
 
     # covariance: the right poses the engine localized (what a robot gets; a wrong pose is
     # the confidence's business)
@@ -354,8 +385,8 @@ def main() -> int:
         r["terms"] = cov_terms(r, cal.COV_CELL_PX)
     pos = [r for r in pos if r["terms"] is not None]
     syn_pos = [r for r in pos if r["real"] is None]
-    fitted = bisect(lambda x: nees(syn_pos, [model_cov(r["terms"], 0.0, x) for r in syn_pos])
-                    ["nees6_mean"])
+    fitted = bisect(lambda x: nees(syn_pos, [model_cov(r["terms"], 0.0, x) + map_noise(r)
+                                             for r in syn_pos])["nees6_mean"])
     common = cal.COV_COMMON_RATIO if args.check else fitted
     summary["cov_common_ratio_fitted"] = fitted
     former = bisect(lambda x: nees(syn_pos, [model_cov(r["terms"], x, 0.0) for r in syn_pos])
@@ -477,7 +508,8 @@ def markdown_covariance(summary: dict) -> str:
     for row in summary["covariance"]:
         for key, label, old in (("model", "", "before"),
                                 ("model_plus_gt_noise", " + GT noise", "before_plus_gt_noise"),
-                                ("model_plus_gt_and_map_noise", " + GT and map-pose noise", None)):
+                                ("model_plus_gt_and_map_noise", " + GT and map-pose noise", None),
+                                ("model_plus_map_noise_as_gt", " + map noise as GT", None)):
             m = row.get(key)
             if m is None:
                 continue

@@ -22,10 +22,11 @@ CORRECT_DEG = 5.0
 COV_CELL_PX = 32.0
 #: ... and the error common to the whole view (which the spread of the residuals cannot show):
 #: rho / (1 - rho) of the per-cell pixel variance the residuals imply, rho the correlation of
-#: the cells' errors (here 0.17; effective number of independent cells G / (1 + (G-1) rho)),
+#: the cells' errors (here 0.083; effective number of independent cells G / (1 + (G-1) rho)),
 #: fitted for a mean NEES of 6 over the right poses the engine localized on the synthetic
-#: worlds (small seeds 0-3, office seed 0); the real sets only check it
-COV_COMMON_RATIO = 0.2081
+#: worlds (small seeds 0-3, office seed 0), with each map's pose noise added (``map build``'s
+#: pose check, as the engine adds it; 0.2081 before it); the real sets only check it
+COV_COMMON_RATIO = 0.0906
 #: the former whole-view term, a constant floor of 0.1086 px (finest level): the confidence's
 #: ``log_sigma_t`` (``verify.verdict_features``) was fitted with the covariance of that
 #: model, and keeps it, so that the confidence and the verdict do not change

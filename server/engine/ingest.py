@@ -46,6 +46,27 @@ def _check_map(map_data) -> None:
         raise ValueError("covis_indptr must have one entry more than there are images")
     if not map_data.images:
         raise ValueError("map has no database images")
+    pose_noise(getattr(map_data, "metadata", None))
+
+
+def pose_noise(metadata: dict | None) -> list | None:
+    """The map's pose noise (``metadata["pose_consistency"]["covariance"]``, written by ``map
+    build``: mapstore/build/consistency.py), a (6, 6) second moment over (camera centre m,
+    rotation rad, map axes) as a list, or None when the map has none. A malformed one is a
+    ValueError naming it (a map file is user input)."""
+    pc = (metadata or {}).get("pose_consistency") if isinstance(metadata, dict) else None
+    if pc is None:
+        return None
+    try:
+        C = np.asarray(pc["covariance"], np.float64)
+        ok = C.shape == (6, 6) and np.all(np.isfinite(C)) and np.allclose(C, C.T, atol=1e-12)
+        ok = ok and float(np.linalg.eigvalsh(C).min()) >= -1e-12 and float(np.abs(C).max()) < 1e2
+    except (KeyError, TypeError, ValueError, np.linalg.LinAlgError):
+        ok = False
+    if not ok:
+        raise ValueError("map metadata pose_consistency.covariance must be a finite, symmetric, "
+                         "positive semi-definite 6x6 matrix (m^2, rad^2)")
+    return C.tolist()
 
 
 def prepare_map(map_data, dense: DenseFeatureNet, global_net: GlobalDescriptorNet,
@@ -90,7 +111,7 @@ def prepare_map(map_data, dense: DenseFeatureNet, global_net: GlobalDescriptorNe
         kp_indptr=kp_indptr.astype(np.int64),
         kp_xyz=np.concatenate([k.xyz for k in kps]),
         kp_desc=np.concatenate([k.descriptors for k in kps]),
-        info=dict(info or {}),
+        info=dict(info or {}) | {"pose_noise": pose_noise(getattr(map_data, "metadata", None))},
     )
     pm.check()
     return pm

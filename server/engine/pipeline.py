@@ -21,7 +21,7 @@ import numpy as np
 from cloudvision_vps.geometry import Camera, Pose
 from cloudvision_vps.mapstore.format.atomic import file_sha256
 
-from . import hypotheses, ingest, lm, retrieve, select
+from . import hypotheses, ingest, lm, retrieve, select, verify
 from .config import EngineConfig, flat_keys
 from .factory import Stages, build_stages, keypoint_initializer
 from .ingest import prepare_map
@@ -251,9 +251,11 @@ class Localizer:
                                   [prepared.names[i] for i in refs],
                                   max(a.points for a in attempts), timer, details)
         best = attempts[verdict.best]
-        return LocalizationResult(LOCALIZED, verdict.T_map_cam, verdict.covariance,
-                                  verdict.confidence, best.references, best.result.num_points,
-                                  dict(timer), verdict.message, details)
+        covariance = verify.with_map_pose_noise(verdict.covariance, prepared.info.get("pose_noise"),
+                                                verdict.T_map_cam)
+        return LocalizationResult(LOCALIZED, verdict.T_map_cam, covariance, verdict.confidence,
+                                  best.references, best.result.num_points, dict(timer),
+                                  verdict.message, details)
 
     # ------------------------------------------------------------------ steps
     def _stages(self, options: Mapping[str, Any] | None) -> Stages:

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cloudvision_vps.geometry import Pose
+from cloudvision_vps.geometry import Pose, skew
 
 from . import calibration, lm
 from .hypotheses import poses_agree
@@ -68,6 +68,20 @@ def covariance_map_cam(cov_cam: np.ndarray | None, T_cam_map: Pose) -> np.ndarra
     A = T_cam_map.inverse().adjoint()
     cov = A @ np.asarray(cov_cam, np.float64) @ A.T
     return 0.5 * (cov + cov.T)
+
+
+def with_map_pose_noise(cov: np.ndarray | None, pose_noise, T_map_cam: Pose) -> np.ndarray | None:
+    """``cov`` (left perturbation of ``T_map_cam``, map axes) plus the map's pose noise
+    (``PreparedMap.info["pose_noise"]``: camera centre and rotation, map axes; None: nothing
+    to add). A pose localized against database frames inherits their pose errors, which no
+    residual of the query shows (engine README, "Covariance"). With ``T_true = exp(delta)
+    T_map_cam`` the centre moves by ``rho + phi x c``, so ``rho = dc + [c]x dphi``."""
+    if cov is None or pose_noise is None:
+        return cov
+    J = np.eye(6)
+    J[:3, 3:] = skew(T_map_cam.t)
+    out = np.asarray(cov, np.float64) + J @ np.asarray(pose_noise, np.float64) @ J.T
+    return 0.5 * (out + out.T)
 
 
 def pose_covariance_cam(result: lm.AlignResult) -> np.ndarray | None:

@@ -200,7 +200,9 @@ def test_prepared_map_must_match_the_engine(world):
 
 def test_ingest_records_every_setting(world):
     _, _, loc, pm = world
-    assert set(pm.info) == set(MUST_MATCH) | set(MAP_ONLY)
+    # and the map's pose noise (a property of the map's data, not a setting; none here)
+    assert set(pm.info) == set(MUST_MATCH) | set(MAP_ONLY) | {"pose_noise"}
+    assert pm.info["pose_noise"] is None
     assert pm.info["dense_features_sha256"] == hashlib.sha256(loc.dense.path.read_bytes()).hexdigest()
     assert pm.info["global_descriptor_sha256"] == hashlib.sha256(
         loc.global_net.path.read_bytes()).hexdigest()
