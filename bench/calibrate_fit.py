@@ -239,6 +239,30 @@ def covariance_rows(pos: list[dict], common: float) -> list[dict]:
     return out
 
 
+def reported(pos: list[dict]) -> dict:
+    """NEES per set of the covariance the engine reported (the dump's ``covariance``: left
+    perturbation of ``T_map_cam``, moved to camera centre / rotation), plus the ground truth's
+    noise on a real set: the product's numbers, to compare with the model's rows."""
+    from cloudvision_vps.geometry import skew
+
+    out = {}
+    for name in sorted({r["set"] for r in pos}):
+        rs = [r for r in pos if r["set"] == name and r.get("covariance") is not None]
+        if not rs:
+            continue
+        covs = []
+        for r in rs:
+            J = np.eye(6)
+            J[:3, 3:] = skew(np.asarray(r["T_map_cam"])[:3, 3])
+            Ji = np.linalg.inv(J)
+            covs.append(Ji @ np.asarray(r["covariance"]) @ Ji.T)
+        out[name] = {"reported": nees(rs, covs)}
+        if rs[0]["real"]:
+            out[name]["reported_plus_gt_noise"] = nees(rs, [c + gt_cov(r, r["real"])
+                                                            for c, r in zip(covs, rs)])
+    return out
+
+
 def alternatives(pos: list[dict], syn_pos: list[dict], floor_px: float) -> dict:
     """Other whole-view terms fitted the same way (mean NEES 6 on the synthetic right poses),
     checked on the real sets with the ground truth's noise: a constant floor ``floor_px``
@@ -395,6 +419,7 @@ def main() -> int:
     summary["former_floor_px_refit"] = former  # the constant floor, refitted on these dumps
     cov_rows = covariance_rows(pos, common)
     summary["covariance"] = cov_rows
+    summary["reported_covariance"] = reported([r for r in pos if r.get("localized")])
     summary["alternatives"] = alternatives(pos, syn_pos, former)
     if args.deployment:
         summary["deployment"] = deployment(args.deployment, pos, cfg)
