@@ -61,7 +61,9 @@ class Settings(BaseSettings):
                                               "0 = off")
     localize_workers: int = Field(2, ge=1, description="threads running decode + localize")
     ingest_workers: int = Field(1, ge=1, description="threads running ingest jobs")
-    workers: int = Field(1, ge=1, description="server processes on one socket (serve --workers)")
+    workers: int = Field(1, ge=1, description="server processes on one socket (serve --workers); "
+                         "each engine then runs cores // workers onnxruntime threads (at least 1) "
+                         "unless engine num_threads is set")
     job_poll_s: float = Field(0.5, gt=0, description="how often the embedded store's leader "
                                                      "looks for jobs queued by other processes")
     map_cache_bytes: int = Field(4 * 2**30, gt=0, description="memory budget of loaded maps")

@@ -7,6 +7,7 @@ of ``cloudvision_vps.server.engine`` (docs/ARCHITECTURE.md "Engine") to it.
 from __future__ import annotations
 
 import logging
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Protocol
@@ -98,5 +99,19 @@ def _nbytes(prepared: Any, folder: Path) -> int:
     return folder_size(folder)  # the artefacts on disk: a fair estimate of the arrays
 
 
+def engine_options(settings) -> dict:
+    """The engine's config from the settings. With several server processes (``workers``) and
+    no ``num_threads`` set, each engine gets its share of the cores (at least 1): two
+    processes x one onnxruntime thread reached 0.94 of the CPU bound on 2 cores, one process
+    x two threads 0.58 (docs/PERFORMANCE.md, 2026-12-17)."""
+    options = dict(settings.engine)
+    models = options.get("models")
+    chosen = "num_threads" in options or (isinstance(models, dict) and "num_threads" in models)
+    if settings.workers > 1 and not chosen:
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+        options["num_threads"] = max(1, (cores or 1) // settings.workers)
+    return options
+
+
 def real_engine_factory(settings) -> Engine:
-    return RealEngine(dict(settings.engine))
+    return RealEngine(engine_options(settings))

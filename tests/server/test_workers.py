@@ -203,3 +203,22 @@ def test_serve_workers_share_one_store(tmp_path, archive):
 def _wait_role(base: str, pid: int, role: str, timeout: float) -> dict[int, str]:
     return _poll_readyz(base, lambda seen: seen.get(pid) == role, timeout,
                         f"process {pid} never answered role {role}")
+
+
+def test_each_worker_process_gets_its_share_of_the_cores(tmp_path, monkeypatch):
+    """serve --workers N without num_threads: each engine runs max(1, cores // N) onnxruntime
+    threads (docs/PERFORMANCE.md: 2 x 1 thread at 0.94 of the CPU bound, 1 x 2 at 0.58); a
+    num_threads the operator set (flat or in its section) is kept; one process keeps the
+    engine's default."""
+    from cloudvision_vps.server.core.settings import Settings
+    from cloudvision_vps.server.services.engine import engine_options
+
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1, 2, 3}, raising=False)
+    base = dict(store_dir=tmp_path / "store")
+    assert engine_options(Settings(**base, workers=2)) == {"num_threads": 2}
+    assert engine_options(Settings(**base, workers=8)) == {"num_threads": 1}
+    assert engine_options(Settings(**base, workers=1)) == {}
+    kept = {"num_threads": 3, "num_references": 10}
+    assert engine_options(Settings(**base, workers=2, engine=kept)) == kept
+    nested = {"models": {"num_threads": 4}}
+    assert engine_options(Settings(**base, workers=2, engine=nested)) == nested
