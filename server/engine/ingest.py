@@ -46,7 +46,6 @@ def _check_map(map_data) -> None:
         raise ValueError("covis_indptr must have one entry more than there are images")
     if not map_data.images:
         raise ValueError("map has no database images")
-    pose_noise(getattr(map_data, "metadata", None))
 
 
 def pose_noise(metadata: dict | None) -> list | None:
@@ -74,6 +73,7 @@ def prepare_map(map_data, dense: DenseFeatureNet, global_net: GlobalDescriptorNe
                 pq_m: int = PQ_M, max_points_per_image: int = MAX_POINTS_PER_IMAGE, seed: int = SEED,
                 progress: Callable[[int, int], None] | None = None, info: dict | None = None) -> PreparedMap:
     _check_map(map_data)
+    noise = pose_noise(getattr(map_data, "metadata", None))  # checked before the long part
     points = np.ascontiguousarray(map_data.points, dtype=np.float32)
     indptr = np.asarray(map_data.covis_indptr, dtype=np.int64)
     indices = np.asarray(map_data.covis_indices)
@@ -111,7 +111,7 @@ def prepare_map(map_data, dense: DenseFeatureNet, global_net: GlobalDescriptorNe
         kp_indptr=kp_indptr.astype(np.int64),
         kp_xyz=np.concatenate([k.xyz for k in kps]),
         kp_desc=np.concatenate([k.descriptors for k in kps]),
-        info=dict(info or {}) | {"pose_noise": pose_noise(getattr(map_data, "metadata", None))},
+        info=dict(info or {}) | {"pose_noise": noise},
     )
     pm.check()
     return pm
