@@ -194,8 +194,7 @@ def build_map(recording: Recording, options: BuildOptions | None = None):
             _check_rigid(f.T_world_cam, f.image_path or f"{rec.source}:{f.name}")
         T_world_cam = [f.T_world_cam for f in rec.frames]
         if kind == "lidar":
-            T_world_lidar = [f.lidar.T_world_lidar or f.T_world_cam @ f.lidar.T_cam_lidar
-                             for f in rec.frames]
+            T_world_lidar = [f.T_world_lidar() for f in rec.frames]
     else:
         raise ValueError(f"unknown pose source {opt.poses!r}; valid: given, kiss-icp")
     timings["poses_s"] = time.perf_counter() - t0

@@ -80,6 +80,15 @@ class Frame:
     lidar: LidarScan | None = None
     depth: DepthFrame | None = None
 
+    def T_world_lidar(self) -> Pose | None:
+        """The scan's pose: its own, else the camera's pose through ``T_cam_lidar`` (None
+        without a scan or a pose)."""
+        if self.lidar is None:
+            return None
+        if self.lidar.T_world_lidar is not None:
+            return self.lidar.T_world_lidar
+        return None if self.T_world_cam is None else self.T_world_cam @ self.lidar.T_cam_lidar
+
 
 @dataclass
 class Recording:

@@ -38,7 +38,7 @@ def map_labels(world: Path, points: np.ndarray, voxel: float) -> np.ndarray:
         lab = read_labels(world, i)
         if len(lab) != len(pts):
             raise ValueError(f"scan {i}: {len(lab)} labels for {len(pts)} points")
-        T = f.lidar.T_world_lidar or f.T_world_cam @ f.lidar.T_cam_lidar
+        T = f.T_world_lidar()
         keys.append(_keys(T.transform(pts), voxel))
         dyn.append((lab & 0xFFFF) != 0)
     k, d = np.concatenate(keys), np.concatenate(dyn)

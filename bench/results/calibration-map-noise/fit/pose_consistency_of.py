@@ -21,10 +21,7 @@ def main() -> int:
     rec = read_recording(source, fmt)
     rec = rec.subset(select.parse_frame_range(frames, len(rec.frames)))
     T_world_cam = [f.T_world_cam for f in rec.frames]
-    T_world_lidar = None
-    if rec.kind == "lidar":
-        T_world_lidar = [f.lidar.T_world_lidar or f.T_world_cam @ f.lidar.T_cam_lidar
-                         for f in rec.frames]
+    T_world_lidar = [f.T_world_lidar() for f in rec.frames] if rec.kind == "lidar" else None
     db = select.select_every(len(rec.frames), int(every))
     result = pose_consistency(rec, T_world_cam, T_world_lidar, db, DEFAULT_VOXEL[rec.kind])
     with open(out, "w") as f:
