@@ -243,7 +243,8 @@ def reported(pos: list[dict]) -> dict:
     """NEES per set of the covariance the engine reported (the dump's ``covariance``: left
     perturbation of ``T_map_cam``, moved to camera centre / rotation), plus the ground truth's
     noise on a real set: the product's numbers, to compare with the model's rows."""
-    from cloudvision_vps.geometry import skew
+    from cloudvision_vps.geometry import Pose
+    from cloudvision_vps.server.engine.verify import centre_to_left
 
     out = {}
     for name in sorted({r["set"] for r in pos}):
@@ -252,9 +253,7 @@ def reported(pos: list[dict]) -> dict:
             continue
         covs = []
         for r in rs:
-            J = np.eye(6)
-            J[:3, 3:] = skew(np.asarray(r["T_map_cam"])[:3, 3])
-            Ji = np.linalg.inv(J)
+            Ji = np.linalg.inv(centre_to_left(Pose.from_matrix(np.asarray(r["T_map_cam"]), check=False)))
             covs.append(Ji @ np.asarray(r["covariance"]) @ Ji.T)
         out[name] = {"reported": nees(rs, covs)}
         if rs[0]["real"]:

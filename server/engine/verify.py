@@ -70,16 +70,23 @@ def covariance_map_cam(cov_cam: np.ndarray | None, T_cam_map: Pose) -> np.ndarra
     return 0.5 * (cov + cov.T)
 
 
+def centre_to_left(T_map_cam: Pose) -> np.ndarray:
+    """(6, 6) J with ``delta = J x``: ``x`` = (camera-centre shift, rotation vector), map axes,
+    -> the left perturbation ``delta`` of ``T_map_cam`` (``T_true = exp(delta) T_map_cam``:
+    the centre moves by ``rho + phi x c``, so ``rho = dc + [c]x dphi``)."""
+    J = np.eye(6)
+    J[:3, 3:] = skew(T_map_cam.t)
+    return J
+
+
 def with_map_pose_noise(cov: np.ndarray | None, pose_noise, T_map_cam: Pose) -> np.ndarray | None:
     """``cov`` (left perturbation of ``T_map_cam``, map axes) plus the map's pose noise
     (``PreparedMap.info["pose_noise"]``: camera centre and rotation, map axes; None: nothing
-    to add). A pose localized against database frames inherits their pose errors, which no
-    residual of the query shows (engine README, "Covariance"). With ``T_true = exp(delta)
-    T_map_cam`` the centre moves by ``rho + phi x c``, so ``rho = dc + [c]x dphi``."""
+    to add), moved by ``centre_to_left``. A pose localized against database frames inherits
+    their pose errors, which no residual of the query shows (engine README, "Covariance")."""
     if cov is None or pose_noise is None:
         return cov
-    J = np.eye(6)
-    J[:3, 3:] = skew(T_map_cam.t)
+    J = centre_to_left(T_map_cam)
     out = np.asarray(cov, np.float64) + J @ np.asarray(pose_noise, np.float64) @ J.T
     return 0.5 * (out + out.T)
 
