@@ -45,6 +45,13 @@ SETTLE_INLIERS = 40          # ... or with verify.MIN_SUPPORT and this many keyp
 #: corridor poses of the synthetic office that the keypoints back have <= 86 (bench/README.md,
 #: "Verdict")
 KEYPOINT_SETTLE_INLIERS = 100
+#: Once settled, a further start (the second of ``hypotheses.MIN_HYPOTHESES``, a rival) is
+#: aligned only if its pre-score (``Verifier.prescore``: support of the unrefined start, one
+#: level coarser) reaches this share of the best score: on small, office, office off-path,
+#: office-moving, office seed 1 and tum-fr1-rpy the 21-84 % below it never beat the settled
+#: pose after alignment (the lowest that did: 0.36) and reached at most 0.2-0.9 of its score
+#: (server/engine/README.md, "Aliases")
+SETTLED_PRESCORE = 0.25
 # the references and points of one alignment
 ALIGN_REFERENCES = 2         # its points come from the database images nearest its start ...
 PRIOR_RADIUS_M = 5.0         # ... within this distance and
@@ -127,6 +134,7 @@ class _Search:
         self.st = st
         self.timer = timer
         self.attempts: list[Attempt] = []
+        self.skipped: list[str] = []   # starts pre-scored out once settled (their sources)
         self.late = False
 
     @property
@@ -245,7 +253,8 @@ class Localizer:
             verdict = st.verifier([a.start for a in attempts], [a.result for a in attempts],
                                   [a.support for a in attempts],
                                   [a.keypoint_inliers for a in attempts] if qm is not None else None)
-        details = timer.stop() | _details(attempts, verdict) | {"deadline_reached": search.late}
+        details = timer.stop() | _details(attempts, verdict) | {"deadline_reached": search.late,
+                                                                 "skipped": search.skipped}
         if not verdict.localized:
             return _not_localized(verdict.message, verdict.confidence,
                                   [prepared.names[i] for i in refs],
@@ -324,20 +333,31 @@ class Localizer:
     def _try(self, q: "_Query", batch: list[hypotheses.Start], search: "_Search") -> None:
         """Align the starts of one batch, most supported first (pre-scored before any LM when
         there are several; a rough batch: at most ``reference_tries`` of it), stopping when
-        the search is settled and ``min_hypotheses`` of the batch were aligned."""
+        the search is settled and ``min_hypotheses`` of the batch were considered; once
+        settled, a start whose pre-score is below ``SETTLED_PRESCORE`` x the best score is
+        not aligned (``_Search.skipped``)."""
         st, timer = q.st, q.timer
         with timer("select"):
             inputs = [self._select(q, s.T_cam_map) for s in batch]
         rough = batch[0].all_levels
+        pre: list[float | None] = [None] * len(batch)
         if len(batch) > 1:
             with timer("verify"):  # rough starts on the coarsest level
                 pre = [st.verifier.prescore(sel.xyz, levels, st.lm_options, s.T_cam_map, rough)
                        for s, (sel, levels, _) in zip(batch, inputs)]
             order = np.argsort(-np.asarray(pre), kind="stable")
-            batch, inputs = [batch[i] for i in order], [inputs[i] for i in order]
+            batch, inputs, pre = ([x[i] for i in order] for x in (batch, inputs, pre))
         for k, (start, (sel, levels, refs)) in enumerate(zip(batch, inputs)):
             if search.full or (rough and k >= hypotheses.REFERENCE_TRIES):
                 return
+            if search.settled:  # a check of the settled pose: aligned if it could compete
+                if pre[k] is None:
+                    with timer("verify"):
+                        pre[k] = st.verifier.prescore(sel.xyz, levels, st.lm_options,
+                                                      start.T_cam_map, rough)
+                if pre[k] < SETTLED_PRESCORE * search.best:
+                    search.skipped.append(start.source)
+                    continue
             search.attempts.append(self._align(q, start, sel, levels, refs))
             if search.settled and k + 1 >= hypotheses.MIN_HYPOTHESES:
                 return

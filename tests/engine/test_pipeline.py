@@ -304,3 +304,34 @@ def test_deadline_stops_the_search(world):
     assert "deadline" in late.message
     with pytest.raises(ValueError, match="deadline_ms"):
         loc.localize(pm, img, CAM, options={"deadline_ms": 0})
+
+
+def test_a_settled_search_aligns_only_the_starts_that_could_compete(world, monkeypatch):
+    """Once a start settled the search, a further one (a rival, the second start) is aligned
+    only if its pre-score reaches ``SETTLED_PRESCORE`` x the best score; the others are
+    listed in ``details["skipped"]`` and the pose does not change. The extra start here is
+    the true pose 60 cm / 10 deg off, offered after the PnP sources."""
+    from cloudvision_vps.server.engine import hypotheses, pipeline, verify
+
+    scene, db, loc, pm = world
+    (T_true, img), = _queries(scene, db, 1, 0.04, 2.0, seed=3)
+    T_far = perturb(T_true, 0.6, 10.0, np.random.default_rng(1))
+
+    class Far(hypotheses.Source):
+        def wanted(self, search):
+            return True
+
+        def batches(self):
+            yield [hypotheses.Start("pnp", T_far.inverse(), "far", inliers=99)]
+
+    sources = hypotheses.sources
+    monkeypatch.setattr(hypotheses, "sources", lambda *a, **k: sources(*a, **k) + [Far()])
+    res = loc.localize(pm, img, CAM)
+    assert res.localized and res.details["skipped"] == ["pnp:far:99:0"]
+    assert "pnp:far:99:0" not in res.details["hypotheses"]
+    share = pipeline.SETTLED_PRESCORE
+    monkeypatch.setattr(pipeline, "SETTLED_PRESCORE", 0.0)  # every start aligned
+    every = loc.localize(pm, img, CAM)
+    assert every.details["skipped"] == [] and every.details["hypotheses"][-1] == "pnp:far:99:0"
+    assert np.allclose(every.T_map_cam.matrix(), res.T_map_cam.matrix())
+    assert every.details["supports"][-1] < share * res.details["support"]  # it could not compete
