@@ -47,11 +47,11 @@ SETTLE_INLIERS = 40          # ... or with verify.MIN_SUPPORT and this many keyp
 KEYPOINT_SETTLE_INLIERS = 100
 #: Once settled, a further start (the second of ``hypotheses.MIN_HYPOTHESES``, a rival) is
 #: aligned only if its pre-score (``Verifier.prescore``: support of the unrefined start, one
-#: level coarser) reaches this share of the best score: on small, office, office off-path,
-#: office-moving, office seed 1 and tum-fr1-rpy the 21-84 % below it never beat the settled
-#: pose after alignment (the lowest that did: 0.36) and reached at most 0.2-0.9 of its score
-#: (server/engine/README.md, "Aliases")
-SETTLED_PRESCORE = 0.25
+#: level coarser) reaches this share of the best support so far (the verdict ranks by
+#: support): on small, office, office off-path, office-moving, office seed 1 and tum-fr1-rpy
+#: the 11-84 % below it never reached the best support after alignment; the lowest share of
+#: one that did was 0.25, a tum-fr1-rpy start (server/engine/README.md, "Aliases")
+SETTLED_PRESCORE = 0.2
 # the references and points of one alignment
 ALIGN_REFERENCES = 2         # its points come from the database images nearest its start ...
 PRIOR_RADIUS_M = 5.0         # ... within this distance and
@@ -140,6 +140,10 @@ class _Search:
     @property
     def best(self) -> float:
         return max((a.score for a in self.attempts), default=0.0)
+
+    @property
+    def best_support(self) -> float:
+        return max((a.support for a in self.attempts), default=0.0)
 
     @property
     def settled(self) -> bool:
@@ -334,7 +338,7 @@ class Localizer:
         """Align the starts of one batch, most supported first (pre-scored before any LM when
         there are several; a rough batch: at most ``reference_tries`` of it), stopping when
         the search is settled and ``min_hypotheses`` of the batch were considered; once
-        settled, a start whose pre-score is below ``SETTLED_PRESCORE`` x the best score is
+        settled, a start whose pre-score is below ``SETTLED_PRESCORE`` x the best support is
         not aligned (``_Search.skipped``)."""
         st, timer = q.st, q.timer
         with timer("select"):
@@ -355,7 +359,7 @@ class Localizer:
                     with timer("verify"):
                         pre[k] = st.verifier.prescore(sel.xyz, levels, st.lm_options,
                                                       start.T_cam_map, rough)
-                if pre[k] < SETTLED_PRESCORE * search.best:
+                if pre[k] < SETTLED_PRESCORE * search.best_support:
                     search.skipped.append(start.source)
                     continue
             search.attempts.append(self._align(q, start, sel, levels, refs))

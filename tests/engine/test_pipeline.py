@@ -308,7 +308,7 @@ def test_deadline_stops_the_search(world):
 
 def test_a_settled_search_aligns_only_the_starts_that_could_compete(world, monkeypatch):
     """Once a start settled the search, a further one (a rival, the second start) is aligned
-    only if its pre-score reaches ``SETTLED_PRESCORE`` x the best score; the others are
+    only if its pre-score reaches ``SETTLED_PRESCORE`` x the best support; the others are
     listed in ``details["skipped"]`` and the pose does not change. The extra start here is
     the true pose 60 cm / 10 deg off, offered after the PnP sources."""
     from cloudvision_vps.server.engine import hypotheses, pipeline, verify
