@@ -79,7 +79,8 @@ def ensure_world(out: Path, preset: str, seed: int) -> Path:
 
 def ensure_map(scout: Path, out: Path, world_stamp: dict) -> Path:
     """The map built from the scout recording (rebuilt unless built from this world)."""
-    params = {"step": "map", "world": world_stamp, "version": STAMP_VERSION, "calibration": "off"}
+    params = {"step": "map", "world": world_stamp, "version": STAMP_VERSION, "calibration": "off",
+              "pose_check": False}
     stamp = out.parent / f"{out.name}.stamp.json"
     if _stamp_ok(stamp, params, out / "manifest.json"):
         log.info("reusing the map in %s", out)
@@ -89,10 +90,13 @@ def ensure_map(scout: Path, out: Path, world_stamp: dict) -> Path:
     from cloudvision_vps.mapstore.readers import read_recording
 
     stamp.unlink(missing_ok=True)
-    # The built-in world's camera is exact by construction, so the calibration refinement
-    # (on by default for real recordings: `map build --calibration auto`) is measured to change
-    # nothing here (held-out 0.26 -> 0.26 px on `small`) and would cost ~45 s of the demo.
-    m = build_map(read_recording(scout, "kitti"), BuildOptions(progress=False, calibration="off"))
+    # The built-in world's camera and poses are exact by construction, so the calibration
+    # refinement (on by default for real recordings: `map build --calibration auto`) is measured
+    # to change nothing here (held-out 0.26 -> 0.26 px on `small`, ~45 s of the demo) and the
+    # pose check (`--no-pose-check`) measures the LiDAR's noise only (2.0 mm / 0.03 deg on
+    # `small`, 31 of the map build's 38 s).
+    m = build_map(read_recording(scout, "kitti"),
+                  BuildOptions(progress=False, calibration="off", pose_check=False))
     write_map(m, out, overwrite=True)
     stamp.write_text(json.dumps(params))
     return out

@@ -183,8 +183,8 @@ def test_build_map_on_the_moving_world(tmp_path):
     w = generate_world("small-moving", tmp_path / "w", seed=1, scout_frames=16, robot_frames=2,
                        image_scale=0.1)
     rec = read_recording(w / "scout", "kitti")
-    off = build_map(rec, BuildOptions(remove_dynamic=False, every=4))
-    on = build_map(rec, BuildOptions(every=4))
+    off = build_map(rec, BuildOptions(remove_dynamic=False, every=4, pose_check=False))
+    on = build_map(rec, BuildOptions(every=4, pose_check=False))
     assert "dynamic" not in off.metadata and on.metadata["build"]["remove_dynamic"] is True
     d = on.metadata["dynamic"]
     assert d["points_in"] == off.num_points and on.num_points == off.num_points - d["dynamic_removed"]

@@ -16,7 +16,7 @@ def test_7scenes_map_from_all_depth_frames(shared_data):
         pytest.skip(f"{root} not found")
     rec = read_recording(root, "7scenes")
     assert len(rec) == 50 and rec.frames[0].depth.camera.fx == 585 and rec.frames[0].camera.fx == 525
-    opt = BuildOptions(every=10, depth_stride=2)
+    opt = BuildOptions(every=10, depth_stride=2, pose_check=False)  # (tests/mapstore/test_consistency.py)
     m = build_map(rec, opt)
     assert [im.name for im in m.images] == [f"frame-{i:06d}.color.png" for i in range(150, 200, 10)]
     assert m.metadata["build"]["num_frames"] == 50
