@@ -116,6 +116,17 @@ def localized_before(r: dict, cfg) -> bool:
     return bool((sup >= cfg.min_support or sparse_ok) and conf >= 0.2 and regular)
 
 
+def verdict_config() -> SimpleNamespace:
+    """The verdict's thresholds as ``features`` / ``passes_gate`` read them (``verify``'s
+    constants since 2026-12-17, engine keys before)."""
+    from cloudvision_vps.server.engine import verify
+
+    return SimpleNamespace(min_support=verify.MIN_SUPPORT, sparse_fraction=verify.SPARSE_FRACTION,
+                           sparse_min_inliers=verify.SPARSE_MIN_INLIERS,
+                           sparse_accept=verify.SPARSE_ACCEPT,
+                           sparse_min_support=verify.SPARSE_MIN_SUPPORT)
+
+
 def passes_gate(r: dict, cfg) -> bool:
     """The verdict's support / keypoint gate (``verify.Verifier.__call__``)."""
     from cloudvision_vps.server.engine import verify
@@ -373,13 +384,9 @@ def main() -> int:
                     help="the map's pose noise of a set's map: a pose_consistency JSON or a map's "
                          "metadata.json (for dumps without map_pose_noise)")
     args = ap.parse_args()
-    from cloudvision_vps.server.engine import calibration as cal, verify
+    from cloudvision_vps.server.engine import calibration as cal
 
-    # the verdict's thresholds (verify's constants since 2026-12-17, engine keys before)
-    cfg = SimpleNamespace(min_support=verify.MIN_SUPPORT, sparse_fraction=verify.SPARSE_FRACTION,
-                          sparse_min_inliers=verify.SPARSE_MIN_INLIERS,
-                          sparse_accept=verify.SPARSE_ACCEPT,
-                          sparse_min_support=verify.SPARSE_MIN_SUPPORT)
+    cfg = verdict_config()
     rows = [r for r in load(args.dumps) if r.get("best") is not None]
     given = {}
     for spec in args.map_noise:

@@ -7,17 +7,14 @@ import json
 import pickle
 import sys
 from pathlib import Path
-from types import SimpleNamespace
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 import calibrate_fit as cf  # noqa: E402
-from cloudvision_vps.server.engine import calibration as cal, verify  # noqa: E402
+from cloudvision_vps.server.engine import calibration as cal  # noqa: E402
 
-CFG = SimpleNamespace(min_support=verify.MIN_SUPPORT, sparse_fraction=verify.SPARSE_FRACTION,
-                      sparse_min_inliers=verify.SPARSE_MIN_INLIERS, sparse_accept=verify.SPARSE_ACCEPT,
-                      sparse_min_support=verify.SPARSE_MIN_SUPPORT)
+CFG = cf.verdict_config()
 THRESHOLDS = (0.0, 0.3, 0.5, 0.7, cal.MIN_CONFIDENCE)
 
 
