@@ -13,7 +13,9 @@ def fuzzed(tmp_path_factory, archive):
     store = tmp_path_factory.mktemp("fuzz") / "store"
     with app_on(store, max_upload_bytes=1_000_000) as c:
         ingest(c, archive)  # one ready map, so map routes have something behind them
-        return fuzz.run_fuzz(c.app, procs.headers("admin"), cases_per_operation=200, seed=7)
+        # 120 per operation: ~1,700 cases over the 17 operations (200 gave 2,800 in 43 s idle,
+        # 60 s on busy cores: the suite's margin under 15 minutes there)
+        return fuzz.run_fuzz(c.app, procs.headers("admin"), cases_per_operation=120, seed=7)
 
 
 def _viewer(label: str) -> bool:
