@@ -93,7 +93,11 @@ def main(argv=None) -> int:
                         format="%(asctime)s %(name)s: %(message)s")
     for name in ("httpx", "httpcore"):
         logging.getLogger(name).setLevel(logging.WARNING)
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    os.environ.setdefault("OMP_NUM_THREADS", "1")  # the servers it starts (read at load)
+    # this process: numpy is loaded already, so the variable no longer reaches its BLAS; the
+    # engine (and the SIFT + PnP row beside it) run on one BLAS thread as the server does
+    from cloudvision_vps.server.engine.networks import limit_blas_threads
+    limit_blas_threads()
     mode_name = "tiny" if args.tiny else "quick" if args.quick else "full"
     mode = dict(MODES[mode_name])
     if args.max_queries:

@@ -45,6 +45,22 @@ def _session(path: Path, num_threads: int):
     return sess
 
 
+def limit_blas_threads() -> None:
+    """Every BLAS of the engine's libraries on one thread, for the whole process
+    (threadpoolctl): numpy's, OpenCV's (its matrix product matches the keypoints) and FAISS's
+    each bring an OpenBLAS, loaded here first so that the limit reaches them. The engine's
+    products are small (6 x 6 normal equations, (N, 6) Jacobians, 1000 x 15,000 descriptor
+    distances): the extra threads mostly spin. Measured on 2 cores, the same poses query for
+    query: CPU per query p50 355 -> 248 ms on tum-fr1-rpy and 265 -> 209 ms on world-small at
+    the same wall time (docs/PERFORMANCE.md, 2026-12-17, "BLAS"). OpenMP (FAISS's k-means at
+    ingest) keeps its threads."""
+    import cv2  # noqa: F401 - loads OpenCV's OpenBLAS
+    import faiss  # noqa: F401 - loads FAISS's
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(limits=1, user_api="blas")
+
+
 def check_image(image: np.ndarray, name: str = "image") -> np.ndarray:
     """(H, W, 3) uint8 RGB, checked."""
     if not isinstance(image, np.ndarray) or image.ndim != 3 or image.shape[2] != 3:

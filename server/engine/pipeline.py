@@ -26,7 +26,8 @@ from .config import EngineConfig, flat_keys
 from .factory import Stages, build_stages, keypoint_initializer
 from .ingest import prepare_map
 from .init import QueryMatches
-from .networks import DenseFeatureNet, GlobalDescriptorNet, check_image, resolve_model
+from .networks import (DenseFeatureNet, GlobalDescriptorNet, check_image, limit_blas_threads,
+                       resolve_model)
 from .prepared import MAP_ONLY, MUST_MATCH, PreparedMap, incompatibilities
 from .results import LOCALIZED, NOT_LOCALIZED, LocalizationResult, Prior
 from .verify import MIN_SUPPORT, WEAK_SUPPORT, Verdict
@@ -189,9 +190,12 @@ class Localizer:
 
     @classmethod
     def from_config(cls, config: EngineConfig | Mapping[str, Any] | None = None) -> "Localizer":
-        """Load the ONNX sessions named by the config (registry names or .onnx paths)."""
+        """Load the ONNX sessions named by the config (registry names or .onnx paths), with
+        ``num_threads`` onnxruntime threads each; numpy's BLAS goes to one thread for the
+        process (``networks.limit_blas_threads``: it only spins on the engine's products)."""
         if not isinstance(config, EngineConfig):
             config = EngineConfig.from_dict(config)
+        limit_blas_threads()
         m = config.models
         dense = DenseFeatureNet(resolve_model(m.dense_features, "dense_features"),
                                 m.num_threads, m.dense_max_side)

@@ -55,3 +55,17 @@ def test_bad_models_and_inputs(tmp_path, tiny_models):
         check_image(np.zeros((4, 4), np.uint8))
     img, s = resize_for(np.zeros((100, 200, 3), np.uint8), 50)
     assert img.shape == (25, 50, 3) and s == pytest.approx(0.25)
+
+
+def test_engine_puts_numpy_blas_on_one_thread(tiny_models):
+    """Localizer.from_config limits every loaded BLAS to one thread (its products are small:
+    a second thread only spins, docs/PERFORMANCE.md "BLAS"); undone here for the other tests."""
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    from cloudvision_vps.server.engine import Localizer
+
+    with threadpool_limits(limits=2, user_api="blas"):  # restored on exit
+        Localizer.from_config({"dense_features": str(tiny_models[0]),
+                               "global_descriptor": str(tiny_models[1]), "num_threads": 1})
+        blas = [i for i in threadpool_info() if i["user_api"] == "blas"]
+        assert blas and all(i["num_threads"] == 1 for i in blas), blas

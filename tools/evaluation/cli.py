@@ -125,6 +125,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         sfm=parse_options(args.sfm_option, "--sfm-option"),
     )
     build_opts = parse_options(args.build_option, "--build-option")
+    _one_blas_thread()
     try:
         requested = parse_rows(args.rows) if args.rows else None
     except ValueError as exc:
@@ -194,6 +195,17 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     print()
     print(f"wrote {paths['table']}, {paths['json']}, {paths['plot']}")
     return 0
+
+
+def _one_blas_thread() -> None:
+    """Every row of the run on one BLAS thread, as the engine runs (``limit_blas_threads``,
+    set when it loads): the rows' latencies compare under the same threads (the SIFT + PnP
+    row's descriptor products took 2x the CPU on a second, spinning OpenBLAS thread)."""
+    try:
+        from cloudvision_vps.server.engine.networks import limit_blas_threads
+    except ImportError:  # no server extra: no engine row either
+        return
+    limit_blas_threads()
 
 
 def _load(args, requested, maps_dir: Path, build_opts: dict):
