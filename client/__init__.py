@@ -8,6 +8,9 @@
         if result.localized:
             publish(result.to_ros(frame_id="map"))           # PoseWithCovarianceStamped-shaped
 
+Before a filter trusts a fix, test it against the odometry (``FixGate``, client/trust.py): an
+exactly repeating place can give a pose one period off at confidence 1.0.
+
 Light on purpose: numpy, httpx and Pillow (JPEG queries) only (no OpenCV, torch or
 server libraries). Queries go as JPEG quality 90 unless ``image_format="png"``. The
 exception tree is documented in ``cloudvision_vps.client.errors``.
@@ -35,10 +38,12 @@ from .errors import (
 )
 from .imaging import encode_jpeg, encode_png
 from .models import Job, LocalizationResult, MapInfo, Prior
+from .trust import FixGate, GateDecision, OdometryNoise
 
 __all__ = [
     "Client", "AsyncClient", "Camera", "Pose", "Prior", "LocalizationResult", "MapInfo", "Job",
     "RetryPolicy", "DEFAULT_TIMEOUT", "encode_png", "encode_jpeg",
+    "FixGate", "OdometryNoise", "GateDecision",
     "CloudVisionError", "InvalidArgumentError", "TransportError", "ConnectError", "TimeoutError", "APIError",
     "AuthenticationError", "PermissionDeniedError", "NotFoundError", "PayloadTooLargeError",
     "InvalidInputError", "OverloadedError", "ServerError", "JobFailedError", "JobTimeoutError",
