@@ -58,37 +58,46 @@ def world_dataset(cache: Path = DEFAULT_CACHE, preset: str = "small", seed: int 
 
 
 def seven_scenes_dataset(folder: Path = DEFAULT_7SCENES, cache: Path = DEFAULT_CACHE,
-                         step: int = 10) -> Dataset:
-    """The 7-Scenes split of ``folder`` (map built once into the cache folder)."""
+                         step: int = 10, build_options: dict | None = None) -> Dataset:
+    """The 7-Scenes split of ``folder`` (map built once into the cache folder; maps built with
+    other ``build_options`` than the defaults are kept apart)."""
     from cloudvision_vps.evaluation.maps import seven_scenes_maps, seven_scenes_maps_dir
 
     folder = Path(folder)
     if not folder.is_dir():
         raise FileNotFoundError(f"{folder}: 7-Scenes frames not found (pass --7scenes DIR or "
                                 "--datasets world)")
-    maps_dir = Path(cache) / f"7scenes-{folder.name}-step{step}"
-    maps, queries = seven_scenes_maps(folder, maps_dir, kinds=("lidar",), step=step)
+    maps_dir = Path(cache) / (f"7scenes-{folder.name}-step{step}" + _options_suffix(build_options))
+    maps, queries = seven_scenes_maps(folder, maps_dir, kinds=("lidar",), step=step,
+                                      build_options=build_options)
     return Dataset("7scenes", seven_scenes_maps_dir(maps_dir) / "lidar", queries.queries,
                    maps["lidar"].num_images)
 
 
-def tum_dataset(folder: Path = DEFAULT_TUM, cache: Path = DEFAULT_CACHE) -> Dataset:
+def _options_suffix(build_options: dict | None) -> str:
+    return "".join(f"-{k}-{v}" for k, v in sorted((build_options or {}).items()))
+
+
+def tum_dataset(folder: Path = DEFAULT_TUM, cache: Path = DEFAULT_CACHE,
+                build_options: dict | None = None) -> Dataset:
     """The tum-fr1-rpy protocol of ``folder`` (map built once into the cache folder)."""
     from cloudvision_vps.evaluation.maps import TUM_FR1_CAMERA, tum_maps, tum_maps_dir
 
     folder = Path(folder)
     if not folder.is_dir():
         raise FileNotFoundError(f"{folder}: TUM RGB-D frames not found (pass --tum DIR)")
-    maps_dir = Path(cache) / f"tum-{folder.name}"
-    maps, queries = tum_maps(folder, maps_dir, kinds=("lidar",))
+    maps_dir = Path(cache) / (f"tum-{folder.name}" + _options_suffix(build_options))
+    maps, queries = tum_maps(folder, maps_dir, kinds=("lidar",), build_options=build_options)
     return Dataset("tum", tum_maps_dir(maps_dir, TUM_FR1_CAMERA) / "lidar", queries.queries,
                    maps["lidar"].num_images)
 
 
 def load_datasets(names: list[str], cache: Path, seven_scenes: Path,
-                  required: bool = False, tum: Path = DEFAULT_TUM) -> tuple[list[Dataset], list[str]]:
+                  required: bool = False, tum: Path = DEFAULT_TUM,
+                  build_options: dict | None = None) -> tuple[list[Dataset], list[str]]:
     """-> (datasets, reasons for those skipped). The real sets (7-Scenes, TUM) are optional
-    unless ``required`` (a checkout without ../shared still runs on the synthetic world)."""
+    unless ``required`` (a checkout without ../shared still runs on the synthetic world);
+    ``build_options``: ``BuildOptions`` fields for their maps."""
     out, skipped = [], []
     real = {"7scenes": (seven_scenes, seven_scenes_dataset, "--7scenes"),
             "tum": (tum, tum_dataset, "--tum")}
@@ -103,7 +112,7 @@ def load_datasets(names: list[str], cache: Path, seven_scenes: Path,
                 skipped.append(f"{name}: {folder} not found (pass {flag} DIR)")
                 log.warning("%s", skipped[-1])
                 continue
-            out.append(make(folder, cache))
+            out.append(make(folder, cache, build_options=build_options))
         else:
             raise ValueError(f"unknown dataset {name!r}; valid: world, office, 7scenes, tum")
     if not out:

@@ -36,7 +36,10 @@ MODES = {  # queries per dataset, throughput seconds per client count, scale siz
     "quick": {"queries": 8, "tp_seconds": 8.0, "scale": [1000, 10000], "variants": "quick",
               "profile_queries": 4, "scale_queries": 4},
     "tiny": {"queries": 2, "tp_seconds": 0.5, "scale": [20, 40], "variants": ["default"],
-             "profile_queries": 1, "scale_queries": 1},
+             "profile_queries": 1, "scale_queries": 1,
+             # the real sets' maps without the pose check and the calibration refinement (the
+             # smoke test's numbers are meaningless; 15.6 -> 8.4 s for the 7-Scenes map)
+             "map_build": {"pose_check": False, "calibration": "off"}},
 }
 
 
@@ -119,7 +122,8 @@ def main(argv=None) -> int:
     datasets, skipped = load_datasets([s.strip() for s in args.datasets.split(",") if s.strip()],
                                       args.cache, args.seven_scenes or DEFAULT_7SCENES,
                                       required=args.seven_scenes is not None or args.tum is not None,
-                                      tum=args.tum or DEFAULT_TUM)
+                                      tum=args.tum or DEFAULT_TUM,
+                                      build_options=mode.get("map_build"))
     datasets = [d.subset(mode["queries"]) for d in datasets]
     doc["datasets"] = {d.name: {"map": str(d.map_dir), "queries": len(d.queries),
                                 "database_images": d.num_db_images} for d in datasets}

@@ -13,8 +13,10 @@ def test_unknown_map_depth_is_refused(tmp_path):
 @pytest.mark.shared
 def test_all_depth_map_uses_every_frame_but_database_images_only(shared_data, tmp_path):
     folder = shared_data / "7scenes-redkitchen-50"
-    maps_all, queries = seven_scenes_maps(folder, tmp_path / "m", kinds=("lidar",))
-    maps_db, _ = seven_scenes_maps(folder, tmp_path / "m", kinds=("lidar",), map_depth="database")
+    fast = {"pose_check": False, "calibration": "off"}  # which frames' depth, not the camera
+    maps_all, queries = seven_scenes_maps(folder, tmp_path / "m", kinds=("lidar",), build_options=fast)
+    maps_db, _ = seven_scenes_maps(folder, tmp_path / "m", kinds=("lidar",), map_depth="database",
+                                   build_options=fast)
     names = [im.name for im in maps_all["lidar"].images]
     assert [n.split(".")[0] for n in names] == [f"frame-{i:06d}" for i in range(150, 200, 10)]
     assert names == [im.name for im in maps_db["lidar"].images]

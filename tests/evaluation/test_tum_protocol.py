@@ -41,7 +41,9 @@ def tum_subset(shared_data, tmp_path_factory):
 
 @pytest.mark.shared
 def test_tum_maps_follow_the_protocol_files(tum_subset, tmp_path):
-    maps, queries = tum_maps(tum_subset, tmp_path, ("lidar",))
+    # the protocol's files, not the camera: no pose check, no calibration refinement
+    maps, queries = tum_maps(tum_subset, tmp_path, ("lidar",),
+                             build_options={"pose_check": False, "calibration": "off"})
     m = maps["lidar"]
     db = [ln.strip() for ln in (tum_subset / "db_frames.txt").read_text().splitlines()]
     assert [im.name.rsplit(".", 1)[0] for im in m.images] == db
@@ -62,7 +64,8 @@ def test_eval_tum_command(tum_subset, tmp_path, capsys):
     out = tmp_path / "res"
     rc = main(["eval", "--tum", str(tum_subset), "--rows", "retrieval,sift", "--retriever",
                "thumbnail", "--camera", "PINHOLE:525,525,319.5,239.5", "--out", str(out),
-               "--negatives", str(SEVEN_SCENES), "--max-negatives", "3"])
+               "--negatives", str(SEVEN_SCENES), "--max-negatives", "3",
+               "--build-option", "pose_check=false", "--build-option", "calibration=off"])
     assert rc == 0
     captured = capsys.readouterr()
     assert "evaluating 2 queries (tum" in captured.err and "3 negatives" in captured.err
