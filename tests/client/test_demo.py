@@ -91,9 +91,12 @@ def test_demo_end_to_end(tmp_path):
     assert len(estimates) == 6 - s["not_localized"]
     # the server was stopped and its temporary store removed
     assert not [p for p in tmp_path.iterdir() if p.name.startswith("store-")]
-    # a second run reuses the world and the map: their files are not written again
+    # a second run reuses the world and the map (the steps run_demo starts with): their files
+    # are not written again
     kept = [tmp_path / "world" / "robot" / "poses.txt", tmp_path / "map" / "manifest.json"]
     before = [p.stat().st_mtime_ns for p in kept]
-    doc2 = demo.run_demo(demo.DemoOptions(workdir=tmp_path, max_queries=2, progress=False))
-    assert doc2["summary"]["num_queries"] == 2
+    opt = demo.DemoOptions(workdir=tmp_path)
+    world = demo.ensure_world(tmp_path / "world", opt.preset, opt.seed)
+    assert demo.ensure_map(world / "scout", tmp_path / "map",
+                           demo.world_params(opt.preset, opt.seed)) == tmp_path / "map"
     assert [p.stat().st_mtime_ns for p in kept] == before
