@@ -51,9 +51,10 @@ def limit_blas_threads() -> None:
     each bring an OpenBLAS, loaded here first so that the limit reaches them. The engine's
     products are small (6 x 6 normal equations, (N, 6) Jacobians, 1000 x 15,000 descriptor
     distances): the extra threads mostly spin. Measured on 2 cores, the same poses query for
-    query: CPU per query p50 355 -> 248 ms on tum-fr1-rpy and 265 -> 209 ms on world-small at
-    the same wall time (docs/PERFORMANCE.md, 2026-12-17, "BLAS"). OpenMP (FAISS's k-means at
-    ingest) keeps its threads."""
+    query: CPU per query p50 360 -> 251 ms on tum-fr1-rpy and 263 -> 206 ms on world-small at
+    the same wall time (docs/PERFORMANCE.md, 2026-12-17, "BLAS"). FAISS's OpenBLAS is built on
+    OpenMP, so the calling thread's OpenMP goes to one thread too; onnxruntime keeps
+    ``num_threads``."""
     import cv2  # noqa: F401 - loads OpenCV's OpenBLAS
     import faiss  # noqa: F401 - loads FAISS's
     from threadpoolctl import threadpool_limits
