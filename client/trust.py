@@ -147,24 +147,25 @@ class FixGate:
         if nees <= self.max_nees:
             self._anchor, self._held = fix, []
             return GateDecision(True, "consistent", nees, jump_m, jump_deg)
-        if self._held and self.innovation(self._held[-1], fix)[0] <= self.max_nees:
-            self._held.append(fix)
-        else:
-            self._held = [fix]
-        if len(self._held) >= self.switch_after:
+        if self._hold(fix) >= self.switch_after:
             self._anchor, self._held = fix, []
             return GateDecision(True, "relocalized", nees, jump_m, jump_deg)
         return GateDecision(False, "inconsistent", nees, jump_m, jump_deg)
 
     def _start_up(self, fix: _Fix) -> GateDecision:
+        if self._hold(fix) >= self.confirm:
+            self._anchor, self._held = fix, []
+            return GateDecision(True, "confirmed")
+        return GateDecision(False, "unconfirmed")
+
+    def _hold(self, fix: _Fix) -> int:
+        """Add ``fix`` to the chain of held fixes if it agrees with the last of them, else
+        start a new chain with it -> the chain's length."""
         if self._held and self.innovation(self._held[-1], fix)[0] <= self.max_nees:
             self._held.append(fix)
         else:
             self._held = [fix]
-        if len(self._held) >= self.confirm:
-            self._anchor, self._held = fix, []
-            return GateDecision(True, "confirmed")
-        return GateDecision(False, "unconfirmed")
+        return len(self._held)
 
     def innovation(self, anchor: _Fix, fix: _Fix) -> tuple[float, float, float]:
         """(δᵀ Σ⁻¹ δ, translation jump m, rotation jump deg) of ``fix`` against ``anchor``
