@@ -199,13 +199,14 @@ def _cmd_eval(args: argparse.Namespace) -> int:
 
 def _one_blas_thread() -> None:
     """Every row of the run on one BLAS thread, as the engine runs (``limit_blas_threads``,
-    set when it loads): the rows' latencies compare under the same threads (the SIFT + PnP
-    row's descriptor products took 2x the CPU on a second, spinning OpenBLAS thread)."""
-    try:
+    set when it loads): the rows' latencies compare under the same threads whichever row
+    loads the engine first (docs/PERFORMANCE.md, "BLAS")."""
+    try:  # its imports (threadpoolctl, cv2, faiss) are inside the call
         from cloudvision_vps.server.engine.networks import limit_blas_threads
+
+        limit_blas_threads()
     except ImportError:  # no server extra: no engine row either
         return
-    limit_blas_threads()
 
 
 def _load(args, requested, maps_dir: Path, build_opts: dict):
