@@ -86,18 +86,21 @@ def sample_with_gradient(
     ys = np.clip(y0[None] + np.array([d[1] for d in _PATCH])[:, None], 0, h - 1)
     cells = _gather(fmap.reshape(c, h * w), w, xs.reshape(-1), ys.reshape(-1)).reshape(len(_PATCH), n, c)
     p = dict(zip(_PATCH, cells))
+    bx, by = 1 - ax, 1 - ay
+    hx, hy = 0.5 * ay, 0.5 * by  # the halves of the central differences, on the weights
 
     def row(dx, dy):  # the horizontal lerp of row y0 + dy between columns x0 + dx, x0 + dx + 1
-        return p[dx, dy] * (1 - ax) + p[dx + 1, dy] * ax
+        return p[dx, dy] * bx + p[dx + 1, dy] * ax
 
-    r = {(dx, dy): row(dx, dy) for dx, dy in ((-1, 0), (0, 0), (1, 0), (-1, 1), (0, 1), (1, 1),
-                                              (0, -1), (0, 2))}
-
-    def at(dx, dy):  # the bilinear value one cell (dx, dy) away
-        return r[dx, dy] * (1 - ay) + r[dx, dy + 1] * ay
-
-    grad = np.stack([(at(1, 0) - at(-1, 0)) * 0.5, (at(0, 1) - at(0, -1)) * 0.5], axis=-1)
-    return at(0, 0), grad, valid
+    r0, r1 = row(0, 0), row(0, 1)
+    # d/du: the bilinear value one cell right minus one cell left, per row, then lerped in v
+    du0 = (p[1, 0] - p[-1, 0]) * bx + (p[2, 0] - p[0, 0]) * ax
+    du1 = (p[1, 1] - p[-1, 1]) * bx + (p[2, 1] - p[0, 1]) * ax
+    grad = np.empty((n, c, 2), dtype=np.float32)
+    grad[:, :, 0] = du0 * hy + du1 * hx
+    # d/dv: one cell down minus one cell up, the rows y0 - 1 ... y0 + 2 lerped in v
+    grad[:, :, 1] = (r1 - row(0, -1)) * hy + (row(0, 2) - r0) * hx
+    return r0 * by + r1 * ay, grad, valid
 
 
 def sample_scalar(cmap: np.ndarray | None, uv: np.ndarray) -> np.ndarray:
