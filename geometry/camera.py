@@ -57,22 +57,25 @@ def _unpack(model: str, p: np.ndarray) -> tuple[float, float, float, float, np.n
 
 
 def _distort_radial(x: np.ndarray, y: np.ndarray, d: np.ndarray):
-    """Brown-Conrady with rational radial term. Returns xd, yd and the 2x2 Jacobian entries."""
+    """Brown-Conrady with rational radial term. Returns xd, yd and the 2x2 Jacobian entries
+    (the identity, as scalars, for a camera without distortion)."""
+    if not np.any(d):
+        return x, y, (1.0, 0.0, 0.0, 1.0)
     k1, k2, k3, k4, k5, k6, p1, p2 = d
-    r2 = x * x + y * y
+    xx, yy, xy = x * x, y * y, x * y
+    r2 = xx + yy
     a = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
     b = 1 + r2 * (k4 + r2 * (k5 + r2 * k6))
     rad = a / b
     da = k1 + r2 * (2 * k2 + 3 * k3 * r2)
     db = k4 + r2 * (2 * k5 + 3 * k6 * r2)
     drad_dr2 = (da * b - a * db) / (b * b)
-    xd = x * rad + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
-    yd = y * rad + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
-    j00 = rad + 2 * x * x * drad_dr2 + 2 * p1 * y + 6 * p2 * x
-    j01 = 2 * x * y * drad_dr2 + 2 * p1 * x + 2 * p2 * y
-    j10 = 2 * x * y * drad_dr2 + 2 * p1 * x + 2 * p2 * y
-    j11 = rad + 2 * y * y * drad_dr2 + 6 * p1 * y + 2 * p2 * x
-    return xd, yd, (j00, j01, j10, j11)
+    xd = x * rad + 2 * p1 * xy + p2 * (r2 + 2 * xx)
+    yd = y * rad + p1 * (r2 + 2 * yy) + 2 * p2 * xy
+    j00 = rad + 2 * drad_dr2 * xx + 2 * p1 * y + 6 * p2 * x
+    j01 = 2 * drad_dr2 * xy + 2 * p1 * x + 2 * p2 * y
+    j11 = rad + 2 * drad_dr2 * yy + 6 * p1 * y + 2 * p2 * x
+    return xd, yd, (j00, j01, j01, j11)
 
 
 def _distort_fisheye(x: np.ndarray, y: np.ndarray, k: np.ndarray):
