@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from cloudvision_vps.geometry import Camera, Pose, skew
+from cloudvision_vps.geometry import Camera, Pose
 
 from .sampling import check_feature_map, sample, sample_scalar, sample_with_gradient
 
@@ -136,7 +136,7 @@ class Anchors:
             return cost, None, None
         m = in_front
         w = self.weight / (1.0 + sq[m] / s2)
-        J = np.concatenate([J_uv[m], -J_uv[m] @ skew(p_cam[m])], axis=2)   # (m, 2, 6)
+        J = pose_jacobian(J_uv[m], p_cam[m])                              # (m, 2, 6)
         g = np.einsum("n,nci,nc->i", w, J, e[m])
         H = np.einsum("n,nci,ncj->ij", w, J, J)
         return cost, g, H
@@ -238,10 +238,22 @@ def evaluate(points: np.ndarray, level: Level, T_cam_map: Pose, opts: LMOptions,
     rho, _ = robust_loss(opts.loss, sq, opts.loss_scale)
     ev = Evaluation(float(np.sum(w * rho)), valid, sq, w)
     if jacobians:
-        # d p_cam / d delta = [I, -[p_cam]x] for the left update exp(delta) @ T.
-        J_pose = np.concatenate([J_uv, -J_uv @ skew(p_cam)], axis=2)
-        ev.residuals, ev.J_pose, ev.grad_uv, ev.uv = r, J_pose, grad, uv
+        ev.residuals, ev.J_pose, ev.grad_uv, ev.uv = r, pose_jacobian(J_uv, p_cam), grad, uv
     return ev
+
+
+def pose_jacobian(J_uv: np.ndarray, p_cam: np.ndarray) -> np.ndarray:
+    """d uv / d delta (N, 2, 6) from d uv / d p_cam (N, 2, 3): d p_cam / d delta = [I, -[p_cam]x]
+    for the left update exp(delta) @ T, and a row ``a`` of ``J_uv`` times ``-[p]x`` is
+    ``p x a``, written out per component (a batched (2, 3) x (3, 3) product costs more)."""
+    J = np.empty((len(p_cam), 2, 6))
+    J[:, :, :3] = J_uv
+    px, py, pz = p_cam[:, 0:1], p_cam[:, 1:2], p_cam[:, 2:3]   # (N, 1): both rows at once
+    a0, a1, a2 = J_uv[:, :, 0], J_uv[:, :, 1], J_uv[:, :, 2]
+    J[:, :, 3] = py * a2 - pz * a1
+    J[:, :, 4] = pz * a0 - px * a2
+    J[:, :, 5] = px * a1 - py * a0
+    return J
 
 
 def residual_jacobian(ev: Evaluation) -> np.ndarray:
@@ -251,19 +263,25 @@ def residual_jacobian(ev: Evaluation) -> np.ndarray:
 
 def normal_equations(ev: Evaluation, opts: LMOptions) -> tuple[np.ndarray, np.ndarray, float]:
     """-> gradient g (6,), Gauss-Newton Hessian H (6, 6) and sigma2 (weighted residual variance)
-    over the valid points (IRLS weights ``w * rho'``)."""
+    over the valid points (IRLS weights ``w * rho'``).
+
+    Per point the residual Jacobian is ``G J`` (C x 2 feature gradient times the 2 x 6 d uv /
+    d delta), so ``H = sum w J^T (G^T G) J`` and ``g = sum w J^T G^T r``: with the rows ``J_u``,
+    ``J_v`` of ``J`` and the three numbers of ``G^T G`` that is two (6, n) x (n, 6) products
+    (one BLAS call each instead of n small matrix products)."""
     m = ev.valid
     _, drho = robust_loss(opts.loss, ev.sq_norms[m], opts.loss_scale)
     wt = ev.weights[m] * drho
-    G = ev.grad_uv[m]                             # (n, C, 2) float32
-    r = ev.residuals[m]                           # (n, C)
+    # the per-point products over all N points, then the valid ones (no copy of the (N, C)
+    # arrays; an invalid point's non-finite numbers are dropped with it)
+    Gu, Gv, r = ev.grad_uv[:, :, 0], ev.grad_uv[:, :, 1], ev.residuals
+    guu = np.einsum("nc,nc->n", Gu, Gu)[m] * wt
+    guv = np.einsum("nc,nc->n", Gu, Gv)[m] * wt
+    gvv = np.einsum("nc,nc->n", Gv, Gv)[m] * wt
     Jp = ev.J_pose[m]                             # (n, 2, 6) float64
-    Gt = np.transpose(G, (0, 2, 1))
-    GtG = (Gt @ G).astype(np.float64)             # (n, 2, 2)
-    Gtr = (Gt @ r[:, :, None])[:, :, 0].astype(np.float64)  # (n, 2)
-    WA = (np.transpose(Jp, (0, 2, 1)) @ GtG) * wt[:, None, None]  # (n, 6, 2)
-    H = np.tensordot(WA, Jp, axes=([0, 2], [0, 1]))
-    g = np.tensordot(Jp, Gtr * wt[:, None], axes=([0, 1], [0, 1]))
+    Ju, Jv = Jp[:, 0], Jp[:, 1]
+    H = Ju.T @ (Ju * guu[:, None] + Jv * guv[:, None]) + Jv.T @ (Ju * guv[:, None] + Jv * gvv[:, None])
+    g = Ju.T @ (np.einsum("nc,nc->n", Gu, r)[m] * wt) + Jv.T @ (np.einsum("nc,nc->n", Gv, r)[m] * wt)
     dof = max(int(m.sum()) * r.shape[1] - 6, 1)
     sigma2 = float(np.sum(wt * ev.sq_norms[m]) / dof)
     return g, H, sigma2
@@ -405,7 +423,9 @@ def solve_level(points: np.ndarray, level: Level, T_init: Pose, opts: LMOptions,
         while True:
             delta = optimizer_step(g, H, lam)
             T_new = Pose.exp(delta) @ T
-            trial = evaluate(points, level, T_new, opts, jacobians=False)
+            # the trial carries its Jacobians: most trials are accepted (then they are the next
+            # linearisation) and a trial's cost is the same number either way
+            trial = evaluate(points, level, T_new, opts, jacobians=True)
             trial_cost = _with_anchors(trial, anchors, T_new, False)[0]
             if np.isfinite(trial_cost) and trial_cost <= cost:
                 lam = max(lam / 10.0, opts.lambda_min)
@@ -416,8 +436,7 @@ def solve_level(points: np.ndarray, level: Level, T_init: Pose, opts: LMOptions,
         if lam > opts.lambda_max:
             status, message = "converged", "no decreasing step (damping at its limit)"
             break
-        T = T_new
-        ev = evaluate(points, level, T, opts, jacobians=True)
+        T, ev = T_new, trial
         cost, g_a, H_a = _with_anchors(ev, anchors, T, True)
         history.append(cost)
         dt, dr = np.linalg.norm(delta[:3]), np.degrees(np.linalg.norm(delta[3:]))

@@ -75,6 +75,36 @@ def test_jacobian_projection_part_exact():
         np.testing.assert_allclose((up - um) / (2 * eps), ev.J_pose[:, :, k], rtol=1e-4, atol=1e-3)
 
 
+def test_normal_equations_are_the_sums_over_the_valid_points():
+    """g and H against the textbook sums ``sum w rho' J^T r``, ``sum w rho' J^T J`` over the
+    residual Jacobian (N, C, 6); an invalid point's non-finite gradient is dropped with it."""
+    pts, levels, T0, _ = _problem(dt=0.03, dr=1.5)
+    opts = lm.LMOptions()
+    ev = lm.evaluate(pts, levels[-1], T0, opts, jacobians=True)
+    bad = np.flatnonzero(ev.valid)[:5]
+    ev.valid[bad] = False
+    ev.grad_uv[bad] = np.nan
+    ev.residuals[bad[:2]] = np.inf
+    g, H, sigma2 = lm.normal_equations(ev, opts)
+    m = ev.valid
+    _, drho = lm.robust_loss(opts.loss, ev.sq_norms[m], opts.loss_scale)
+    wt = ev.weights[m] * drho
+    J = (ev.grad_uv[m].astype(np.float64) @ ev.J_pose[m])          # (n, C, 6)
+    r = ev.residuals[m].astype(np.float64)
+    np.testing.assert_allclose(H, np.einsum("n,nci,ncj->ij", wt, J, J), rtol=1e-5)
+    np.testing.assert_allclose(g, np.einsum("n,nci,nc->i", wt, J, r), rtol=1e-5,
+                               atol=1e-6 * np.abs(g).max())
+    assert np.isclose(sigma2, np.sum(wt * ev.sq_norms[m]) / (m.sum() * r.shape[1] - 6))
+
+
+def test_pose_jacobian_is_the_product_with_the_se3_generator():
+    rng = np.random.default_rng(3)
+    J_uv, p_cam = rng.normal(size=(50, 2, 3)), rng.normal(size=(50, 3))
+    from cloudvision_vps.geometry import skew
+    np.testing.assert_allclose(lm.pose_jacobian(J_uv, p_cam),
+                               np.concatenate([J_uv, -J_uv @ skew(p_cam)], axis=2), atol=1e-12)
+
+
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_converges_coarse_to_fine(seed):
     pts, levels, T0, T_true = _problem(dt=0.08, dr=3.0, seed=seed)
