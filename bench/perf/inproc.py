@@ -29,10 +29,18 @@ def _summary(records: list[dict]) -> dict:
 
 
 def run_engine(localizer, prepared, items, options: dict | None = None, warmup: int = 1,
-               profiler=None) -> dict:
+               profiler=None, reference_pass: bool = False) -> dict:
     """``localizer.localize`` on each decoded query -> summary + per-query records.
-    ``profiler`` (a ``cProfile.Profile``) is enabled around the timed calls only."""
+    ``profiler`` (a ``cProfile.Profile``) is enabled around the timed calls only.
+
+    ``reference_pass``: after each query, the shipped dense model's session on that query's
+    image at its own size, twice, the second timed (``reference_cpu_ms`` per record, summary
+    ``reference_cpu_ms``): #18's "one dense pass" measured in the same seconds as the query.
+    The speed of these shared machines drifts by up to 1.4x within minutes (the same pass 85
+    and 120 ms CPU, 2026-12-17), so a reference timed once at the end of a run moves the ratio
+    by as much; the first of the two passes takes the cold caches (measured 1.03x the second)."""
     from cloudvision_vps.geometry import pose_errors
+    from cloudvision_vps.server.engine.networks import _to_input
 
     for q, img in items[:warmup]:
         localizer.localize(prepared, img, q.camera, options=options)
@@ -52,7 +60,16 @@ def run_engine(localizer, prepared, items, options: dict | None = None, warmup: 
                         "hypotheses": res.details.get("hypotheses"),
                         "cpu_stages_ms": dict(res.details.get("cpu_ms") or {}),
                         "lm_iterations": [it for _, it, _ in res.details.get("lm", [])]})
+        if reference_pass:
+            net = localizer.dense
+            feed = {"image": _to_input(img)}
+            net.session.run(net.output_names, feed)
+            c0 = time.process_time()
+            net.session.run(net.output_names, feed)
+            records[-1]["reference_cpu_ms"] = 1e3 * (time.process_time() - c0)
     out = _summary(records)
+    if reference_pass:
+        out["reference_cpu_ms"] = percentiles([r["reference_cpu_ms"] for r in records])
     out["stages_ms"] = stage_percentiles(grouped_stages(r["timings_ms"]) for r in records)
     out["engine_stages_ms"] = stage_percentiles(r["timings_ms"] for r in records)
     out["engine_stages_cpu_ms"] = stage_percentiles(r["cpu_stages_ms"] for r in records)

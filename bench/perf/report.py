@@ -79,6 +79,9 @@ def side_table(doc: dict) -> str:
             rows.append((name, f"one dense pass {d['image_hw'][1]}x{d['image_hw'][0]}",
                          d["wall_ms"]["p50"], d["wall_ms"]["p95"], d["cpu_ms"]["p50"],
                          None, None, None, None))
+            if "interleaved_cpu_ms" in d:
+                rows.append((name, "the same pass after each query (CPU, the ratio's reference)",
+                             None, None, d["interleaved_cpu_ms"]["p50"], None, None, None, None))
             if "engine_cpu_ms" in d:
                 rows.append((name, f"the engine's dense pass (max side {d['engine_max_side']})",
                              d["engine_wall_ms"]["p50"], d["engine_wall_ms"]["p95"],
@@ -149,9 +152,13 @@ def targets(doc: dict) -> list[tuple]:
                             "<= 0.7" if q == "p50" else "<= 1.0",
                             verdict(x, TARGETS[f"latency_{q}_vs_sift"])))
         if "cpu_p50_vs_dense_pass" in r:
-            out.append((f"engine CPU per query / one dense pass ({name})",
+            out.append((f"engine CPU per query / one dense pass, p50 of the per-query ratios ({name})",
                         r["cpu_p50_vs_dense_pass"], "<= 1.5",
                         verdict(r["cpu_p50_vs_dense_pass"], TARGETS["cpu_vs_dense_pass"])))
+        for key, what in (("cpu_p50_vs_dense_pass_p50s", "p50 / p50 of the passes after each query"),
+                          ("cpu_p50_vs_dense_pass_once", "p50 / the pass timed once at the end")):
+            if key in r:
+                out.append((f"the same, {what} ({name})", r[key], "-", "(moves with the drift)"))
         if "ingest_s_per_image_vs_query_cpu" in r:
             out.append((f"ingest CPU per image / query CPU ({name})",
                         r["ingest_s_per_image_vs_query_cpu"], "<= 1.5",

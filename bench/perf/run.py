@@ -16,6 +16,7 @@ import argparse
 import ast
 import logging
 import os
+import statistics
 import sys
 import time
 from pathlib import Path
@@ -254,12 +255,20 @@ def inproc_sections(doc, datasets, sections, engine_options, mode, args, say) ->
             say(f"[perf] {ds.name}: ours vs SIFT + PnP-RANSAC, {len(items)} queries")
 
             def side(ds=ds, pm=pm, items=items, map_data=map_data, ingest=ingest):
-                ours = inproc.run_engine(loc, pm, items)
+                ours = inproc.run_engine(loc, pm, items, reference_pass=True)
                 sift = inproc.run_sift(map_data, items, engine_options)
                 dense = inproc.dense_pass(loc, items)
+                dense["interleaved_cpu_ms"] = ours["reference_cpu_ms"]
                 r = inproc.ratios(ours, sift)
-                # issue #18's ratios, all from this one run
-                r["cpu_p50_vs_dense_pass"] = ours["cpu_ms"]["p50"] / dense["cpu_ms"]["p50"]
+                # issue #18's ratios, all from this one run. The CPU one per query, against
+                # the dense pass timed right after it (the speed of the machine drifts within
+                # a run), then its median; beside it the ratios of the p50s, against those
+                # passes and against the pass timed once at the end
+                q = ours["queries"]
+                r["cpu_p50_vs_dense_pass"] = float(statistics.median(
+                    [x["cpu_ms"] / x["reference_cpu_ms"] for x in q]))
+                r["cpu_p50_vs_dense_pass_p50s"] = ours["cpu_ms"]["p50"] / ours["reference_cpu_ms"]["p50"]
+                r["cpu_p50_vs_dense_pass_once"] = ours["cpu_ms"]["p50"] / dense["cpu_ms"]["p50"]
                 r["ingest_s_per_image_vs_query_cpu"] = (
                     1e3 * ingest["cpu_s_per_image"] / ours["cpu_ms"]["p50"])
                 doc.setdefault("side_by_side", {})[ds.name] = {

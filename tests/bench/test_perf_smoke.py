@@ -59,7 +59,15 @@ def test_harness_tiny_mode(tmp_path, shared_data):
     assert side["ours"]["latency_ms"]["n"] == side["sift"]["latency_ms"]["n"] == 2
     assert side["ratios"]["latency_p50"] > 0 and side["ratios"]["latency_p95"] > 0
     assert side["dense_pass"]["cpu_ms"]["n"] == 10 and side["dense_pass"]["image_hw"] == [480, 640]
-    assert side["ratios"]["cpu_p50_vs_dense_pass"] > 0
+    # the reference pass timed after each query (2 queries), and the ratio against it
+    assert side["dense_pass"]["interleaved_cpu_ms"]["n"] == 2
+    assert all(q["reference_cpu_ms"] > 0 for q in side["ours"]["queries"])
+    q = side["ours"]["queries"]
+    assert side["ratios"]["cpu_p50_vs_dense_pass"] == pytest.approx(
+        (q[0]["cpu_ms"] / q[0]["reference_cpu_ms"] + q[1]["cpu_ms"] / q[1]["reference_cpu_ms"]) / 2)
+    assert side["ratios"]["cpu_p50_vs_dense_pass_p50s"] == pytest.approx(
+        side["ours"]["cpu_ms"]["p50"] / side["dense_pass"]["interleaved_cpu_ms"]["p50"])
+    assert side["ratios"]["cpu_p50_vs_dense_pass_once"] > 0
     assert side["ratios"]["ingest_s_per_image_vs_query_cpu"] > 0
     assert [r["num_images"] for r in doc["scale"]["rows"]] == [20, 40]
     assert all(r["load_s"] > 0 and r["map_rss_mb"] > 0 for r in doc["scale"]["rows"])
