@@ -2,7 +2,7 @@
 against the motion-capture trajectory read a few milliseconds off the colour time stamps.
 
     python bench/tum_time_offset.py /tmp/eval/tum/results.json [--tum ../shared/data/tum-fr1-rpy]
-        [--offsets-ms 0,-5,-7.5,-10,-15]
+        [--offsets-ms 0,-5,-7.5,-10,-15] [--rate-fit]
 
 The dataset's README: the camera turns at a median 78 deg/s at the query frames, so every
 10 ms of error between the mocap and the colour time stamps is worth ~0.8 deg, and estimated
@@ -52,11 +52,56 @@ def rescore(results: dict, groundtruth: Path, offsets_ms: list[float]) -> list[d
     return out
 
 
+def rate_fit(results: dict, groundtruth: Path) -> list[dict]:
+    """How much of each row's rotation error lies along the camera's angular velocity: the
+    error rotation vector in the camera frame, ``log(R_true^T R_est)``, regressed on the
+    ground truth's angular velocity ``w`` (camera frame, central difference over +-10 ms) by
+    a scalar time ``tau`` (a time-stamp offset: ``R_est ~ R_true(t + tau)``) and by a 3 x 3
+    map ``A`` (an offset that differs per axis, as a rolling shutter's would). Fitted ON the
+    ground truth over the localized queries: a diagnostic of where the error is, never a
+    score (recall is over all queries, a failure stays one)."""
+    gt = np.loadtxt(groundtruth, comments="#")
+    stamps = gt[:, 0]
+    slerp = Slerp(stamps, Rotation.from_quat(gt[:, 4:8]))
+    out = []
+    for row in results["rows"]:
+        E, W, T = [], [], []
+        for q in row["queries"]:
+            if q["status"] != "localized" or q.get("T_map_cam_est") is None:
+                continue
+            name = q["name"]
+            ts = float(name.rsplit(".", 1)[0] if name.endswith((".png", ".jpg")) else name)
+            ts = min(max(ts, stamps[0] + 0.01), stamps[-1] - 0.01)
+            R_true = slerp([ts])[0]
+            est = q["T_map_cam_est"]
+            R_est = Rotation.from_quat([est["q"][k] for k in "xyzw"])
+            E.append((R_true.inv() * R_est).as_rotvec())
+            W.append((slerp([ts - 0.01])[0].inv() * slerp([ts + 0.01])[0]).as_rotvec() / 0.02)
+            p_true = np.array([np.interp(ts, stamps, gt[:, k]) for k in (1, 2, 3)])
+            T.append(float(np.linalg.norm(np.asarray(est["t"]) - p_true)))
+        if len(E) < 6:
+            continue
+        E, W, T, n = np.asarray(E), np.asarray(W), np.asarray(T), len(row["queries"])
+        tau = float((E * W).sum() / (W * W).sum())
+        A = np.linalg.lstsq(W, E, rcond=None)[0]
+        for label, e in (("as estimated", E), (f"minus tau w (tau {1e3 * tau:.1f} ms)", E - tau * W),
+                         ("minus A w (3 x 3)", E - W @ A)):
+            r = np.degrees(np.linalg.norm(e, axis=1))
+            out.append({"row": row["label"], "rotation_error": label,
+                        "median_r_deg": float(np.median(r)),
+                        "within_5cm_2deg": float(np.sum((T < 0.05) & (r < 2)) / n),
+                        "tau_ms": 1e3 * tau, "A_diag_ms": (1e3 * np.diag(A)).tolist(),
+                        "median_rate_deg_s": float(np.degrees(np.median(np.linalg.norm(W, axis=1))))})
+    return out
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("results", type=Path, help="results.json of `cloudvision eval --tum`")
     p.add_argument("--tum", type=Path, default=Path(__file__).resolve().parents[2] / "shared/data/tum-fr1-rpy")
     p.add_argument("--offsets-ms", default="0,-5,-7.5,-10,-15")
+    p.add_argument("--rate-fit", action="store_true",
+                   help="also regress the rotation error on the angular velocity (rate_fit)")
     args = p.parse_args()
     rows = rescore(json.loads(args.results.read_text()), args.tum / "groundtruth.txt",
                    [float(x) for x in args.offsets_ms.split(",")])
@@ -66,6 +111,15 @@ def main() -> None:
               f"{100 * r['within_2cm_2deg']:.1f} | {100 * r['within_5cm_2deg']:.1f} |" for r in rows]
     print("\n".join(lines))  # noqa: T201 (a bench prints its table)
     print(json.dumps(rows))  # noqa: T201
+    if args.rate_fit:
+        fits = rate_fit(json.loads(args.results.read_text()), args.tum / "groundtruth.txt")
+        lines = ["| row | rotation error | median R of the localized (deg) | (5 cm, 2°) % of all | A diagonal (ms) |",
+                 "|---|---|---:|---:|---|"]
+        lines += [f"| {f['row']} | {f['rotation_error']} | {f['median_r_deg']:.3f} | "
+                  f"{100 * f['within_5cm_2deg']:.1f} | "
+                  f"{' / '.join(f'{a:.1f}' for a in f['A_diag_ms'])} |" for f in fits]
+        print("\n".join(lines))  # noqa: T201
+        print(json.dumps(fits))  # noqa: T201
 
 
 if __name__ == "__main__":
