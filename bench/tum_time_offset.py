@@ -23,26 +23,49 @@ import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
 
+class _Truth:
+    """The motion-capture trajectory of ``groundtruth.txt``: rotation by slerp, position
+    linearly, at any time inside it."""
+
+    def __init__(self, groundtruth: Path):
+        self.gt = np.loadtxt(groundtruth, comments="#")
+        self.stamps = self.gt[:, 0]
+        self._slerp = Slerp(self.stamps, Rotation.from_quat(self.gt[:, 4:8]))
+
+    def rotation(self, ts: float) -> Rotation:
+        return self._slerp([ts])[0]
+
+    def position(self, ts: float) -> np.ndarray:
+        return np.array([np.interp(ts, self.stamps, self.gt[:, k]) for k in (1, 2, 3)])
+
+
+def _stamp(name: str) -> float:
+    """A TUM query name is its time stamp ("1305031241.093615"), maybe with ".png"/".jpg"."""
+    return float(name.rsplit(".", 1)[0] if name.endswith((".png", ".jpg")) else name)
+
+
+def _estimate(q: dict) -> tuple[Rotation, np.ndarray] | None:
+    """(R, t) of a localized query's ``T_map_cam_est``, else None."""
+    est = q.get("T_map_cam_est")
+    if q["status"] != "localized" or est is None:
+        return None
+    return Rotation.from_quat([est["q"][k] for k in "xyzw"]), np.asarray(est["t"])
+
+
 def rescore(results: dict, groundtruth: Path, offsets_ms: list[float]) -> list[dict]:
-    gt = np.loadtxt(groundtruth, comments="#")
-    stamps = gt[:, 0]
-    slerp = Slerp(stamps, Rotation.from_quat(gt[:, 4:8]))
+    truth = _Truth(groundtruth)
     out = []
     for row in results["rows"]:
         for off in offsets_ms:
             t_err, r_err = [], []
             for q in row["queries"]:
-                if q["status"] != "localized" or q.get("T_map_cam_est") is None:
+                est = _estimate(q)
+                if est is None:
                     t_err.append(np.inf), r_err.append(np.inf)
                     continue
-                name = q["name"]  # a TUM time stamp ("1305031241.093615"), maybe with ".png"/".jpg"
-                ts = float(name.rsplit(".", 1)[0] if name.endswith((".png", ".jpg")) else name) + off / 1e3
-                R_true = slerp([ts])[0]
-                p_true = np.array([np.interp(ts, stamps, gt[:, k]) for k in (1, 2, 3)])
-                est = q["T_map_cam_est"]
-                R_est = Rotation.from_quat([est["q"][k] for k in "xyzw"])
-                r_err.append(np.degrees((R_est.inv() * R_true).magnitude()))
-                t_err.append(float(np.linalg.norm(np.asarray(est["t"]) - p_true)))
+                ts = _stamp(q["name"]) + off / 1e3
+                r_err.append(np.degrees((est[0].inv() * truth.rotation(ts)).magnitude()))
+                t_err.append(float(np.linalg.norm(est[1] - truth.position(ts))))
             t, r = np.asarray(t_err), np.asarray(r_err)
             out.append({"row": row["label"], "offset_ms": off, "median_t_cm": 100 * float(np.median(t)),
                         "median_r_deg": float(np.median(r)),
@@ -57,28 +80,21 @@ def rate_fit(results: dict, groundtruth: Path) -> list[dict]:
     error rotation vector in the camera frame, ``log(R_true^T R_est)``, regressed on the
     ground truth's angular velocity ``w`` (camera frame, central difference over +-10 ms) by
     a scalar time ``tau`` (a time-stamp offset: ``R_est ~ R_true(t + tau)``) and by a 3 x 3
-    map ``A`` (an offset that differs per axis, as a rolling shutter's would). Fitted ON the
-    ground truth over the localized queries: a diagnostic of where the error is, never a
-    score (recall is over all queries, a failure stays one)."""
-    gt = np.loadtxt(groundtruth, comments="#")
-    stamps = gt[:, 0]
-    slerp = Slerp(stamps, Rotation.from_quat(gt[:, 4:8]))
+    map ``A`` (an offset that differs per axis). Fitted ON the ground truth over the localized
+    queries: a diagnostic of where the error is, never a score (recall is over all queries, a
+    failure stays one)."""
+    truth = _Truth(groundtruth)
     out = []
     for row in results["rows"]:
         E, W, T = [], [], []
         for q in row["queries"]:
-            if q["status"] != "localized" or q.get("T_map_cam_est") is None:
+            est = _estimate(q)
+            if est is None:
                 continue
-            name = q["name"]
-            ts = float(name.rsplit(".", 1)[0] if name.endswith((".png", ".jpg")) else name)
-            ts = min(max(ts, stamps[0] + 0.01), stamps[-1] - 0.01)
-            R_true = slerp([ts])[0]
-            est = q["T_map_cam_est"]
-            R_est = Rotation.from_quat([est["q"][k] for k in "xyzw"])
-            E.append((R_true.inv() * R_est).as_rotvec())
-            W.append((slerp([ts - 0.01])[0].inv() * slerp([ts + 0.01])[0]).as_rotvec() / 0.02)
-            p_true = np.array([np.interp(ts, stamps, gt[:, k]) for k in (1, 2, 3)])
-            T.append(float(np.linalg.norm(np.asarray(est["t"]) - p_true)))
+            ts = min(max(_stamp(q["name"]), truth.stamps[0] + 0.01), truth.stamps[-1] - 0.01)
+            E.append((truth.rotation(ts).inv() * est[0]).as_rotvec())
+            W.append((truth.rotation(ts - 0.01).inv() * truth.rotation(ts + 0.01)).as_rotvec() / 0.02)
+            T.append(float(np.linalg.norm(est[1] - truth.position(ts))))
         if len(E) < 6:
             continue
         E, W, T, n = np.asarray(E), np.asarray(W), np.asarray(T), len(row["queries"])
@@ -103,8 +119,8 @@ def main() -> None:
     p.add_argument("--rate-fit", action="store_true",
                    help="also regress the rotation error on the angular velocity (rate_fit)")
     args = p.parse_args()
-    rows = rescore(json.loads(args.results.read_text()), args.tum / "groundtruth.txt",
-                   [float(x) for x in args.offsets_ms.split(",")])
+    results = json.loads(args.results.read_text())
+    rows = rescore(results, args.tum / "groundtruth.txt", [float(x) for x in args.offsets_ms.split(",")])
     lines = ["| row | GT offset (ms) | median t (cm) | median R (deg) | (2 cm, 2°) % | (5 cm, 2°) % |",
              "|---|---:|---:|---:|---:|---:|"]
     lines += [f"| {r['row']} | {r['offset_ms']:g} | {r['median_t_cm']:.2f} | {r['median_r_deg']:.3f} | "
@@ -112,7 +128,7 @@ def main() -> None:
     print("\n".join(lines))  # noqa: T201 (a bench prints its table)
     print(json.dumps(rows))  # noqa: T201
     if args.rate_fit:
-        fits = rate_fit(json.loads(args.results.read_text()), args.tum / "groundtruth.txt")
+        fits = rate_fit(results, args.tum / "groundtruth.txt")
         lines = ["| row | rotation error | median R of the localized (deg) | (5 cm, 2°) % of all | A diagonal (ms) |",
                  "|---|---|---:|---:|---|"]
         lines += [f"| {f['row']} | {f['rotation_error']} | {f['median_r_deg']:.3f} | "
