@@ -3,6 +3,7 @@ against the motion-capture trajectory read a few milliseconds off the colour tim
 
     python bench/tum_time_offset.py /tmp/eval/tum/results.json [--tum ../shared/data/tum-fr1-rpy]
         [--offsets-ms 0,-5,-7.5,-10,-15] [--rate-fit]
+    python bench/tum_time_offset.py --floor [--tum ...] [--offsets-ms ...]
 
 The dataset's README: the camera turns at a median 78 deg/s at the query frames, so every
 10 ms of error between the mocap and the colour time stamps is worth ~0.8 deg, and estimated
@@ -12,6 +13,11 @@ for the position) at ``timestamp + offset`` for every localized query of every r
 ``results.json`` (a query not localized stays a failure). The engine's poses are unchanged:
 this is a sensitivity of the score to the ground truth, reported beside the official score
 (offset 0), never instead of it. Prints a table and the JSON.
+
+``--floor`` (no results file): the other way round, the official score of a perfect estimator
+if the images were taken ``offset`` from their time stamps: the ground truth read at
+``stamp + offset`` scored against the ground truth at the stamp, over ``queries_gt.txt``.
+What no estimator can beat while the official ground truth is read at the stamps.
 """
 from __future__ import annotations
 
@@ -111,16 +117,53 @@ def rate_fit(results: dict, groundtruth: Path) -> list[dict]:
     return out
 
 
+def floor(groundtruth: Path, queries_gt: Path, offsets_ms: list[float]) -> list[dict]:
+    """Per offset: the official score of the truth read ``offset`` off the query stamps
+    (``--floor`` in the module doc)."""
+    truth = _Truth(groundtruth)
+    names = [line.split()[0] for line in queries_gt.read_text().splitlines()
+             if line.strip() and not line.startswith("#")]
+    lo, hi = truth.stamps[0], truth.stamps[-1]
+    out = []
+    for off in offsets_ms:
+        t_err, r_err = [], []
+        for name in names:
+            ts = _stamp(name)
+            tq = min(max(ts + off / 1e3, lo), hi)
+            r_err.append(np.degrees((truth.rotation(ts).inv() * truth.rotation(tq)).magnitude()))
+            t_err.append(float(np.linalg.norm(truth.position(tq) - truth.position(ts))))
+        t_err, r_err = np.asarray(t_err), np.asarray(r_err)
+        out.append({"offset_ms": off, "queries": len(names), "median_t_cm": 100 * float(np.median(t_err)),
+                    "median_r_deg": float(np.median(r_err)),
+                    "within_5cm_2deg": float(np.mean((t_err < 0.05) & (r_err < 2))),
+                    "within_0p7deg": float(np.mean(r_err < 0.7))})
+    return out
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("results", type=Path, help="results.json of `cloudvision eval --tum`")
+    p.add_argument("results", type=Path, nargs="?", help="results.json of `cloudvision eval --tum`")
     p.add_argument("--tum", type=Path, default=Path(__file__).resolve().parents[2] / "shared/data/tum-fr1-rpy")
     p.add_argument("--offsets-ms", default="0,-5,-7.5,-10,-15")
     p.add_argument("--rate-fit", action="store_true",
                    help="also regress the rotation error on the angular velocity (rate_fit)")
+    p.add_argument("--floor", action="store_true",
+                   help="the score of a perfect estimator of images taken offset from their stamps")
     args = p.parse_args()
+    offsets = [float(x) for x in args.offsets_ms.split(",")]
+    if args.floor:
+        rows = floor(args.tum / "groundtruth.txt", args.tum / "queries_gt.txt", offsets)
+        lines = ["| images taken (ms from the stamp) | median t (cm) | median R (deg) | (5 cm, 2°) % | R < 0.7° % |",
+                 "|---:|---:|---:|---:|---:|"]
+        lines += [f"| {r['offset_ms']:g} | {r['median_t_cm']:.2f} | {r['median_r_deg']:.3f} | "
+                  f"{100 * r['within_5cm_2deg']:.1f} | {100 * r['within_0p7deg']:.1f} |" for r in rows]
+        print("\n".join(lines))  # noqa: T201
+        print(json.dumps(rows))  # noqa: T201
+        return
+    if args.results is None:
+        p.error("a results.json, or --floor")
     results = json.loads(args.results.read_text())
-    rows = rescore(results, args.tum / "groundtruth.txt", [float(x) for x in args.offsets_ms.split(",")])
+    rows = rescore(results, args.tum / "groundtruth.txt", offsets)
     lines = ["| row | GT offset (ms) | median t (cm) | median R (deg) | (2 cm, 2°) % | (5 cm, 2°) % |",
              "|---|---:|---:|---:|---:|---:|"]
     lines += [f"| {r['row']} | {r['offset_ms']:g} | {r['median_t_cm']:.2f} | {r['median_r_deg']:.3f} | "

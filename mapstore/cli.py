@@ -82,7 +82,7 @@ def cmd_build(args: argparse.Namespace) -> int:
         min_range=args.min_range, max_range=args.max_range, outlier_removal=args.outliers,
         flying_threshold=None if args.no_flying_filter else args.flying_threshold,
         remove_dynamic=not args.keep_moving, calibration=args.calibration, progress=args.progress,
-        pose_check=not args.no_pose_check,
+        pose_check=not args.no_pose_check, depth_time_offset=args.depth_time_offset,
     )
     try:
         rec = read_recording(args.source, args.format, **_reader_options(args))
@@ -215,6 +215,10 @@ def register(cli) -> None:
     g.add_argument("--pose-file", help="poses to use instead of the recording's (KITTI or TUM form)")
     g.add_argument("--depth-intrinsics", help="fx,fy,cx,cy of the depth camera (7scenes, tum-rgbd)")
     g.add_argument("--camera", help="colour camera MODEL:p1,p2,... (COLMAP order)")
+    g.add_argument("--depth-time-offset", type=float, metavar="SECONDS",
+                   help="place each depth image on the trajectory at its own time stamp plus "
+                        "this (default: at its colour image's pose; docs/MAPPING.md, 'Depth "
+                        "time stamps')")
     g.add_argument("--calibration", choices=("auto", "on", "off"), default="auto",
                    help="refine the database camera (intrinsics, distortion) and its extrinsic "
                         "against the map: auto (default, depth/LiDAR recordings) keeps it when "

@@ -23,6 +23,7 @@ from cloudvision_vps.geometry import Pose, so3_log
 
 from ..readers.recording import Recording
 from .depth import depth_to_points
+from .poses import depth_poses
 
 log = logging.getLogger(__name__)
 
@@ -40,9 +41,10 @@ MIN_POINTS = 500
 OUTLIER_RATIO = 6.0
 
 
-def _range_points(rec: Recording, i: int, T_world_cam: list[Pose],
+def _range_points(rec: Recording, i: int, T_world_depth: list[Pose | None],
                   T_world_lidar: list[Pose] | None) -> np.ndarray:
-    """Frame ``i``'s range data in the map frame, (N, 3) float64."""
+    """Frame ``i``'s range data in the map frame, (N, 3) float64 (depth: placed at
+    ``T_world_depth``, ``poses.depth_poses``, as the map's own points are)."""
     f = rec.frames[i]
     if f.lidar is not None and T_world_lidar is not None:
         pts, _ = f.lidar.load()
@@ -50,7 +52,7 @@ def _range_points(rec: Recording, i: int, T_world_cam: list[Pose],
     cam = f.depth.camera
     stride = max(1, int(round(np.sqrt(cam.width * cam.height / DEPTH_POINTS))))
     pts, _ = depth_to_points(f.depth.load(), cam, 0.01, stride=stride)
-    return (T_world_cam[i] @ f.depth.T_cam_depth).transform(np.asarray(pts, np.float64))
+    return T_world_depth[i].transform(np.asarray(pts, np.float64))
 
 
 def _register(o3d, src: np.ndarray, tgt: np.ndarray, spacing: float):
@@ -69,9 +71,11 @@ def _register(o3d, src: np.ndarray, tgt: np.ndarray, spacing: float):
 
 
 def pose_consistency(rec: Recording, T_world_cam: list[Pose], T_world_lidar: list[Pose] | None,
-                     database: list[int], spacing: float) -> dict | None:
+                     database: list[int], spacing: float, depth_time_offset: float | None = None
+                     ) -> dict | None:
     """The map's pose noise (module doc), or None for a recording without per-frame range
     data. ``spacing``: the map's voxel (m); the registration runs at half of it.
+    ``depth_time_offset``: where depth is placed (``poses.depth_poses``), as in the map.
 
     -> ``{"covariance": 6x6 (m, rad; camera centre then rotation, map axes), "rms_t_m",
     "rms_r_deg", "median_t_m", "median_r_deg", "frames", "skipped", "outliers" (names of the
@@ -86,10 +90,11 @@ def pose_consistency(rec: Recording, T_world_cam: list[Pose], T_world_lidar: lis
                                                            min(MAX_FRAMES, len(database)))]
     picked = sorted(set(picked))
     cache: dict[int, np.ndarray] = {}
+    T_world_depth = depth_poses(rec, T_world_cam, depth_time_offset) if rec.kind == "depth" else []
 
     def points(i: int) -> np.ndarray:
         if i not in cache:
-            cache[i] = _range_points(rec, i, T_world_cam, T_world_lidar)
+            cache[i] = _range_points(rec, i, T_world_depth, T_world_lidar)
         return cache[i]
 
     corrections, skipped = {}, 0

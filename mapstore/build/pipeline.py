@@ -28,6 +28,7 @@ from .consistency import pose_consistency
 from .covis import covisibility
 from .depth import depth_to_points
 from .dynamic import DynamicOptions, filter_covisibility, remove_dynamic
+from .poses import depth_poses
 from .voxel import remove_statistical_outliers, voxel_downsample
 
 log = logging.getLogger(__name__)
@@ -70,6 +71,7 @@ class BuildOptions:
     dynamic_scan_step: int = 2           # ... testing with every N-th scan (5 Hz of a 10 Hz LiDAR)
     calibration: str = "auto"            # database camera refinement: "auto" | "on" | "off"
     pose_check: bool = True              # register database frames' range data (pose noise)
+    depth_time_offset: float | None = None  # s: depth placed on the trajectory at its own stamp + this (None: at its colour image's pose)
     progress: bool = False
     stats: dict = field(default_factory=dict, repr=False)  # filled in: timings, counts
 
@@ -143,6 +145,7 @@ def _accumulate(rec: Recording, T_world_cam: list[Pose], T_world_lidar: list[Pos
             T = T_world_lidar[i]
             acc.add(T.transform(pts[keep]), None if inten is None else inten[keep])
     elif kind == "depth":
+        T_world_depth = depth_poses(rec, T_world_cam, opt.depth_time_offset)
         for i in _progress(range(len(rec.frames)), opt.progress, desc="depth", unit="frame"):
             f = rec.frames[i]
             d = f.depth.load()
@@ -153,7 +156,7 @@ def _accumulate(rec: Recording, T_world_cam: list[Pose], T_world_lidar: list[Pos
                                          stride=opt.depth_stride)
             except ValueError as exc:
                 raise RecordingError(f.depth.source, str(exc)) from None
-            acc.add((T_world_cam[i] @ f.depth.T_cam_depth).transform(pts), None)
+            acc.add(T_world_depth[i].transform(pts), None)
     else:
         raise RecordingError(rec.source, "the recording has no range data (no scans, depth or cloud)")
     return acc.result()
@@ -233,7 +236,7 @@ def build_map(recording: Recording, options: BuildOptions | None = None):
     if opt.pose_check:
         t4 = time.perf_counter()
         consistency = pose_consistency(rec, T_world_cam, T_world_lidar, db,
-                                       voxel or DEFAULT_VOXEL[kind])
+                                       voxel or DEFAULT_VOXEL[kind], opt.depth_time_offset)
         timings["pose_check_s"] = time.perf_counter() - t4
     # ---- co-visibility
     t2 = time.perf_counter()

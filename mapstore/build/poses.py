@@ -105,3 +105,57 @@ def trajectory_errors(T_est: Sequence[Pose], T_true: Sequence[Pose]) -> dict:
         "ate_max_m": float(e[:, 0].max()), "rot_median_deg": float(np.median(e[:, 1])),
         "rot_max_deg": float(e[:, 1].max()),
     }
+
+
+#: a depth image read further than this (s) from its colour image keeps the colour image's pose:
+#: beyond any pairing window a reader uses (TUM: 20 ms) plus a clock offset
+MAX_DEPTH_OFFSET_S = 0.1
+
+
+def depth_poses(recording: Recording, T_world_cam: Sequence[Pose], offset_s: float | None = None
+                ) -> list[Pose | None]:
+    """-> T_world_depth per frame: where each depth image is placed (None: a frame without
+    depth). ``offset_s`` None (the map build's default): at its colour image's pose, through
+    ``T_cam_depth``. A number: on the camera trajectory (the frames' ``T_world_cam`` at their
+    colour time stamps, SE(3) interpolation) at the depth's own time stamp plus ``offset_s``
+    (the depth sensor's clock against the pose source's; a frame without a depth time stamp:
+    its colour one), then through ``T_cam_depth``; a frame read outside the trajectory's time
+    span or more than ``MAX_DEPTH_OFFSET_S`` from its colour image keeps its colour image's
+    pose, as does every frame of a recording whose frames do not all have time stamps.
+
+    Why not by default: a TUM depth image is paired with the colour image nearest in time
+    (within 20 ms, median 8.6 ms away on tum-fr1-rpy's map frames) and the camera turns
+    ~0.8 deg in 10 ms there, yet placing the depth at its own stamp made that map less
+    consistent (database frames against their neighbours' depth, median 1.02 -> 1.24 deg)
+    and both rows of the real benchmark worse; the depth agreed best with the trajectory
+    read 20-30 ms before its stamp, and even that did not make the benchmark better
+    (docs/MAPPING.md, "Depth time stamps")."""
+    frames = recording.frames
+    if offset_s is None:
+        return [None if f.depth is None else T_world_cam[i] @ f.depth.T_cam_depth
+                for i, f in enumerate(frames)]
+    ti = np.array([np.nan if f.timestamp is None else float(f.timestamp) for f in frames])
+    td = np.array([ti[i] if f.depth is None or f.depth.timestamp is None
+                   else float(f.depth.timestamp) for i, f in enumerate(frames)]) + offset_s
+    usable = len(frames) >= 2 and not np.any(np.isnan(ti)) and np.all(np.diff(np.sort(ti)) > 0)
+    if usable:
+        order = np.argsort(ti)
+        t_sorted, T_sorted = ti[order], [T_world_cam[k] for k in order]
+    out: list[Pose | None] = []
+    moved = []
+    for i, f in enumerate(frames):
+        if f.depth is None:
+            out.append(None)
+            continue
+        T = T_world_cam[i]
+        dt = td[i] - ti[i]
+        if (usable and 0 < abs(dt) <= MAX_DEPTH_OFFSET_S
+                and t_sorted[0] <= td[i] <= t_sorted[-1]):
+            T = interpolate_poses(t_sorted, T_sorted, np.array([td[i]]))[0]
+            moved.append(dt)
+        out.append(T @ f.depth.T_cam_depth)
+    if moved:
+        log.info("depth placed at its own time stamp%s on %d of %d frames (median %+.1f ms "
+                 "from the colour image)", f" {1e3 * offset_s:+.1f} ms" if offset_s else "",
+                 len(moved), len(frames), 1e3 * float(np.median(moved)))
+    return out

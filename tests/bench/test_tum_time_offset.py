@@ -47,3 +47,16 @@ def test_rate_fit_finds_the_offset_along_the_angular_velocity(tmp_path):
     assert fits["minus A w"]["A_diag_ms"] == pytest.approx([-8.0] * 3, abs=1.0)
     n = len(results["rows"][0]["queries"])  # the failure stays one
     assert fits["minus A w"]["within_5cm_2deg"] == pytest.approx((n - 1) / n)
+
+
+def test_floor_is_the_score_of_the_truth_read_off_the_stamps(tmp_path):
+    results, gt = _case(tmp_path)
+    localized = [q for q in results["rows"][0]["queries"] if q["status"] == "localized"]
+    queries_gt = tmp_path / "queries_gt.txt"
+    queries_gt.write_text("# name tx ty tz qx qy qz qw\n" + "".join(f"{q['name']}.jpg 0 0 0 0 0 0 1\n" for q in localized))
+    rows = {r["offset_ms"]: r for r in tum_time_offset.floor(gt, queries_gt, [0.0, -8.0])}
+    assert rows[0.0]["median_r_deg"] == 0.0 and rows[0.0]["within_5cm_2deg"] == 1.0
+    # the estimates of _case are the truth read 8 ms early: the floor at -8 ms is their score
+    scored = tum_time_offset.rescore({"rows": [{"label": "ours", "queries": localized}]}, gt, [0.0])[0]
+    assert rows[-8.0]["queries"] == len(localized)
+    assert rows[-8.0]["median_r_deg"] == pytest.approx(scored["median_r_deg"], rel=1e-6)

@@ -126,3 +126,56 @@ def test_cli_bad_input_names_the_file(kitti_dir, tmp_path, capsys):
     err = capsys.readouterr().err
     assert "poses.txt:4: pose is not a rigid transform" in err
     assert not out.exists()
+
+
+def _turning_tum(root, room, depth_after_s: float) -> None:
+    """A TUM folder whose camera turns 20 deg per 0.1 s about the vertical; each depth image is
+    rendered where the camera was ``depth_after_s`` after its colour image (as a Kinect's
+    depth and colour are read at different times) and stamped so."""
+    import cv2
+
+    from cloudvision_vps.geometry import Camera, Pose, interpolate_poses, so3_exp
+    from synth import T_CAM_LIDAR, texture_png
+
+    (root / "rgb").mkdir(parents=True)
+    (root / "depth").mkdir()
+    cam = Camera.pinhole(160, 120, 131.25, 131.25, 79.875, 59.875)
+    ts = 100.0 + 0.1 * np.arange(5)
+    T = [Pose(so3_exp(np.array([0, 0, np.radians(20.0 * i)])), [0.0, 0.5, 1.4]) @ T_CAM_LIDAR.inverse()
+         for i in range(5)]
+    rgb, dep, gt = [], [], []
+    for i, t in enumerate(ts[:-1]):
+        (root / "rgb" / f"{t:.6f}.png").write_bytes(texture_png(i))
+        td = t + depth_after_s
+        d = room.depth(cam, interpolate_poses(ts, T, np.array([td]))[0])
+        cv2.imwrite(str(root / "depth" / f"{td:.6f}.png"), np.round(d * 5000).astype(np.uint16))
+        rgb.append(f"{t:.6f} rgb/{t:.6f}.png")
+        dep.append(f"{td:.6f} depth/{td:.6f}.png")
+    for t, T_wc in zip(ts, T):
+        gt.append(f"{t:.6f} " + " ".join(f"{x:.9f}" for x in [*T_wc.t, *T_wc.quat_xyzw()]))
+    (root / "rgb.txt").write_text("\n".join(rgb) + "\n")
+    (root / "depth.txt").write_text("\n".join(dep) + "\n")
+    (root / "groundtruth.txt").write_text("\n".join(gt) + "\n")
+
+
+def test_depth_time_offset_places_depth_at_its_own_time_stamp(tmp_path, room):
+    """15 ms between a depth image and its colour image at 200 deg/s is 3 deg: placed at the
+    colour image's pose (the default), the points land centimetres off the walls (median
+    6.5 cm here); with ``depth_time_offset`` (0: the depth's own stamp, -0.015: the colour's)
+    on them."""
+    _turning_tum(tmp_path, room, 0.015)
+    rec = read_recording(tmp_path, "tum-rgbd", depth_intrinsics=(131.25, 131.25, 79.875, 59.875))
+    assert rec.frames[0].depth.timestamp - rec.frames[0].timestamp == pytest.approx(0.015)
+
+    def median_off_walls(**kw) -> float:
+        m = build_map(rec, BuildOptions(every=2, voxel=0.02, pose_check=False, **kw))
+        return float(np.median(room.distance(m.points)))
+
+    at_stamp, at_colour = median_off_walls(depth_time_offset=0.0), median_off_walls()
+    assert at_stamp < 0.01 and at_colour > 5 * at_stamp, (at_stamp, at_colour)
+    assert median_off_walls(depth_time_offset=-0.015) == pytest.approx(at_colour, abs=1e-4)
+    out = tmp_path / "map"  # the same from the command line
+    assert main(["map", "build", str(tmp_path), "--format", "tum-rgbd", "--out", str(out),
+                 "--depth-intrinsics", "131.25,131.25,79.875,59.875", "--depth-time-offset", "0",
+                 "--every", "2", "--voxel", "0.02", "--no-pose-check", "--no-progress"]) == 0
+    assert np.median(room.distance(read_map(out).points)) == pytest.approx(at_stamp, abs=1e-4)

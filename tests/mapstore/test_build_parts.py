@@ -122,3 +122,35 @@ def test_statistical_outlier_removal():
     stray = rng.uniform(-3, 3, (20, 3)) + [0, 0, 5]
     keep = remove_statistical_outliers(np.vstack([plane, stray]))
     assert np.sum(keep >= 2000) == 0 and np.sum(keep < 2000) > 1900
+
+
+def test_depth_poses_interpolate_at_the_depth_stamp():
+    from cloudvision_vps.geometry import so3_exp
+    from cloudvision_vps.mapstore.build.poses import MAX_DEPTH_OFFSET_S, depth_poses
+    from cloudvision_vps.mapstore.readers.recording import DepthFrame, Frame, Recording
+
+    cam = Camera.pinhole(8, 6, 5.0, 5.0, 3.5, 2.5)
+    T = [Pose(so3_exp(np.array([0, 0, np.radians(10.0 * i)])), [1.0 * i, 0, 0]) for i in range(4)]
+    T_cam_depth = Pose(np.eye(3), [0.05, 0, 0])
+    stamps = [0.02, 0.0, -MAX_DEPTH_OFFSET_S - 0.01, 0.01]  # depth after colour, per frame
+
+    def frames(with_stamps: bool):
+        return [Frame(f"{i}.png", cam, bytes, T_world_cam=T[i], timestamp=0.1 * i if with_stamps else None,
+                      depth=DepthFrame(np.zeros, cam, T_cam_depth,
+                                       timestamp=0.1 * i + stamps[i] if with_stamps else None))
+                for i in range(4)]
+
+    rec = Recording(frames(True), "mem", "depth")
+    for a, b in zip(depth_poses(rec, T), T):  # the default: the colour image's pose
+        assert (a @ T_cam_depth.inverse()).distance(b)[0] < 1e-12
+    out = depth_poses(rec, T, 0.0)
+    # frame 0: 20 % of the way to frame 1 (0.2 m, 2 deg), then through T_cam_depth
+    _, dr = out[0].distance(T[0])
+    assert np.allclose((out[0] @ T_cam_depth.inverse()).t, [0.2, 0, 0], atol=1e-9)
+    assert dr == pytest.approx(2.0, abs=1e-6)
+    # the same stamp, too far off (a pairing not to trust), after the last colour stamp: kept
+    for i in (1, 2, 3):
+        assert (out[i] @ T_cam_depth.inverse()).distance(T[i])[0] < 1e-12
+    # no time stamps: the colour image's pose
+    for a, b in zip(depth_poses(Recording(frames(False), "mem", "depth"), T, 0.0), T):
+        assert (a @ T_cam_depth.inverse()).distance(b)[0] < 1e-12
