@@ -1,5 +1,5 @@
-"""Pose sources: the recording's own (given) poses, or LiDAR odometry with kiss-icp; trajectory
-errors against a reference.
+"""Pose sources: the recording's own (given) poses, or LiDAR odometry with kiss-icp; where a
+frame's depth is placed (``depth_poses``); trajectory errors against a reference.
 
 kiss-icp estimates ``T_lidar0_lidar`` per scan. The map frame is anchored at the first scan:
 if the recording gives a pose for frame 0 the estimate is expressed in that world frame
@@ -128,7 +128,7 @@ def depth_poses(recording: Recording, T_world_cam: Sequence[Pose], offset_s: flo
     ~0.8 deg in 10 ms there, yet placing the depth at its own stamp made that map less
     consistent (database frames against their neighbours' depth, median 1.02 -> 1.24 deg)
     and both rows of the real benchmark worse; the depth agreed best with the trajectory
-    read 20-30 ms before its stamp, and even that did not make the benchmark better
+    read 30-40 ms before its stamp, and even that did not make the benchmark better
     (docs/MAPPING.md, "Depth time stamps")."""
     frames = recording.frames
     if offset_s is None:
