@@ -131,31 +131,28 @@ def depth_poses(recording: Recording, T_world_cam: Sequence[Pose], offset_s: flo
     read 30-40 ms before its stamp, and even that did not make the benchmark better
     (docs/MAPPING.md, "Depth time stamps")."""
     frames = recording.frames
+    colour = [None if f.depth is None else T_world_cam[i] @ f.depth.T_cam_depth
+              for i, f in enumerate(frames)]
     if offset_s is None:
-        return [None if f.depth is None else T_world_cam[i] @ f.depth.T_cam_depth
-                for i, f in enumerate(frames)]
+        return colour
     ti = np.array([np.nan if f.timestamp is None else float(f.timestamp) for f in frames])
+    if len(frames) < 2 or np.any(np.isnan(ti)) or not np.all(np.diff(np.sort(ti)) > 0):
+        log.warning("depth_time_offset: the frames' time stamps are missing or repeat; every "
+                    "depth image stays at its colour image's pose")
+        return colour
     td = np.array([ti[i] if f.depth is None or f.depth.timestamp is None
                    else float(f.depth.timestamp) for i, f in enumerate(frames)]) + offset_s
-    usable = len(frames) >= 2 and not np.any(np.isnan(ti)) and np.all(np.diff(np.sort(ti)) > 0)
-    if usable:
-        order = np.argsort(ti)
-        t_sorted, T_sorted = ti[order], [T_world_cam[k] for k in order]
-    out: list[Pose | None] = []
-    moved = []
+    order = np.argsort(ti)
+    t_sorted, T_sorted = ti[order], [T_world_cam[k] for k in order]
+    out, moved = list(colour), []
     for i, f in enumerate(frames):
-        if f.depth is None:
-            out.append(None)
-            continue
-        T = T_world_cam[i]
         dt = td[i] - ti[i]
-        if (usable and 0 < abs(dt) <= MAX_DEPTH_OFFSET_S
-                and t_sorted[0] <= td[i] <= t_sorted[-1]):
+        inside = t_sorted[0] <= td[i] <= t_sorted[-1]
+        if f.depth is not None and 0 < abs(dt) <= MAX_DEPTH_OFFSET_S and inside:
             T = interpolate_poses(t_sorted, T_sorted, np.array([td[i]]))[0]
+            out[i] = T @ f.depth.T_cam_depth
             moved.append(dt)
-        out.append(T @ f.depth.T_cam_depth)
-    if moved:
-        log.info("depth placed at its own time stamp%s on %d of %d frames (median %+.1f ms "
-                 "from the colour image)", f" {1e3 * offset_s:+.1f} ms" if offset_s else "",
-                 len(moved), len(frames), 1e3 * float(np.median(moved)))
+    log.info("depth placed at its own time stamp %+.1f ms on %d of %d frames (median %+.1f ms "
+             "from the colour image)", 1e3 * offset_s, len(moved), len(frames),
+             1e3 * float(np.median(moved)) if moved else 0.0)
     return out
