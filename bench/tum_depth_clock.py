@@ -19,24 +19,16 @@ import json
 import logging
 from pathlib import Path
 
-import numpy as np
-
 
 def scan(folder: Path, offsets_ms: list[float | None]) -> list[dict]:
+    from cloudvision_vps.evaluation.maps import frames_at
     from cloudvision_vps.mapstore.build.consistency import pose_consistency
     from cloudvision_vps.mapstore.build.pipeline import DEFAULT_VOXEL
     from cloudvision_vps.mapstore.readers import read_recording
 
     rec = read_recording(folder, "tum-rgbd")
-    stamps = np.array([f.timestamp for f in rec.frames])
-
-    def frames_at(name: str, within: np.ndarray) -> list[int]:
-        want = np.atleast_1d(np.loadtxt(folder / name, usecols=0, comments="#", dtype=str))
-        return [int(np.argmin(np.abs(within - float(w.rsplit(".jpg", 1)[0])))) for w in want]
-
-    rec = rec.subset(sorted(set(frames_at("map_frames.txt", stamps))))
-    stamps = np.array([f.timestamp for f in rec.frames])
-    db = sorted(set(frames_at("db_frames.txt", stamps)))
+    rec = rec.subset(frames_at(rec, folder / "map_frames.txt"))
+    db = frames_at(rec, folder / "db_frames.txt")
     T_world_cam = [f.T_world_cam for f in rec.frames]
     out = []
     for off in offsets_ms:

@@ -121,7 +121,7 @@ def _times(path: Path) -> np.ndarray:
         raise ValueError(f"{path}: expected one timestamp per line ({exc})") from None
 
 
-def _frames_at(rec, path: Path) -> list[int]:
+def frames_at(rec, path: Path) -> list[int]:
     """Indices of the recording's frames at the timestamps of ``path`` (one a line)."""
     stamps = np.array([f.timestamp for f in rec.frames])
     want = _times(path)
@@ -151,9 +151,9 @@ def tum_maps(folder: str | Path, maps_dir: str | Path, kinds=("lidar",),
     w, h = image_size(probe.frames[0].image_path)
     camera = parse_camera_spec(camera_spec, w, h, "camera")
     rec = read_recording(root, "tum-rgbd", camera=camera)
-    idx = _frames_at(rec, root / "map_frames.txt")
+    idx = frames_at(rec, root / "map_frames.txt")
     rec = rec.subset(idx)
-    db = _frames_at(rec, root / "db_frames.txt")
+    db = frames_at(rec, root / "db_frames.txt")
     out = tum_maps_dir(maps_dir, camera_spec)
     out.mkdir(parents=True, exist_ok=True)
     (out / "db_list.txt").write_text("".join(f"{rec.frames[i].name}\n" for i in db))
