@@ -1,4 +1,4 @@
-"""Per TUM query: final pose, and each attempt's start (PnP) pose and LM pose errors + support."""
+"""Per TUM query: final pose, and each attempt's start (PnP) pose and LM pose errors + support (session record; env LFP: pipeline.LEVELS_FROM_PNP, AW: anchor_weight)."""
 import sys, logging, pickle
 sys.path.insert(0, '/work/main/bench')
 import numpy as np
@@ -11,7 +11,8 @@ SETS = {'tum': ('/work/shared/data/tum-fr1-rpy', 'tum', '/tmp/h6/prep-tum'),
 setname, out = sys.argv[1], sys.argv[2]
 qpath, fmt, prep = SETS[setname]
 logging.basicConfig(level=logging.WARNING)
-loc = Localizer.from_config({"num_threads": 1})
+import os
+loc = Localizer.from_config({"num_threads": 1, "anchor_weight": float(os.environ.get("AW", "0.1"))})
 prepared = PreparedMap.load(prep)
 qs = cd.read_queries(qpath, fmt, set(prepared.names), None)
 rec = []
@@ -22,6 +23,8 @@ def _align(self, q, start, sel, levels, refs):
                     sup=a.support, ok=a.result.success))
     return a
 pipeline.Localizer._align = _align
+import os
+if os.environ.get("LFP"): pipeline.LEVELS_FROM_PNP = int(os.environ["LFP"])
 rows = []
 for q in qs.queries:
     rec.clear()
