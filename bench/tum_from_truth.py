@@ -9,10 +9,13 @@ score.
 
     python bench/tum_from_truth.py MAP [--tum ../shared/data/tum-fr1-rpy] [--out results.json]
     python bench/tum_time_offset.py results.json --rate-fit --offsets-ms 0   # the move vs the rate
+    python bench/tum_from_truth.py PREPARED --queries DIR --format 7scenes|robot   # another set
 
 MAP: the tum-fr1-rpy map (``cloudvision eval --tum ... --out OUT`` leaves it in
 ``OUT/maps/tum-full_opencv-*/lidar``), prepared here, or a folder this engine prepared
-(``PreparedMap.save``). One engine thread; ~0.5 s per query. Prints a table and the JSON;
+(``PreparedMap.save``); ``--queries DIR --format 7scenes|robot`` runs another set on its map (a
+7-Scenes folder, a synthetic world's ``robot/``: exact poses, where the LM should stay put).
+One engine thread; ~0.5 s per query. Prints a table and the JSON;
 ``--out`` writes the poses as ``cloudvision eval``'s results.json (one row per variant), which
 ``tum_time_offset.py`` re-scores and regresses on the rate.
 """
@@ -98,6 +101,8 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("map", type=Path, help="a map folder, or a prepared one")
     p.add_argument("--tum", type=Path, default=Path(__file__).resolve().parents[2] / "shared/data/tum-fr1-rpy")
+    p.add_argument("--queries", type=Path, help="another query set (default: --tum's protocol)")
+    p.add_argument("--format", default="tum", choices=("tum", "7scenes", "robot"))
     p.add_argument("--out", type=Path, help="write the poses here (results.json of cloudvision eval)")
     args = p.parse_args()
     logging.basicConfig(level=logging.WARNING)
@@ -110,7 +115,8 @@ def main() -> None:
     loc = Localizer.from_config({"num_threads": 1})
     prepared = (PreparedMap.load(args.map) if (args.map / "prepared.json").is_file()
                 else loc.prepare_map(read_map(args.map)))
-    queries = calibrate_dump.read_queries(str(args.tum), "tum", set(prepared.names), None)
+    queries = calibrate_dump.read_queries(str(args.queries or args.tum), args.format,
+                                          set(prepared.names), None)
     rows = [from_truth(loc, prepared, q) for q in queries.queries]
     if args.out:
         args.out.write_text(json.dumps(as_results(rows)))
