@@ -35,8 +35,8 @@ VARIANTS = {"2 finest levels (a PnP start's)": slice(-2, None),
 
 
 def from_truth(loc, prepared, q) -> dict:
-    """One query: the support at the truth and, per variant, the pose the LM reaches from it
-    and its support (finest level, the engine's inlier threshold)."""
+    """One query: the support at the truth and, per variant, the pose ``T_map_cam`` the LM
+    reaches from it and its support (finest level, the engine's inlier threshold)."""
     from cloudvision_vps.server.engine import lm
     from cloudvision_vps.server.engine import pipeline as pl
     from cloudvision_vps.server.engine.verify import support_fraction
@@ -51,42 +51,32 @@ def from_truth(loc, prepared, q) -> dict:
                                                                 threshold)}
     for label, part in VARIANTS.items():
         res = lm.align(sel.xyz, levels[part], T0, st.lm_options)
-        out[label] = {"T_map_cam": res.T_cam_map.inverse().matrix().tolist(),
+        out[label] = {"T_map_cam": res.T_cam_map.inverse(),
                       "support": support_fraction(sel.xyz, levels[-1], res.T_cam_map, st.lm_options,
                                                   threshold)}
     return out
 
 
-def _pose_json(M) -> dict:
-    from scipy.spatial.transform import Rotation
+def as_results(rows: list[dict], truths: dict) -> dict:
+    """The poses as ``cloudvision eval``'s results.json (its own ``QueryRecord``), a row per
+    variant. ``truths``: name -> ground-truth ``T_map_cam``."""
+    from cloudvision_vps.evaluation.results import QueryRecord
 
-    M = np.asarray(M, float)
-    x, y, z, w = Rotation.from_matrix(M[:3, :3]).as_quat()
-    return {"t": M[:3, 3].tolist(), "q": {"x": x, "y": y, "z": z, "w": w}}
-
-
-def as_results(rows: list[dict]) -> dict:
-    """The poses in ``cloudvision eval``'s results.json shape: a row per variant."""
     return {"rows": [{"key": label, "label": f"from the truth: {label}",
-                      "queries": [{"name": r["name"], "status": "localized",
-                                   "T_map_cam_est": _pose_json(r[label]["T_map_cam"])} for r in rows]}
+                      "queries": [QueryRecord(r["name"], truths[r["name"]], r[label]["T_map_cam"],
+                                              0.0).to_json() for r in rows]}
                      for label in VARIANTS]}
 
 
 def summary(rows: list[dict], truths: dict) -> list[dict]:
     """Per variant: the median move from the truth (cm, deg), the share within (5 cm, 2 deg)
     of it, and the median support at the truth and where the LM ended. ``truths``: name ->
-    (4, 4) T_map_cam of the ground truth."""
-    from scipy.spatial.transform import Rotation
+    ground-truth ``T_map_cam``."""
+    from cloudvision_vps.geometry import pose_errors
 
     out = []
     for label in VARIANTS:
-        t, r = [], []
-        for row in rows:
-            A, B = np.asarray(row[label]["T_map_cam"]), np.asarray(truths[row["name"]])
-            t.append(float(np.linalg.norm(A[:3, 3] - B[:3, 3])))
-            r.append(float(np.degrees(Rotation.from_matrix(B[:3, :3].T @ A[:3, :3]).magnitude())))
-        t, r = np.asarray(t), np.asarray(r)
+        t, r = np.array([pose_errors(row[label]["T_map_cam"], truths[row["name"]]) for row in rows]).T
         out.append({"variant": label, "queries": len(rows), "median_move_cm": 100 * float(np.median(t)),
                     "median_move_deg": float(np.median(r)),
                     "within_5cm_2deg": float(np.mean((t < 0.05) & (r < 2))),
@@ -118,9 +108,10 @@ def main() -> None:
     queries = calibrate_dump.read_queries(str(args.queries or args.tum), args.format,
                                           set(prepared.names), None)
     rows = [from_truth(loc, prepared, q) for q in queries.queries]
+    truths = {q.name: q.T_map_cam for q in queries.queries}
     if args.out:
-        args.out.write_text(json.dumps(as_results(rows)))
-    fits = summary(rows, {q.name: q.T_map_cam.matrix() for q in queries.queries})
+        args.out.write_text(json.dumps(as_results(rows, truths)))
+    fits = summary(rows, truths)
     lines = ["| LM from the truth on | queries | median move (cm / deg) | within (5 cm, 2°) % | "
              "support at the truth / after |", "|---|---:|---:|---:|---:|"]
     lines += [f"| {f['variant']} | {f['queries']} | {f['median_move_cm']:.2f} / {f['median_move_deg']:.3f} | "

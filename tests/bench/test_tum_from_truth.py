@@ -9,6 +9,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from cloudvision_vps.geometry import Pose
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "bench"))
 
 import tum_from_truth  # noqa: E402
@@ -17,12 +19,16 @@ import tum_time_offset  # noqa: E402
 RATE = np.radians(80.0)   # rad/s about the camera's x axis (pitch)
 
 
-def _truth(t: float) -> np.ndarray:
+def _matrix(t: float) -> np.ndarray:
     """T_map_cam of a camera pitching at RATE and moving 0.1 m/s along the map's x."""
     M = np.eye(4)
     M[:3, :3] = Rotation.from_rotvec([RATE * t, 0.0, 0.0]).as_matrix()
     M[:3, 3] = [0.1 * t, 0.0, 1.0]
     return M
+
+
+def _truths(rows) -> dict:
+    return {r["name"]: Pose.from_matrix(_matrix(float(r["name"]))) for r in rows}
 
 
 def _rows(stamps, tau_s: float) -> list[dict]:
@@ -31,9 +37,9 @@ def _rows(stamps, tau_s: float) -> list[dict]:
     for ts in stamps:
         row = {"name": f"{ts:.6f}", "support_at_truth": 0.1}
         for k, label in enumerate(tum_from_truth.VARIANTS):
-            M = _truth(ts + tau_s)
+            M = _matrix(ts + tau_s)
             M[:3, 3] += [0.0, 0.02 * (k == 2), 0.0]
-            row[label] = {"T_map_cam": M.tolist(), "support": 0.2 + 0.1 * k}
+            row[label] = {"T_map_cam": Pose.from_matrix(M), "support": 0.2 + 0.1 * k}
         rows.append(row)
     return rows
 
@@ -41,7 +47,7 @@ def _rows(stamps, tau_s: float) -> list[dict]:
 def test_summary_measures_the_move_from_the_truth():
     stamps = np.linspace(10.0, 11.0, 21)
     rows = _rows(stamps, -0.02)
-    fits = tum_from_truth.summary(rows, {r["name"]: _truth(float(r["name"])) for r in rows})
+    fits = tum_from_truth.summary(rows, _truths(rows))
     assert [f["variant"] for f in fits] == list(tum_from_truth.VARIANTS)
     for k, f in enumerate(fits):
         assert f["queries"] == 21
@@ -57,12 +63,14 @@ def test_results_json_feeds_the_rate_fit(tmp_path):
     gt = tmp_path / "groundtruth.txt"
     lines = ["# timestamp tx ty tz qx qy qz qw"]
     for ts in np.arange(9.0, 13.0, 1 / 30):
-        M = _truth(ts)
+        M = _matrix(ts)
         q = Rotation.from_matrix(M[:3, :3]).as_quat()
         lines.append(f"{ts:.6f} " + " ".join(f"{v:.9f}" for v in (*M[:3, 3], *q)))
     gt.write_text("\n".join(lines) + "\n")
-    results = tum_from_truth.as_results(_rows(stamps[5:-5], -0.015))
+    rows = _rows(stamps[5:-5], -0.015)
+    results = tum_from_truth.as_results(rows, _truths(rows))
     assert len(results["rows"]) == len(tum_from_truth.VARIANTS)
+    assert results["rows"][0]["queries"][0]["error_r_deg"] == pytest.approx(80.0 * 0.015, rel=1e-4)
     fits = tum_time_offset.rate_fit(results, gt)
     estimated = [f for f in fits if f["rotation_error"] == "as estimated"]
     assert len(estimated) == 3
