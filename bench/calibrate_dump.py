@@ -46,6 +46,19 @@ def read_queries(path: str, fmt: str, exclude: set[str], limit: int | None,
     return qs.head(limit)
 
 
+def engine_and_map(path: Path):
+    """(a one-thread ``Localizer``, the map at ``path`` prepared for it): a folder this engine
+    prepared (``PreparedMap.save``) is loaded, a map folder is prepared here."""
+    from cloudvision_vps.mapstore.format import read_map
+    from cloudvision_vps.server.engine import Localizer, PreparedMap
+
+    loc = Localizer.from_config({"num_threads": 1})
+    path = Path(path)
+    prepared = (PreparedMap.load(path) if (path / "prepared.json").is_file()
+                else loc.prepare_map(read_map(path)))
+    return loc, prepared
+
+
 def tum_twists(folder: str):
     """-> twist(timestamp): (6,) (camera-centre velocity m/s, angular velocity rad/s, both in
     the map frame, left: ``R(t + h) ~ exp(h w) R(t)``) of the TUM ground truth at the pose

@@ -99,12 +99,7 @@ def main() -> None:
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     import calibrate_dump
 
-    from cloudvision_vps.mapstore.format import read_map
-    from cloudvision_vps.server.engine import Localizer, PreparedMap
-
-    loc = Localizer.from_config({"num_threads": 1})
-    prepared = (PreparedMap.load(args.map) if (args.map / "prepared.json").is_file()
-                else loc.prepare_map(read_map(args.map)))
+    loc, prepared = calibrate_dump.engine_and_map(args.map)
     queries = calibrate_dump.read_queries(str(args.queries or args.tum), args.format,
                                           set(prepared.names), None)
     rows = [from_truth(loc, prepared, q) for q in queries.queries]

@@ -119,12 +119,7 @@ def main() -> None:
     import calibrate_dump
     from tum_time_offset import _Truth, _stamp
 
-    from cloudvision_vps.mapstore.format import read_map
-    from cloudvision_vps.server.engine import Localizer, PreparedMap
-
-    loc = Localizer.from_config({"num_threads": 1})
-    prepared = (PreparedMap.load(args.map) if (args.map / "prepared.json").is_file()
-                else loc.prepare_map(read_map(args.map)))
+    loc, prepared = calibrate_dump.engine_and_map(args.map)
     queries = calibrate_dump.read_queries(str(args.tum), "tum", set(prepared.names), None)
     truth = _Truth(args.tum / "groundtruth.txt")
     rows = []
