@@ -10,6 +10,7 @@ score.
     python bench/tum_from_truth.py MAP [--tum ../shared/data/tum-fr1-rpy] [--out results.json]
     python bench/tum_time_offset.py results.json --rate-fit --offsets-ms 0   # the move vs the rate
     python bench/tum_from_truth.py PREPARED --queries DIR --format 7scenes|robot   # another set
+    python bench/tum_from_truth.py MAP --poses FRAMES.txt   # e.g. map frames, no query at all
 
 MAP: the tum-fr1-rpy map (``cloudvision eval --tum ... --out OUT`` leaves it in
 ``OUT/maps/tum-full_opencv-*/lidar``), prepared here, or a folder this engine prepared
@@ -93,6 +94,8 @@ def main() -> None:
     p.add_argument("--tum", type=Path, default=Path(__file__).resolve().parents[2] / "shared/data/tum-fr1-rpy")
     p.add_argument("--queries", type=Path, help="another query set (default: --tum's protocol)")
     p.add_argument("--format", default="tum", choices=("tum", "7scenes", "robot"))
+    p.add_argument("--poses", type=Path, help="tum: the frames to start from (default "
+                   "queries_gt.txt), e.g. map frames that are not database images")
     p.add_argument("--out", type=Path, help="write the poses here (results.json of cloudvision eval)")
     args = p.parse_args()
     logging.basicConfig(level=logging.WARNING)
@@ -101,7 +104,8 @@ def main() -> None:
 
     loc, prepared = calibrate_dump.engine_and_map(args.map)
     queries = calibrate_dump.read_queries(str(args.queries or args.tum), args.format,
-                                          set(prepared.names), None)
+                                          set(prepared.names), None,
+                                          str(args.poses) if args.poses else None)
     rows = [from_truth(loc, prepared, q) for q in queries.queries]
     truths = {q.name: q.T_map_cam for q in queries.queries}
     if args.out:
