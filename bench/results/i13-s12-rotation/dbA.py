@@ -1,4 +1,4 @@
-"""Session record (python dbA.py MAP [SCALE]). The default map with its database images' rotations moved to R(t) exp(A w(t)) (camera frame,
+"""Session record (python dbA.py MAP [SCALE] [rate|delta]). The default map with its database images' rotations moved to R(t) exp(A w(t)) (camera frame,
 A per axis from bench/tum_from_truth.py), the points unchanged; queries evaluated on both."""
 import sys, logging, copy
 sys.path.insert(0, '/work/main/bench')
@@ -11,6 +11,8 @@ from cloudvision_vps.server.engine import Localizer
 logging.basicConfig(level=logging.WARNING)
 MAP = sys.argv[1]; scale = float(sys.argv[2]) if len(sys.argv) > 2 else 1.0
 A = scale * np.diag([-0.0185, -0.0023, -0.0054])
+# delta: a constant camera-frame rotation instead, the mean of the map's pose-check corrections
+DELTA = np.radians(scale * np.array([-0.521, -0.139, 0.229])) if sys.argv[3:4] == ['delta'] else None
 gt = np.loadtxt('/work/shared/data/tum-fr1-rpy/groundtruth.txt', comments='#')
 sl = Slerp(gt[:, 0], R.from_quat(gt[:, 4:8]))
 loc = Localizer.from_config({"num_threads": 1})
@@ -30,6 +32,6 @@ md2 = copy.copy(md); md2.images = []
 for im in md.images:
     t = cd.stamp(im.name); t = min(max(t, gt[0, 0] + 0.01), gt[-1, 0] - 0.01)
     w = (sl([t - 0.01])[0].inv() * sl([t + 0.01])[0]).as_rotvec() / 0.02
-    M = im.T_map_cam.matrix().copy(); M[:3, :3] = M[:3, :3] @ R.from_rotvec(A @ w).as_matrix()
+    M = im.T_map_cam.matrix().copy(); M[:3, :3] = M[:3, :3] @ R.from_rotvec(A @ w if DELTA is None else DELTA).as_matrix()
     im2 = copy.copy(im); im2.T_map_cam = Pose.from_matrix(M); md2.images.append(im2)
-new = evalq(loc.prepare_map(md2), f'database rotations at R exp({scale:g} A w)')
+new = evalq(loc.prepare_map(md2), f'database rotations at R exp({scale:g} {"A w" if DELTA is None else "delta"})')
