@@ -2,8 +2,10 @@
 
 At ingest, every database image's co-visible map points are projected into it, spread over
 the image (round robin over grid cells) up to a cap, and the features and confidences of
-each level are sampled there (bilinear) and stored in float16. At query time no database
-image is ever run through the network again (PixLoc recomputes them for every query).
+each level are sampled there (bilinear); then each sample is averaged with the same point's
+samples in the other database images that see it along a similar ray (``fuse_views``) and
+stored in float16. At query time no database image is ever run through the network again
+(PixLoc recomputes them for every query).
 """
 from __future__ import annotations
 
@@ -73,3 +75,66 @@ def reference_samples(dense: DenseFeatures, camera: Camera, T_map_cam: Pose, poi
         confs.append(sample_scalar(c, uv_l))
     conf = np.stack(confs, 1).astype(np.float16) if confs else np.zeros((len(ids), 0), np.float16)
     return ReferenceSamples(ids.astype(np.int32), feats, conf)
+
+
+#: pairs of samples ``fuse_views`` handles at once (bounds its memory to ~0.1 GB)
+_FUSE_CHUNK = 1 << 19
+
+
+def fuse_views(point_ids: np.ndarray, indptr: np.ndarray, features: list, confidence: np.ndarray,
+               points: np.ndarray, centres: np.ndarray, ray_deg: float, scale: float
+               ) -> tuple[list, np.ndarray]:
+    """Multi-view reference features: each cached sample's features replaced by the mean of its
+    point's samples in the database images that see the point along a ray within ``ray_deg``
+    of its own and from a distance within ``scale`` x its own (itself included), renormalised
+    to unit length per level; its confidence by their mean.
+
+    One database image's sample carries that image's own errors (its pose, motion blur, rolling
+    shutter, exposure); the mean over the images that see the point alike keeps what they
+    share (server/engine/README.md, "Multi-view reference features").
+
+    point_ids (R,) int, the samples of image i at rows ``indptr[i]:indptr[i + 1]``; features
+    per level (R, C_l); confidence (R, L); points (N, 3) map points; centres (M, 3) the
+    images' camera centres. -> features and confidence, same shapes and dtypes. Works over
+    the pairs of samples of one point, a chunk of points at a time."""
+    ids = np.asarray(point_ids, np.int64)
+    n = len(ids)
+    feats = [np.asarray(f, np.float32) for f in features]
+    out = [(f / np.maximum(np.linalg.norm(f, axis=1, keepdims=True), 1e-6)).astype(g.dtype)
+           for f, g in zip(feats, features)]
+    conf_out = np.array(confidence, copy=True)
+    if n == 0:
+        return out, conf_out
+    image = np.repeat(np.arange(len(indptr) - 1), np.diff(indptr))
+    ray = np.asarray(points, np.float64)[ids] - np.asarray(centres, np.float64)[image]
+    dist = np.linalg.norm(ray, axis=1)
+    unit = ray / np.maximum(dist, 1e-9)[:, None]
+    cos_min = np.cos(np.radians(ray_deg))
+    conf = np.asarray(confidence, np.float32)
+    order = np.argsort(ids, kind="stable")            # the samples grouped by point
+    sid = ids[order]
+    starts = np.flatnonzero(np.r_[True, sid[1:] != sid[:-1]])
+    counts = np.diff(np.r_[starts, n])
+    multi = counts > 1                                 # a point seen once keeps its sample
+    g_start, g_count = starts[multi], counts[multi]
+    pairs = np.cumsum(g_count ** 2)
+    cuts = np.searchsorted(pairs, np.arange(_FUSE_CHUNK, pairs[-1] if len(pairs) else 0, _FUSE_CHUNK))
+    for g0, g1 in zip(np.r_[0, cuts], np.r_[cuts, len(g_start)]):
+        if g1 <= g0:
+            continue
+        s, c = g_start[g0:g1], g_count[g0:g1]
+        pos = np.repeat(s, c) + np.arange(int(c.sum())) - np.repeat(np.cumsum(c) - c, c)
+        k = np.repeat(c, c)                            # per sample: its point's sample count
+        seg = np.r_[0, np.cumsum(k)[:-1]]
+        a = order[np.repeat(pos, k)]                   # each sample, against ...
+        b = order[np.repeat(np.repeat(s, c), k) + np.arange(len(a)) - np.repeat(seg, k)]  # ... each of its point's
+        good = ((np.einsum("nc,nc->n", unit[a], unit[b]) >= cos_min)
+                & (dist[b] <= scale * dist[a]) & (dist[a] <= scale * dist[b]))
+        w = good.astype(np.float32)[:, None]
+        rows = order[pos]
+        for lvl, f in enumerate(feats):
+            acc = np.add.reduceat(f[b] * w, seg, axis=0)
+            out[lvl][rows] = acc / np.maximum(np.linalg.norm(acc, axis=1, keepdims=True), 1e-6)
+        cnt = np.add.reduceat(w[:, 0], seg)
+        conf_out[rows] = np.add.reduceat(conf[b] * w, seg, axis=0) / cnt[:, None]
+    return out, conf_out

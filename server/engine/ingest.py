@@ -3,6 +3,7 @@ reference features at co-visible points, lifted keypoints)."""
 from __future__ import annotations
 
 import logging
+import time
 from typing import Callable
 
 import numpy as np
@@ -21,9 +22,15 @@ MAX_POINTS_PER_IMAGE = 3000  # cached reference points per database image
 IVF_NLIST = 64               # IVF cells of an "ivfpq" index
 PQ_M = 16                    # its PQ sub-quantisers
 SEED = 0                     # the sampling of the cached points
+#: multi-view reference features (``extract.fuse_views``): a point's samples in the images
+#: that see it along rays within this angle and at distances within this ratio are averaged
+#: (tum-fr1-rpy: median 1.94 -> 1.52 cm, 1.336 -> 1.225 deg; all the views: office off the
+#: scout path loses 2 queries, 20 deg keeps them; server/engine/README.md)
+FUSE_RAY_DEG = 20.0
+FUSE_SCALE = 1.5
 #: what ``Localizer.ingest_info`` records of them (``prepared.MAP_ONLY``)
 RECORDED = {"max_points_per_image": MAX_POINTS_PER_IMAGE, "ivf_nlist": IVF_NLIST, "pq_m": PQ_M,
-            "seed": SEED}
+            "seed": SEED, "fuse_ray_deg": FUSE_RAY_DEG, "fuse_scale": FUSE_SCALE}
 
 
 def decode_image(data: bytes, camera: Camera, name: str) -> np.ndarray:
@@ -94,8 +101,15 @@ def prepare_map(map_data, dense: DenseFeatureNet, global_net: GlobalDescriptorNe
     n_levels = len(dense.strides)
     ref_indptr = np.concatenate([[0], np.cumsum([len(s.point_ids) for s in samples])])
     kp_indptr = np.concatenate([[0], np.cumsum([len(k.xyz) for k in kps])])
-    log.info("prepared %d images: %d cached point samples, %d keypoints", n,
-             ref_indptr[-1], kp_indptr[-1])
+    ref_point_ids = np.concatenate([s.point_ids for s in samples]).astype(np.int32)
+    t0 = time.perf_counter()
+    ref_features, ref_conf = extract.fuse_views(
+        ref_point_ids, ref_indptr, [np.concatenate([s.features[lvl] for s in samples])
+                                    for lvl in range(n_levels)],
+        np.concatenate([s.confidence for s in samples]), points,
+        np.array([im.T_map_cam.t for im in map_data.images]), FUSE_RAY_DEG, FUSE_SCALE)
+    log.info("prepared %d images: %d cached point samples (multi-view features: %.1f s), "
+             "%d keypoints", n, ref_indptr[-1], time.perf_counter() - t0, kp_indptr[-1])
     pm = PreparedMap(
         names=[im.name for im in map_data.images],
         cameras=[im.camera for im in map_data.images],
@@ -105,9 +119,9 @@ def prepare_map(map_data, dense: DenseFeatureNet, global_net: GlobalDescriptorNe
         index=retrieve.build_index(descriptors, index_type, ivf_nlist, pq_m),
         strides=tuple(dense.strides),
         ref_indptr=ref_indptr.astype(np.int64),
-        ref_point_ids=np.concatenate([s.point_ids for s in samples]).astype(np.int32),
-        ref_features=[np.concatenate([s.features[lvl] for s in samples]) for lvl in range(n_levels)],
-        ref_conf=np.concatenate([s.confidence for s in samples]),
+        ref_point_ids=ref_point_ids,
+        ref_features=ref_features,
+        ref_conf=ref_conf,
         kp_indptr=kp_indptr.astype(np.int64),
         kp_xyz=np.concatenate([k.xyz for k in kps]),
         kp_desc=np.concatenate([k.descriptors for k in kps]),

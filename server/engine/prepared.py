@@ -51,8 +51,11 @@ MUST_MATCH = ("dense_features", "dense_features_sha256", "dense_max_side",
 #: the map as it was prepared. Since 2026-12-17 only ``num_keypoints`` and ``index_type`` are
 #: engine keys; the others are ``ingest``'s constants, recorded with the same names and values
 #: as before (a map prepared earlier, or with other values, loads and is used the same way).
+#: ``fuse_ray_deg`` / ``fuse_scale`` (since 2026-12-18): the multi-view reference features; a
+#: map prepared before them holds each image's own samples and is used as it is (prepare it
+#: again to get them).
 MAP_ONLY = ("num_keypoints", "max_points_per_image", "index_type", "ivf_nlist",
-            "pq_m", "seed")
+            "pq_m", "seed", "fuse_ray_deg", "fuse_scale")
 
 
 def incompatibilities(info: dict, engine: dict) -> dict:

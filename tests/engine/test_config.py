@@ -41,7 +41,8 @@ def test_the_config_is_the_choices_a_user_makes_and_the_rest_are_the_same_consta
     # the deep PnP's places: 12 by default, 20 in wide_baseline, as the former deep_places
     assert EngineConfig().deep_references // hypotheses.DEEP_RANKS_PER_PLACE == 12
     assert EngineConfig(preset="wide_baseline").deep_references // hypotheses.DEEP_RANKS_PER_PLACE == 20
-    assert ingest.RECORDED == {"max_points_per_image": 3000, "ivf_nlist": 64, "pq_m": 16, "seed": 0}
+    assert ingest.RECORDED == {"max_points_per_image": 3000, "ivf_nlist": 64, "pq_m": 16, "seed": 0,
+                               "fuse_ray_deg": 20.0, "fuse_scale": 1.5}
     for gone in ("loss", "loss_scale", "lm_max_iterations", "levels", "seed", "inlier_threshold",
                  "min_support", "sparse_fraction", "sparse_min_inliers", "sparse_accept",
                  "sparse_min_support", "early_accept_support", "early_accept_inliers",
