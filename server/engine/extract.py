@@ -77,8 +77,8 @@ def reference_samples(dense: DenseFeatures, camera: Camera, T_map_cam: Pose, poi
     return ReferenceSamples(ids.astype(np.int32), feats, conf)
 
 
-#: pairs of samples ``fuse_views`` handles at once (bounds its memory to ~0.1 GB)
-_FUSE_CHUNK = 1 << 19
+#: pairs of samples ``fuse_views`` compares at once (bounds its memory to ~0.1 GB)
+_FUSE_CHUNK = 1 << 21
 
 
 def fuse_views(point_ids: np.ndarray, indptr: np.ndarray, features: list, confidence: np.ndarray,
@@ -95,46 +95,47 @@ def fuse_views(point_ids: np.ndarray, indptr: np.ndarray, features: list, confid
 
     point_ids (R,) int, the samples of image i at rows ``indptr[i]:indptr[i + 1]``; features
     per level (R, C_l); confidence (R, L); points (N, 3) map points; centres (M, 3) the
-    images' camera centres. -> features and confidence, same shapes and dtypes. Works over
-    the pairs of samples of one point, a chunk of points at a time."""
+    images' camera centres. -> features and confidence, same shapes and dtypes. The pairs of
+    samples of one point are compared a chunk of points at a time; the accepted ones make a
+    sparse (R, R) averaging matrix."""
+    from scipy import sparse
+
     ids = np.asarray(point_ids, np.int64)
     n = len(ids)
-    feats = [np.asarray(f, np.float32) for f in features]
-    out = [(f / np.maximum(np.linalg.norm(f, axis=1, keepdims=True), 1e-6)).astype(g.dtype)
-           for f, g in zip(feats, features)]
-    conf_out = np.array(confidence, copy=True)
-    if n == 0:
-        return out, conf_out
     image = np.repeat(np.arange(len(indptr) - 1), np.diff(indptr))
     ray = np.asarray(points, np.float64)[ids] - np.asarray(centres, np.float64)[image]
     dist = np.linalg.norm(ray, axis=1)
     unit = ray / np.maximum(dist, 1e-9)[:, None]
     cos_min = np.cos(np.radians(ray_deg))
-    conf = np.asarray(confidence, np.float32)
     order = np.argsort(ids, kind="stable")            # the samples grouped by point
     sid = ids[order]
-    starts = np.flatnonzero(np.r_[True, sid[1:] != sid[:-1]])
+    starts = np.flatnonzero(np.r_[True, sid[1:] != sid[:-1]]) if n else np.zeros(0, np.int64)
     counts = np.diff(np.r_[starts, n])
     multi = counts > 1                                 # a point seen once keeps its sample
     g_start, g_count = starts[multi], counts[multi]
     pairs = np.cumsum(g_count ** 2)
     cuts = np.searchsorted(pairs, np.arange(_FUSE_CHUNK, pairs[-1] if len(pairs) else 0, _FUSE_CHUNK))
+    rows, cols = [np.arange(n)], [np.arange(n)]       # every sample averages itself
     for g0, g1 in zip(np.r_[0, cuts], np.r_[cuts, len(g_start)]):
         if g1 <= g0:
             continue
         s, c = g_start[g0:g1], g_count[g0:g1]
         pos = np.repeat(s, c) + np.arange(int(c.sum())) - np.repeat(np.cumsum(c) - c, c)
         k = np.repeat(c, c)                            # per sample: its point's sample count
-        seg = np.r_[0, np.cumsum(k)[:-1]]
+        seg = np.repeat(np.r_[0, np.cumsum(k)[:-1]], k)
         a = order[np.repeat(pos, k)]                   # each sample, against ...
-        b = order[np.repeat(np.repeat(s, c), k) + np.arange(len(a)) - np.repeat(seg, k)]  # ... each of its point's
-        good = ((np.einsum("nc,nc->n", unit[a], unit[b]) >= cos_min)
+        b = order[np.repeat(np.repeat(s, c), k) + np.arange(len(a)) - seg]  # ... each of its point's
+        good = ((a != b) & (np.einsum("nc,nc->n", unit[a], unit[b]) >= cos_min)
                 & (dist[b] <= scale * dist[a]) & (dist[a] <= scale * dist[b]))
-        w = good.astype(np.float32)[:, None]
-        rows = order[pos]
-        for lvl, f in enumerate(feats):
-            acc = np.add.reduceat(f[b] * w, seg, axis=0)
-            out[lvl][rows] = acc / np.maximum(np.linalg.norm(acc, axis=1, keepdims=True), 1e-6)
-        cnt = np.add.reduceat(w[:, 0], seg)
-        conf_out[rows] = np.add.reduceat(conf[b] * w, seg, axis=0) / cnt[:, None]
-    return out, conf_out
+        rows.append(a[good])
+        cols.append(b[good])
+    r, c = np.concatenate(rows), np.concatenate(cols)
+    W = sparse.csr_matrix((np.ones(len(r), np.float32), (r, c)), shape=(n, n))
+    out = []
+    for f in features:
+        acc = np.asarray(W @ np.asarray(f, np.float32), np.float32)
+        out.append((acc / np.maximum(np.linalg.norm(acc, axis=1, keepdims=True), 1e-6))
+                   .astype(np.asarray(f).dtype))
+    cnt = np.asarray(W.sum(axis=1), np.float32).reshape(-1, 1)
+    conf = np.asarray(W @ np.asarray(confidence, np.float32), np.float32) / np.maximum(cnt, 1.0)
+    return out, conf.astype(np.asarray(confidence).dtype)

@@ -56,7 +56,7 @@ def test_wider_limits_take_every_view_and_chunks_change_nothing(monkeypatch):
     feats = [_unit(rng.normal(size=(len(ids), c))).astype(np.float16) for c in (4, 8)]
     conf = rng.uniform(0, 1, (len(ids), 2)).astype(np.float16)
     ref, ref_c = extract.fuse_views(ids, indptr, feats, conf, points, centres, 15.0, 1.2)
-    monkeypatch.setattr(extract, "_FUSE_CHUNK", 7)
+    monkeypatch.setattr(extract, "_FUSE_CHUNK", 7)  # of 1 << 21
     got, got_c = extract.fuse_views(ids, indptr, feats, conf, points, centres, 15.0, 1.2)
     for a, b in zip(ref, got):
         np.testing.assert_array_equal(a, b)
