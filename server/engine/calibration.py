@@ -45,7 +45,9 @@ DENSE_CONFIDENCE_WEIGHTS = {"support": 11.0113, "margin": 4.3997, "log_sigma_t":
 #: benchmarks has <= 0.5 % wrong among its localized poses (off by more than CORRECT_M or
 #: CORRECT_DEG): tum-fr1-rpy, 7-Scenes-50, office-moving, office seed 1 and seed 0 off the
 #: scout path, with the rival scan of ``hypotheses.RetrievedPnP`` (server/engine/README.md,
-#: "Aliases"). It is set by one pose (office seed 1, 35 cm / 3.6 deg off at 0.862); 0.607, the
-#: former value (the same rule on the synthetic fit queries alone), let 2 of 283 and 1 of 96
-#: wrong poses through there.
-MIN_CONFIDENCE = 0.87
+#: "Aliases"). It is set by one pose (office seed 1 000208, 35 cm / 3.6 deg off: 0.862 with each
+#: image's own reference samples, when the rule gave 0.87; 0.893 with the multi-view ones of
+#: ``extract.fuse_views``, 2026-12-18, hence 0.90: at 0.87-0.89 that set has 2 wrong of 278,
+#: 0.72 %); 0.607, the former value (the same rule on the synthetic fit queries alone), let 2 of
+#: 283 and 1 of 96 wrong poses through there.
+MIN_CONFIDENCE = 0.90

@@ -60,7 +60,7 @@ def test_engine_runs_with_converted_pixloc_and_netvlad(converted):
     m = syn.make_map(scene, CAM, db, spacing=0.05)
     # min_confidence 0: the confidence is fitted for the shipped model on full-size images
     # (calibration.py); a random-weight network on 160 x 128 views is outside that fit (its
-    # right poses score ~0.77 against the 0.87 default), and the contract is what is tested
+    # right poses score ~0.77 against the 0.90 default), and the contract is what is tested
     loc = Localizer.from_config(EngineConfig(
         dense_features=str(dense), global_descriptor=str(glob), num_threads=1,
         num_references=2, dense_max_side=None, retrieval_max_side=None, min_confidence=0.0))
