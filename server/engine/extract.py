@@ -77,7 +77,7 @@ def reference_samples(dense: DenseFeatures, camera: Camera, T_map_cam: Pose, poi
     return ReferenceSamples(ids.astype(np.int32), feats, conf)
 
 
-#: pairs of samples ``fuse_views`` compares at once (bounds its memory to ~0.1 GB)
+#: pairs of samples ``fuse_views`` compares at once (bounds its working memory to ~0.2 GB)
 _FUSE_CHUNK = 1 << 21
 
 
