@@ -45,9 +45,11 @@ DENSE_CONFIDENCE_WEIGHTS = {"support": 11.0113, "margin": 4.3997, "log_sigma_t":
 #: benchmarks has <= 0.5 % wrong among its localized poses (off by more than CORRECT_M or
 #: CORRECT_DEG): tum-fr1-rpy, 7-Scenes-50, office-moving, office seed 1 and seed 0 off the
 #: scout path, with the rival scan of ``hypotheses.RetrievedPnP`` (server/engine/README.md,
-#: "Aliases"). It is set by one pose (office seed 1 000208, 35 cm / 3.6 deg off: 0.862 with each
-#: image's own reference samples, when the rule gave 0.87; 0.893 with the multi-view ones of
-#: ``extract.fuse_views``, 2026-12-18, hence 0.90: at 0.87-0.89 that set has 2 wrong of 278,
-#: 0.72 %); 0.607, the former value (the same rule on the synthetic fit queries alone), let 2 of
-#: 283 and 1 of 96 wrong poses through there.
-MIN_CONFIDENCE = 0.90
+#: "Aliases") and the verdict's ambiguity test (``verify.ambiguous_rival``, 2026-12-18: the
+#: corridor aliases office seed 1 000138 and office-moving 000267, confidence 1.00 and 0.92 and
+#: each the one wrong pose of its set at 0.90, are ambiguous now), plus a margin: the rule gives 0.64, 0.002 above an
+#: office off-path pose 0.92 m off (000074, 0.638); 0.70 keeps 0.06 from it for one right pose
+#: of office seed 1 (bench/results/i13-s14-ambiguity). Formerly 0.90 (a 35 cm pose of office
+#: seed 1 at 0.893, 000208: 0.923 with ``pipeline.ALIGN_REFERENCES`` 3, 1 wrong of 280 at
+#: 0.70, 0.36 %), 0.87, and 0.607 (the rule on the synthetic fit queries alone).
+MIN_CONFIDENCE = 0.70

@@ -54,7 +54,10 @@ KEYPOINT_SETTLE_INLIERS = 100
 #: one that did was 0.25, a tum-fr1-rpy start (server/engine/README.md, "Aliases")
 SETTLED_PRESCORE = 0.2
 # the references and points of one alignment
-ALIGN_REFERENCES = 2         # its points come from the database images nearest its start ...
+#: its points come from the database images nearest its start (3: tum-fr1-rpy 84.5 -> 90.5 % at
+#: (5 cm, 2 deg) with the multi-view reference features; the corridor alias it let through is
+#: the verdict's ambiguity test's, server/engine/README.md "Ambiguity") ...
+ALIGN_REFERENCES = 3
 PRIOR_RADIUS_M = 5.0         # ... within this distance and
 PRIOR_ANGLE_DEG = 60.0       # ... viewing-direction angle (with a prior: its 3 sigma if wider)
 SEED = 0                     # the points' subsampling (seeded: the same pose whatever ran before)

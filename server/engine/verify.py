@@ -126,6 +126,22 @@ def choose(results: list[lm.AlignResult], supports: list[float], sparse: list[in
     return max(ok, key=lambda i: (sparse[i], supports[i], -results[i].cost))
 
 
+def ambiguous_rival(T_map_cam: list[Pose], supports: list[float], sparse: list[int],
+                    ok: list[int], best: int, dense: bool) -> int | None:
+    """A pose-level ratio test (Lowe's, one level up): the candidate among ``ok`` at
+    another place (``CORRECT_M`` or ``CORRECT_DEG`` or more from the chosen ``best``, so
+    that one of the two is wrong) that ranks as high as it, on what ``choose`` ranked by:
+    support >= ``AMBIGUOUS_SUPPORT`` x the chosen one's when ``dense`` (the dense regime),
+    else keypoint inliers >= ``AMBIGUOUS_INLIERS`` x its. None when no candidate does."""
+    far = [i for i in ok if i != best and not poses_agree(
+        T_map_cam[i], T_map_cam[best], calibration.CORRECT_M, calibration.CORRECT_DEG)]
+    if dense:
+        close = [i for i in far if supports[i] >= AMBIGUOUS_SUPPORT * supports[best]]
+        return max(close, key=lambda i: supports[i], default=None)
+    close = [i for i in far if sparse[i] >= AMBIGUOUS_INLIERS * sparse[best]]
+    return max(close, key=lambda i: sparse[i], default=None)
+
+
 def verdict_features(T_map_cam: list[Pose], supports: list[float], sparse: list[int],
                      ok: list[int], best: int, agree_m: float, agree_deg: float,
                      cov_cam: np.ndarray | None = None) -> dict:
@@ -170,6 +186,20 @@ SPARSE_MIN_SUPPORT = 0.2  # ... if its support is at least this (wide baselines)
 #: support 0.1-0.16 have 40-51 (bench/README.md, "Verdict on real images")
 STRONG_KEYPOINTS = 3
 WEAK_SUPPORT = 0.05
+#: Ambiguity (``ambiguous_rival``): a pose at another place ranked within these shares of the
+#: chosen one is a coin flip, whatever the confidence model says of each alone. On the
+#: synthetic office's corridor (a texture that repeats every metre) the wrong poses that passed
+#: min_confidence had a rival at 0.989-0.996 of their support (office seed 1 000138, office off
+#: the path 000080 with 3 references) or at 0.97 of their keypoint inliers (office-moving
+#: 000267, 1.9 m off); the right poses of tum-fr1-rpy and 7-Scenes-50 have none (their far
+#: rivals reach <= 0.98 / 0.87); the right poses it costs are coin flips of the same corridor
+#: (server/engine/README.md, "Ambiguity")
+AMBIGUOUS_SUPPORT = 0.98
+AMBIGUOUS_INLIERS = 0.95
+#: the most confidence an ambiguous pose has (two places equally supported): below any
+#: ``min_confidence`` but the permissive ones (a robot whose filter can tell the places apart
+#: may ask for it with min_confidence <= 0.5)
+AMBIGUOUS_CONFIDENCE = 0.5
 
 
 class Verifier:
@@ -225,17 +255,25 @@ class Verifier:
             sp >= STRONG_KEYPOINTS * self.sparse_accept and sup >= WEAK_SUPPORT)
         cov = covariance_map_cam(pose_covariance_cam(res), res.T_cam_map)
         src = hypotheses[best].source
+        rival = ambiguous_rival([r.T_cam_map.inverse() for r in results], supports, sparse, ok,
+                                best, max(supports[i] for i in ok) >= self.min_support)
+        ambiguity = ""
+        if rival is not None:  # two places alike: a coin flip, whatever each alone scores
+            conf = min(conf, AMBIGUOUS_CONFIDENCE)
+            dt, dr = T_map_cam.distance(results[rival].T_cam_map.inverse())
+            ambiguity = (f"ambiguous: {hypotheses[rival].source} (support {supports[rival]:.2f}, "
+                         f"{sparse[rival]} keypoint inliers) is {dt:.2f} m / {dr:.1f} deg away; ")
         if sup < self.min_support and not sparse_ok:
             return Verdict(False, best, None, None, conf, sup,
                            f"support {sup:.2f} below {self.min_support:.2f}, {sp} keypoint inliers "
                            f"(best: {src})", feats)
         if conf < self.min_confidence:
             return Verdict(False, best, None, None, conf, sup,
-                           f"confidence {conf:.3f} below {self.min_confidence:.3f} (support "
+                           f"{ambiguity}confidence {conf:.3f} below {self.min_confidence:.3f} (support "
                            f"{sup:.2f}, {sp} keypoint inliers, best: {src})", feats)
         if cov is None:
             return Verdict(False, best, None, None, conf, sup,
                            "degenerate geometry (singular Hessian)", feats)
         return Verdict(True, best, T_map_cam, cov, conf, sup,
-                       f"from {src}: {res.status}, support {sup:.2f}, {sp} keypoint inliers, "
+                       f"{ambiguity}from {src}: {res.status}, support {sup:.2f}, {sp} keypoint inliers, "
                        f"{feats['agreeing']} agreeing", feats)

@@ -36,7 +36,7 @@ def test_the_config_is_the_choices_a_user_makes_and_the_rest_are_the_same_consta
             v.sparse_accept, v.sparse_min_support) == (0.5, 0.3, 0.3, 8, 20, 0.2)
     assert st.initializer.pnp_method == "poselib"
     assert (pipeline.SETTLE_SUPPORT, pipeline.SETTLE_INLIERS, pipeline.ALIGN_REFERENCES,
-            pipeline.PRIOR_RADIUS_M, pipeline.PRIOR_ANGLE_DEG, pipeline.SEED) == (0.5, 40, 2, 5.0, 60.0, 0)
+            pipeline.PRIOR_RADIUS_M, pipeline.PRIOR_ANGLE_DEG, pipeline.SEED) == (0.5, 40, 3, 5.0, 60.0, 0)
     assert (hypotheses.POOL_RADIUS_M, hypotheses.SPREAD_ANGLE_DEG) == (1.5, 60.0)
     # the deep PnP's places: 12 by default, 20 in wide_baseline, as the former deep_places
     assert EngineConfig().deep_references // hypotheses.DEEP_RANKS_PER_PLACE == 12
