@@ -256,7 +256,7 @@ class Verifier:
         cov = covariance_map_cam(pose_covariance_cam(res), res.T_cam_map)
         src = hypotheses[best].source
         rival = ambiguous_rival([r.T_cam_map.inverse() for r in results], supports, sparse, ok,
-                                best, max(supports[i] for i in ok) >= self.min_support)
+                                best, not keypoints or max(supports[i] for i in ok) >= self.min_support)
         ambiguity = ""
         if rival is not None:  # two places alike: a coin flip, whatever each alone scores
             conf = min(conf, AMBIGUOUS_CONFIDENCE)

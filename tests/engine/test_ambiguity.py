@@ -58,3 +58,15 @@ def test_rival_is_chosen_among_the_far_candidates_only():
     assert verify.ambiguous_rival(T, [0.8, 0.8, 0.5], [100] * 3, ok, 0, True) is None
     assert verify.ambiguous_rival(T, [0.8, 0.8, 0.79], [100] * 3, ok, 0, True) == 2
     assert verify.ambiguous_rival(T, [0.8, 0.8, 0.79], [100] * 3, [0, 1], 0, True) is None
+
+
+def test_without_keypoints_the_support_is_compared():
+    """``use_sparse_init`` off (no inliers at all): the dense supports decide, never a tie
+    of zero inliers."""
+    hyp = [verify.Hypothesis(f"h{k}", T) for k, T in enumerate([Pose.identity(), ONE_METRE])]
+    res = [scored_result(T, seed=k) for k, T in enumerate([Pose.identity(), ONE_METRE])]
+    v = verify.Verifier(min_confidence=0.0)
+    clear = v(hyp, res, [0.6, 0.2], None)
+    assert clear.localized and "ambiguous" not in clear.message
+    tie = v(hyp, res, [0.6, 0.595], None)
+    assert tie.message.startswith("ambiguous") and tie.confidence <= verify.AMBIGUOUS_CONFIDENCE
