@@ -1655,6 +1655,13 @@ components:
         message:
           type: string
           title: Message
+        T_map_cam_alternative:
+          anyOf:
+          - $ref: '#/components/schemas/PoseOut'
+          - type: 'null'
+          description: 'with a localized pose whose verdict was ambiguous (another place as well supported:
+            confidence <= 0.5, so only a request with min_confidence <= 0.5 gets one), that other place''s
+            pose; else null'
       type: object
       required:
       - status

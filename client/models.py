@@ -157,6 +157,10 @@ class LocalizationResult:
     map_id: str
     timestamp: float | None = None
     message: str = ""
+    #: with a localized pose whose verdict was ambiguous (another place as well supported; the
+    #: confidence is then <= 0.5, so only a request with ``min_confidence`` <= 0.5 gets one):
+    #: that other place's pose, for a filter that can tell them apart; else None
+    T_map_cam_alternative: Pose | None = None
 
     @property
     def localized(self) -> bool:
@@ -176,6 +180,7 @@ class LocalizationResult:
             cov = d.get("covariance")
             cov = None if cov is None else np.asarray(cov, dtype=np.float64).reshape(6, 6)
             ts = d.get("timestamp")
+            alt = d.get("T_map_cam_alternative")
             return cls(
                 status=status, T_map_cam=pose, covariance=cov,
                 confidence=float(d.get("confidence") or 0.0),
@@ -184,6 +189,8 @@ class LocalizationResult:
                 timings_ms={str(k): float(v) for k, v in (d.get("timings_ms") or {}).items()},
                 request_id=str(d.get("request_id") or ""), map_id=str(d.get("map_id") or ""),
                 timestamp=None if ts is None else float(ts), message=str(d.get("message") or ""),
+                T_map_cam_alternative=None if alt is None
+                else pose_from_wire(alt, "T_map_cam_alternative"),
             )
         except (KeyError, TypeError, ValueError) as exc:
             raise ValueError(f"malformed localization result: {exc}") from None
@@ -200,6 +207,8 @@ class LocalizationResult:
             "confidence": self.confidence, "references": list(self.references),
             "num_points": self.num_points, "timings_ms": dict(self.timings_ms),
             "message": self.message,
+            "T_map_cam_alternative": None if self.T_map_cam_alternative is None
+            else pose_to_wire(self.T_map_cam_alternative),
         }
 
     def to_ros(self, frame_id: str = "map", T_base_cam: Pose | None = None) -> dict[str, Any]:

@@ -169,3 +169,7 @@ class LocalizeResponse(BaseModel):
     num_points: int
     timings_ms: dict[str, float]
     message: str
+    T_map_cam_alternative: PoseOut | None = Field(
+        None, description="with a localized pose whose verdict was ambiguous (another place as well "
+                          "supported: confidence <= 0.5, so only a request with min_confidence <= 0.5 "
+                          "gets one), that other place's pose; else null")

@@ -275,7 +275,7 @@ class Localizer:
                                                 verdict.T_map_cam)
         return LocalizationResult(LOCALIZED, verdict.T_map_cam, covariance, verdict.confidence,
                                   best.references, best.result.num_points, dict(timer),
-                                  verdict.message, details)
+                                  verdict.message, details, verdict.T_map_cam_rival)
 
     # ------------------------------------------------------------------ steps
     def _stages(self, options: Mapping[str, Any] | None) -> Stages:

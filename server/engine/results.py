@@ -45,7 +45,10 @@ class LocalizationResult:
     radians), calibrated (engine README, "Covariance"); ``confidence``: the probability that
     the pose is within (``calibration.CORRECT_M``, ``calibration.CORRECT_DEG``) of the truth
     (engine README, "Confidence"), also when not localized; ``references``: names of the
-    database images used; ``num_points`` aligned; ``timings_ms`` per stage; ``message``."""
+    database images used; ``num_points`` aligned; ``timings_ms`` per stage; ``message``;
+    ``T_map_cam_alternative``: with a localized pose whose verdict was ambiguous (another place
+    as well supported, the confidence capped at ``verify.AMBIGUOUS_CONFIDENCE``: only a request
+    with a ``min_confidence`` at or below it gets such a pose), that other place's pose; else None."""
 
     status: str
     T_map_cam: Pose | None
@@ -56,6 +59,7 @@ class LocalizationResult:
     timings_ms: dict[str, float]
     message: str
     details: dict = field(default_factory=dict, repr=False)
+    T_map_cam_alternative: Pose | None = None
 
     @property
     def localized(self) -> bool:

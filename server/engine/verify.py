@@ -49,6 +49,7 @@ class Verdict:
     support: float
     message: str
     features: dict | None = None   # verdict_features of ``best`` (None: nothing aligned)
+    T_map_cam_rival: Pose | None = None   # the other place of an ambiguous verdict (``ambiguous_rival``)
 
 
 def support_fraction(points: np.ndarray, level: lm.Level, T_cam_map: Pose, opts: lm.LMOptions,
@@ -257,10 +258,11 @@ class Verifier:
         src = hypotheses[best].source
         rival = ambiguous_rival([r.T_cam_map.inverse() for r in results], supports, sparse, ok,
                                 best, not keypoints or max(supports[i] for i in ok) >= self.min_support)
-        ambiguity = ""
+        ambiguity, T_rival = "", None
         if rival is not None:  # two places alike: a coin flip, whatever each alone scores
             conf = min(conf, AMBIGUOUS_CONFIDENCE)
-            dt, dr = T_map_cam.distance(results[rival].T_cam_map.inverse())
+            T_rival = results[rival].T_cam_map.inverse()
+            dt, dr = T_map_cam.distance(T_rival)
             ambiguity = (f"ambiguous: {hypotheses[rival].source} (support {supports[rival]:.2f}, "
                          f"{sparse[rival]} keypoint inliers) is {dt:.2f} m / {dr:.1f} deg away; ")
         if sup < self.min_support and not sparse_ok:
@@ -276,4 +278,4 @@ class Verifier:
                            "degenerate geometry (singular Hessian)", feats)
         return Verdict(True, best, T_map_cam, cov, conf, sup,
                        f"{ambiguity}from {src}: {res.status}, support {sup:.2f}, {sp} keypoint inliers, "
-                       f"{feats['agreeing']} agreeing", feats)
+                       f"{feats['agreeing']} agreeing", feats, T_rival)

@@ -161,11 +161,8 @@ def response_body(result: Any, *, map_id: str, request_id: str, timestamp: float
     """LocalizationResult -> the JSON answer of docs/api.md."""
     status = str(result.status)
     pose = result.T_map_cam if status == "localized" else None
-    T = None
-    if pose is not None:
-        q = pose.quat_xyzw()
-        T = {"translation": [float(x) for x in pose.t],
-             "rotation": {"x": float(q[0]), "y": float(q[1]), "z": float(q[2]), "w": float(q[3])}}
+    T = _pose_json(pose)
+    alternative = _pose_json(getattr(result, "T_map_cam_alternative", None)) if T else None
     cov = getattr(result, "covariance", None)
     covariance = None
     if pose is not None and cov is not None:
@@ -191,4 +188,14 @@ def response_body(result: Any, *, map_id: str, request_id: str, timestamp: float
         "references": [str(r) for r in (getattr(result, "references", None) or [])],
         "num_points": int(getattr(result, "num_points", 0) or 0),
         "timings_ms": timings, "message": str(getattr(result, "message", "") or ""),
+        "T_map_cam_alternative": alternative,
     }
+
+
+def _pose_json(pose) -> dict | None:
+    """A Pose -> {"translation": [x, y, z], "rotation": {x, y, z, w}} (None stays None)."""
+    if pose is None:
+        return None
+    q = pose.quat_xyzw()
+    return {"translation": [float(x) for x in pose.t],
+            "rotation": {"x": float(q[0]), "y": float(q[1]), "z": float(q[2]), "w": float(q[3])}}

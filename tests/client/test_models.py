@@ -197,3 +197,7 @@ def test_result_to_dict_round_trips():
     import json
 
     json.dumps(r.to_dict())  # JSON-able
+    assert back.T_map_cam_alternative is None and r.to_dict()["T_map_cam_alternative"] is None
+    alt = LocalizationResult.from_dict({**r.to_dict(), "T_map_cam_alternative": r.to_dict()["T_map_cam"]})
+    np.testing.assert_allclose(alt.T_map_cam_alternative.matrix(), r.matrix)
+    assert LocalizationResult.from_dict(alt.to_dict()).T_map_cam_alternative is not None

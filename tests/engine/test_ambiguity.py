@@ -31,6 +31,9 @@ def test_a_rival_place_as_well_supported_is_ambiguous():
     anyway = _verdict([Pose.identity(), ONE_METRE], [0.80, 0.79], [100, 90], min_confidence=0.5)
     assert anyway.localized and anyway.message.startswith("ambiguous")
     np.testing.assert_allclose(anyway.T_map_cam.matrix(), np.eye(4), atol=1e-12)
+    # ... with the other place's pose, for that filter (scored_result's poses are T_cam_map)
+    np.testing.assert_allclose(anyway.T_map_cam_rival.matrix(), ONE_METRE.inverse().matrix())
+    assert _verdict([Pose.identity()], [0.80], [100]).T_map_cam_rival is None
 
 
 def test_a_clearly_lower_rival_or_one_at_the_same_place_changes_nothing():
