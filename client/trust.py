@@ -10,8 +10,8 @@ is that test, as a robot-side filter's measurement gate (robot_localization's
     gate = FixGate()                                   # OdometryNoise() defaults
     result = client.localize(map_id, image, camera)
     decision = gate.check(result, T_odom_cam)          # the odometry pose at the image's time
-    if decision.accepted:
-        ekf.update(result.to_ros(frame_id="map"))
+    if decision.accepted:                              # decision.T_map_cam: the pose accepted
+        ekf.update(dataclasses.replace(result, T_map_cam=decision.T_map_cam).to_ros(frame_id="map"))
 
 The innovation of a fix is ``δ = log(T_fix · T_pred⁻¹)``, the left perturbation (map frame,
 translation then rotation, as the fix's covariance), where ``T_pred = T_anchor ·
@@ -27,6 +27,12 @@ the camera frame, moved to the map frame by the adjoint). A fix is consistent wh
 - **Recovery**: ``switch_after`` rejected fixes in a row that agree with each other (5 by
   default) replace the anchor: the anchor was the wrong one, or the robot was carried. An
   alias seen that many times in a row wins too; raise it where that is likelier.
+- **Ambiguous fixes**: a result with ``T_map_cam_alternative`` (the server found two places
+  as well supported, and the request asked for such poses with ``min_confidence`` <= 0.5) is
+  tested with both poses once anchored: whichever the odometry agrees with is accepted (reason
+  "alternative" when it is the other place; ``GateDecision.T_map_cam`` says which pose to give
+  the filter, with the result's covariance). Held at start-up and never counted towards the
+  recovery: an ambiguous fix cannot start or move the anchor on its own.
 
 Only geometry and numpy: this module runs on the robot.
 """
@@ -76,15 +82,19 @@ class OdometryNoise:
 @dataclass(frozen=True)
 class GateDecision:
     """``accepted``: pass the fix to the filter. ``reason``: "consistent", "confirmed" (the
-    start-up's agreeing fixes), "relocalized" (the recovery rule), "unconfirmed" (held at
-    start-up), "inconsistent", "no fix". ``nees``: the innovation's δᵀ Σ⁻¹ δ against the anchor
-    (None without one); ``jump_m`` / ``jump_deg``: how far the fix is from the prediction."""
+    start-up's agreeing fixes), "relocalized" (the recovery rule), "alternative" (the other
+    place of an ambiguous fix agrees), "unconfirmed" (held at start-up), "inconsistent",
+    "ambiguous" (neither place of an ambiguous fix agrees, or no anchor yet), "no fix".
+    ``nees``: the innovation's δᵀ Σ⁻¹ δ against the anchor (None without one); ``jump_m`` /
+    ``jump_deg``: how far the fix is from the prediction; ``T_map_cam``: the pose accepted
+    (None when not)."""
 
     accepted: bool
     reason: str
     nees: float | None = None
     jump_m: float | None = None
     jump_deg: float | None = None
+    T_map_cam: Pose | None = None
 
 
 @dataclass
@@ -133,8 +143,25 @@ class FixGate:
         if not getattr(result, "localized", False):
             return GateDecision(False, "no fix")
         cov = result.covariance  # None when the engine could not estimate it: odometry's only
-        return self.check_pose(result.T_map_cam, np.zeros((6, 6)) if cov is None else cov,
-                               T_odom_cam)
+        cov = np.zeros((6, 6)) if cov is None else cov
+        alternative = getattr(result, "T_map_cam_alternative", None)
+        if alternative is None:
+            return self.check_pose(result.T_map_cam, cov, T_odom_cam)
+        if not isinstance(T_odom_cam, Pose):
+            raise ValueError("T_odom_cam must be a Pose")
+        if self._anchor is None:  # two places: the anchor must come from an unambiguous fix
+            return GateDecision(False, "ambiguous")
+        best = None
+        for reason, T in (("consistent", result.T_map_cam), ("alternative", alternative)):
+            fix = _Fix(T, _covariance(cov, "covariance"), T_odom_cam)
+            nees, jump_m, jump_deg = self.innovation(self._anchor, fix)
+            if nees <= self.max_nees and (best is None or nees < best[1]):
+                best = (fix, nees, jump_m, jump_deg, reason)
+        if best is None:
+            return GateDecision(False, "ambiguous")
+        fix, nees, jump_m, jump_deg, reason = best
+        self._anchor, self._held = fix, []
+        return GateDecision(True, reason, nees, jump_m, jump_deg, fix.T_map_cam)
 
     def check_pose(self, T_map_cam: Pose, covariance, T_odom_cam: Pose) -> GateDecision:
         """The same for a bare pose and its (6, 6) left-perturbation covariance."""
@@ -146,16 +173,16 @@ class FixGate:
         nees, jump_m, jump_deg = self.innovation(self._anchor, fix)
         if nees <= self.max_nees:
             self._anchor, self._held = fix, []
-            return GateDecision(True, "consistent", nees, jump_m, jump_deg)
+            return GateDecision(True, "consistent", nees, jump_m, jump_deg, T_map_cam)
         if self._hold(fix) >= self.switch_after:
             self._anchor, self._held = fix, []
-            return GateDecision(True, "relocalized", nees, jump_m, jump_deg)
+            return GateDecision(True, "relocalized", nees, jump_m, jump_deg, T_map_cam)
         return GateDecision(False, "inconsistent", nees, jump_m, jump_deg)
 
     def _start_up(self, fix: _Fix) -> GateDecision:
         if self._hold(fix) >= self.confirm:
             self._anchor, self._held = fix, []
-            return GateDecision(True, "confirmed")
+            return GateDecision(True, "confirmed", T_map_cam=fix.T_map_cam)
         return GateDecision(False, "unconfirmed")
 
     def _hold(self, fix: _Fix) -> int:

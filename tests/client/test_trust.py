@@ -122,3 +122,33 @@ def test_bad_input_names_the_problem():
     with pytest.raises(ValueError, match="max_nees"):
         FixGate(max_nees=float("nan"))
     assert not gate.anchored  # nothing was taken in
+
+
+class _Ambiguous(_Result):
+    def __init__(self, T, alternative):
+        super().__init__(T)
+        self.T_map_cam_alternative = alternative
+
+
+def test_an_ambiguous_fix_is_resolved_by_the_odometry():
+    """Two places as well supported (the server's T_map_cam_alternative): the one the
+    odometry agrees with is accepted, whichever the server ranked first; neither, or no
+    anchor yet: held."""
+    truth = _corridor(6)
+    shift = Pose.exp(np.array([1.0, 0, 0, 0, 0, 0]))
+    gate = FixGate()
+    assert gate.check(_Ambiguous(shift @ truth[0], truth[0]), truth[0]).reason == "ambiguous"
+    assert not gate.anchored
+    for k in (0, 1):
+        gate.check_pose(truth[k], FIX_COV, truth[k])
+    assert gate.anchored
+    d = gate.check(_Ambiguous(shift @ truth[2], truth[2]), truth[2])   # the alias ranked first
+    assert d.accepted and d.reason == "alternative"
+    np.testing.assert_allclose(d.T_map_cam.matrix(), truth[2].matrix())
+    d = gate.check(_Ambiguous(truth[3], shift @ truth[3]), truth[3])
+    assert d.accepted and d.reason == "consistent"
+    np.testing.assert_allclose(d.T_map_cam.matrix(), truth[3].matrix())
+    far = Pose.exp(np.array([5.0, 0, 0, 0, 0, 0]))
+    d = gate.check(_Ambiguous(shift @ truth[4], far @ truth[4]), truth[4])
+    assert not d.accepted and d.reason == "ambiguous" and d.T_map_cam is None
+    assert gate.check(_Result(truth[5]), truth[5]).T_map_cam is not None
