@@ -13,7 +13,9 @@ truth's step-to-step motion times ``exp(noise)``, the noise drawn per step from 
 assumes), ``--seeds`` odometries per model; the gate runs with its defaults
 (``OdometryNoise()``: 2 cm + 5 %, 1 deg + 2 deg/m + 5 %). Per set and model: localized fixes, those
 within (5 cm, 2 deg) and wrong (> 25 cm or > 5 deg), and of them the ones the gate passed
-(mean and range over the seeds). Generated data: /tmp only.
+(mean and range over the seeds): "right passed" / "wrong passed" grade the pose the gate
+accepted (``GateDecision.T_map_cam``: the other place of an ambiguous answer when the
+odometry agrees with it). Generated data: /tmp only.
 """
 from __future__ import annotations
 
@@ -55,6 +57,8 @@ def record(args) -> int:
         rows.append({"name": q.name, "status": r.status, "confidence": r.confidence,
                      "T": None if r.T_map_cam is None else r.T_map_cam.matrix(),
                      "cov": None if r.covariance is None else np.asarray(r.covariance),
+                     "T_alt": None if r.T_map_cam_alternative is None
+                     else r.T_map_cam_alternative.matrix(),
                      "T_true": q.T_map_cam.matrix()})
     with open(args.out, "wb") as f:
         pickle.dump({"set": Path(args.queries).name, "options": options, "rows": rows}, f)
@@ -86,18 +90,33 @@ def replay_one(rows: list, drift: dict, seed: int) -> dict:
     odo = odometry(T_true, drift, np.random.default_rng(seed))
     gate = FixGate()
     n = dict.fromkeys(("localized", "right", "wrong", "passed", "right_passed", "wrong_passed"), 0)
+    def grade(T):
+        dt, dr = T.distance(Tt)
+        return dt < 0.05 and dr < 2.0, dt > 0.25 or dr > 5.0
+
     for r, Tt, To in zip(rows, T_true, odo):
         if r["status"] != "localized":
             continue
         T = Pose.from_matrix(r["T"], check=False)
-        dt, dr = T.distance(Tt)
-        right, wrong = dt < 0.05 and dr < 2.0, dt > 0.25 or dr > 5.0
-        cov = r["cov"] if r["cov"] is not None else np.zeros((6, 6))
-        ok = gate.check_pose(T, cov, To).accepted
-        for k, v in (("localized", 1), ("right", right), ("wrong", wrong), ("passed", ok),
-                     ("right_passed", right and ok), ("wrong_passed", wrong and ok)):
+        right, wrong = grade(T)
+        alt = r.get("T_alt")  # the other place of an ambiguous verdict (records since 2026-12-18)
+        fix = _Fix(T, r["cov"], None if alt is None else Pose.from_matrix(alt, check=False))
+        d = gate.check(fix, To)
+        ok_right, ok_wrong = grade(d.T_map_cam) if d.accepted else (False, False)
+        for k, v in (("localized", 1), ("right", right), ("wrong", wrong), ("passed", d.accepted),
+                     ("right_passed", ok_right), ("wrong_passed", ok_wrong)):
             n[k] += int(v)
     return n
+
+
+class _Fix:
+    """A recorded answer as ``FixGate.check`` reads it (the accepted pose is the decision's)."""
+
+    localized = True
+
+    def __init__(self, T_map_cam, covariance, T_map_cam_alternative):
+        self.T_map_cam, self.T_map_cam_alternative = T_map_cam, T_map_cam_alternative
+        self.covariance = covariance if covariance is not None else np.zeros((6, 6))
 
 
 def replay(args) -> int:
