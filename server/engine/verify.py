@@ -190,9 +190,9 @@ WEAK_SUPPORT = 0.05
 #: Ambiguity (``ambiguous_rival``): a pose at another place ranked within these shares of the
 #: chosen one is a coin flip, whatever the confidence model says of each alone. On the
 #: synthetic office's corridor (a texture that repeats every metre) the wrong poses that passed
-#: min_confidence had a rival at 0.989-0.996 of their support (office seed 1 000138, office off
-#: the path 000080 with 3 references) or at 0.97 of their keypoint inliers (office-moving
-#: 000267, 1.9 m off); the right poses of tum-fr1-rpy and 7-Scenes-50 have none (their far
+#: min_confidence had a rival at 0.989-0.996 of their support (office seed 1 000138 with 2
+#: references, office off the path 000080 with 3) or at 0.97 of their keypoint inliers
+#: (office-moving 000267, 1.9 m off); the right poses of tum-fr1-rpy and 7-Scenes-50 have none (their far
 #: rivals reach <= 0.98 / 0.87); the right poses it costs are coin flips of the same corridor
 #: (server/engine/README.md, "Ambiguity")
 AMBIGUOUS_SUPPORT = 0.98
