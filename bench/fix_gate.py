@@ -90,23 +90,25 @@ def replay_one(rows: list, drift: dict, seed: int) -> dict:
     odo = odometry(T_true, drift, np.random.default_rng(seed))
     gate = FixGate()
     n = dict.fromkeys(("localized", "right", "wrong", "passed", "right_passed", "wrong_passed"), 0)
-    def grade(T):
-        dt, dr = T.distance(Tt)
-        return dt < 0.05 and dr < 2.0, dt > 0.25 or dr > 5.0
-
     for r, Tt, To in zip(rows, T_true, odo):
         if r["status"] != "localized":
             continue
         T = Pose.from_matrix(r["T"], check=False)
-        right, wrong = grade(T)
+        right, wrong = _grade(T, Tt)
         alt = r.get("T_alt")  # the other place of an ambiguous verdict (records since 2026-12-18)
         fix = _Fix(T, r["cov"], None if alt is None else Pose.from_matrix(alt, check=False))
         d = gate.check(fix, To)
-        ok_right, ok_wrong = grade(d.T_map_cam) if d.accepted else (False, False)
+        ok_right, ok_wrong = _grade(d.T_map_cam, Tt) if d.accepted else (False, False)
         for k, v in (("localized", 1), ("right", right), ("wrong", wrong), ("passed", d.accepted),
                      ("right_passed", ok_right), ("wrong_passed", ok_wrong)):
             n[k] += int(v)
     return n
+
+
+def _grade(T, T_true) -> tuple[bool, bool]:
+    """(right: within 5 cm and 2 deg, wrong: off by more than 25 cm or 5 deg)."""
+    dt, dr = T.distance(T_true)
+    return dt < 0.05 and dr < 2.0, dt > 0.25 or dr > 5.0
 
 
 class _Fix:

@@ -151,9 +151,9 @@ class FixGate:
             raise ValueError("T_odom_cam must be a Pose")
         if self._anchor is None:  # two places: the anchor must come from an unambiguous fix
             return GateDecision(False, "ambiguous")
-        best = None
+        cov, best = _covariance(cov, "covariance"), None
         for reason, T in (("consistent", result.T_map_cam), ("alternative", alternative)):
-            fix = _Fix(T, _covariance(cov, "covariance"), T_odom_cam)
+            fix = _Fix(T, cov, T_odom_cam)
             nees, jump_m, jump_deg = self.innovation(self._anchor, fix)
             if nees <= self.max_nees and (best is None or nees < best[1]):
                 best = (fix, nees, jump_m, jump_deg, reason)

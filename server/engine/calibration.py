@@ -47,9 +47,10 @@ DENSE_CONFIDENCE_WEIGHTS = {"support": 11.0113, "margin": 4.3997, "log_sigma_t":
 #: scout path, with the rival scan of ``hypotheses.RetrievedPnP`` (server/engine/README.md,
 #: "Aliases") and the verdict's ambiguity test (``verify.ambiguous_rival``, 2026-12-18: of the
 #: corridor aliases that were each the one wrong pose of their set at 0.90, office-moving 000267
-#: is ambiguous now and office seed 1 000138 right with ``pipeline.ALIGN_REFERENCES`` 3), plus a margin: the rule gives 0.64, 0.002 above an
-#: office off-path pose 0.92 m off (000074, 0.638); 0.70 keeps 0.06 from it for one right pose
-#: of office seed 1 (bench/results/i13-s14-ambiguity). Formerly 0.90 (a 35 cm pose of office
+#: is ambiguous now and office seed 1 000138 right with ``pipeline.ALIGN_REFERENCES`` 3), plus
+#: a margin: the rule gives 0.64, 0.002 above an office off-path pose 0.92 m off (000074,
+#: 0.638); 0.70 keeps 0.06 from it for one right pose of office seed 1
+#: (bench/results/i13-s14-ambiguity). Formerly 0.90 (a 35 cm pose of office
 #: seed 1 at 0.893, 000208: 0.923 with ``pipeline.ALIGN_REFERENCES`` 3, 1 wrong of 280 at
 #: 0.70, 0.36 %), 0.87, and 0.607 (the rule on the synthetic fit queries alone).
 MIN_CONFIDENCE = 0.70

@@ -192,9 +192,9 @@ WEAK_SUPPORT = 0.05
 #: synthetic office's corridor (a texture that repeats every metre) the wrong poses that passed
 #: min_confidence had a rival at 0.989-0.996 of their support (office seed 1 000138 with 2
 #: references, office off the path 000080 with 3) or at 0.97 of their keypoint inliers
-#: (office-moving 000267, 1.9 m off); the right poses of tum-fr1-rpy and 7-Scenes-50 have none (their far
-#: rivals reach <= 0.98 / 0.87); the right poses it costs are coin flips of the same corridor
-#: (server/engine/README.md, "Ambiguity")
+#: (office-moving 000267, 1.9 m off); the right poses of tum-fr1-rpy and 7-Scenes-50 have none
+#: (their far rivals reach <= 0.98 / 0.87); the right poses it costs are coin flips of the same
+#: corridor (server/engine/README.md, "Ambiguity")
 AMBIGUOUS_SUPPORT = 0.98
 AMBIGUOUS_INLIERS = 0.95
 #: the most confidence an ambiguous pose has (two places equally supported): below any
@@ -247,21 +247,22 @@ class Verifier:
         ok = candidates(results, sparse, self.sparse_fraction, self.sparse_min_inliers)
         best = choose(results, supports, sparse, ok, self.min_support)
         res, sup, sp = results[best], supports[best], sparse[best]
-        T_map_cam = res.T_cam_map.inverse()
-        feats = verdict_features([r.T_cam_map.inverse() for r in results], supports, sparse, ok,
-                                 best, self.agree_m, self.agree_deg, confidence_covariance_cam(res))
+        poses = [r.T_cam_map.inverse() for r in results]   # T_map_cam of every result
+        T_map_cam = poses[best]
+        feats = verdict_features(poses, supports, sparse, ok, best, self.agree_m, self.agree_deg,
+                                 confidence_covariance_cam(res))
         conf = confidence(feats, keypoints)
         # wide baselines: dense features that differ between the views, keypoints agree
         sparse_ok = (sp >= self.sparse_accept and sup >= self.sparse_min_support) or (
             sp >= STRONG_KEYPOINTS * self.sparse_accept and sup >= WEAK_SUPPORT)
         cov = covariance_map_cam(pose_covariance_cam(res), res.T_cam_map)
         src = hypotheses[best].source
-        rival = ambiguous_rival([r.T_cam_map.inverse() for r in results], supports, sparse, ok,
-                                best, not keypoints or max(supports[i] for i in ok) >= self.min_support)
+        rival = ambiguous_rival(poses, supports, sparse, ok, best,
+                                not keypoints or max(supports[i] for i in ok) >= self.min_support)
         ambiguity, T_rival = "", None
         if rival is not None:  # two places alike: a coin flip, whatever each alone scores
             conf = min(conf, AMBIGUOUS_CONFIDENCE)
-            T_rival = results[rival].T_cam_map.inverse()
+            T_rival = poses[rival]
             dt, dr = T_map_cam.distance(T_rival)
             ambiguity = (f"ambiguous: {hypotheses[rival].source} (support {supports[rival]:.2f}, "
                          f"{sparse[rival]} keypoint inliers) is {dt:.2f} m / {dr:.1f} deg away; ")
