@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from cloudvision_vps.client.models import pose_to_wire
 from cloudvision_vps.geometry import Camera, Pose
 
 from .engine import Engine, PriorSpec
@@ -161,8 +162,9 @@ def response_body(result: Any, *, map_id: str, request_id: str, timestamp: float
     """LocalizationResult -> the JSON answer of docs/api.md."""
     status = str(result.status)
     pose = result.T_map_cam if status == "localized" else None
-    T = _pose_json(pose)
-    alternative = _pose_json(getattr(result, "T_map_cam_alternative", None)) if T else None
+    T = None if pose is None else pose_to_wire(pose)
+    alt = getattr(result, "T_map_cam_alternative", None) if T else None
+    alternative = None if alt is None else pose_to_wire(alt)
     cov = getattr(result, "covariance", None)
     covariance = None
     if pose is not None and cov is not None:
@@ -190,12 +192,3 @@ def response_body(result: Any, *, map_id: str, request_id: str, timestamp: float
         "timings_ms": timings, "message": str(getattr(result, "message", "") or ""),
         "T_map_cam_alternative": alternative,
     }
-
-
-def _pose_json(pose) -> dict | None:
-    """A Pose -> {"translation": [x, y, z], "rotation": {x, y, z, w}} (None stays None)."""
-    if pose is None:
-        return None
-    q = pose.quat_xyzw()
-    return {"translation": [float(x) for x in pose.t],
-            "rotation": {"x": float(q[0]), "y": float(q[1]), "z": float(q[2]), "w": float(q[3])}}
